@@ -18,7 +18,8 @@ from mgdepth.report import DEPTH_FRAMES
 
 SECTIONS = ("metrics", "depth", "masks", "trajectory", "training", "details")
 # 32x96 keeps every stage to seconds; 130 test frames drive ~131 m, enough for KITTI's 100 m segments.
-TINY = dict(height=32, width=96, scenes=(1, 1, 1), frames=6, test_frames=130, progress=False)
+# Three refinement steps exercise the refined-trajectory row without the default's 30.
+TINY = dict(height=32, width=96, scenes=(1, 1, 1), frames=6, test_frames=130, refine_steps=3, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +63,11 @@ def test_demo_metrics_are_finite_and_beside_baselines(demo_run):
     assert depth["n_images"] == min(DEPTH_FRAMES, 130)  # evenly spaced over the test drive
     traj = metrics["trajectory"]
     assert traj["n_frames"] == 130 and traj["path_length_m"] > 100
-    for name in ("model", "straight"):
+    for name in ("model", "refined", "straight"):
         for key in ("t_err", "r_err", "ate"):
             assert isinstance(traj[name][key], float) and math.isfinite(traj[name][key]), (name, key)
+    assert traj["refine_steps"] == 3 and traj["refined"] != traj["model"]
+    assert "PoseNet + refinement (3 steps)" in demo_run.report.read_text(encoding="utf-8")
     assert all(math.isfinite(x) for x in _finite_numbers(metrics))
     assert metrics["demo"]["training"]["stop_reason"] == "deadline"
     assert metrics["demo"]["training"]["steps"] == 1

@@ -232,3 +232,15 @@ def test_eval_depth_with_a_checkpoint_end_to_end(run_dir, model, tmp_path):
     ])
     for key in ("abs_rel", "rmse", "a1"):
         assert data[key] == pytest.approx(expected[key], rel=1e-4)
+
+
+def test_predict_depth_defaults_to_the_shipped_model(tmp_path):
+    from mgdepth.assets import shipped_checkpoint
+
+    image = tmp_path / "frame.png"
+    Image.fromarray(smooth_image((64, 224), 5)).save(image)
+    out = tmp_path / "pred"
+    assert main(["predict-depth", str(image), "--out", str(out), "--format", "npy", "--no-progress"]) == 0
+    depth = np.load(out / "frame_depth.npy")
+    expected = load_model(shipped_checkpoint(), device="cpu").predict_depth(read_image(image))
+    assert depth.shape == (64, 224) and np.allclose(depth, expected, rtol=1e-4)

@@ -1779,6 +1779,52 @@ def row_predict_trajectory_16bit_frames(tmp, shared):
     )
 
 
+@row(
+    "predict-trajectory",
+    "--refine-steps on a folder of frames without --intrinsics",
+    "exit 2, asks for --intrinsics; no output",
+)
+def row_predict_trajectory_refine_without_intrinsics(tmp, shared):
+    folder = frames_folder(tmp, n=4)
+    return Scenario(
+        ["predict-trajectory", str(folder), "--checkpoint", str(shared["run"]), "--refine-steps", "3",
+         "--out", str(tmp / "traj.txt"), "--no-progress"],
+        mentions=["--intrinsics"],
+        absent=[tmp / "traj.txt"],
+    )
+
+
+@row("predict-trajectory", "--intrinsics with 8 numbers", "exit 2, names the intrinsics file")
+def row_predict_trajectory_short_intrinsics(tmp, shared):
+    folder = frames_folder(tmp, n=4)
+    cam = tmp / "cam.txt"
+    cam.write_text("40 0 40 0 40 20 0 0\n")
+    return Scenario(
+        ["predict-trajectory", str(folder), "--checkpoint", str(shared["run"]), "--refine-steps", "3",
+         "--intrinsics", str(cam), "--out", str(tmp / "traj.txt"), "--no-progress"],
+        mentions=[str(cam)],
+        absent=[tmp / "traj.txt"],
+    )
+
+
+@row("predict-trajectory", "--refine-steps 2 on a prepared scene (its cam.txt)", "exit 0, a KITTI trajectory")
+def row_predict_trajectory_refined_scene(tmp, shared):
+    out = tmp / "traj.txt"
+
+    def check(stdout, stderr):
+        from mgdepth.evaluation.poses_io import read_kitti_poses
+
+        poses = read_kitti_poses(out)
+        assert len(poses) >= 3 and np.isfinite(poses.poses).all()
+
+    return Scenario(
+        ["predict-trajectory", str(shared["data"] / "tr0"), "--checkpoint", str(shared["run"]),
+         "--refine-steps", "2", "--out", str(out), "--no-progress"],
+        code=0,
+        check=check,
+    )
+
+
 # =========================================================================== export
 
 

@@ -74,6 +74,8 @@ def test_report_command_writes_self_contained_html_and_metrics(tiny_run, tmp_pat
     for name in ("model", "constant", "layout"):
         assert all(math.isfinite(v) for v in metrics["depth"][name].values())
     assert math.isfinite(metrics["trajectory"]["model"]["ate"])
+    assert math.isfinite(metrics["trajectory"]["refined"]["ate"])  # the refined row, by default
+    assert metrics["trajectory"]["refine_steps"] == 30
     # A 20-frame drive is shorter than KITTI's 100 m segments: drift is undefined and the report says so.
     assert metrics["trajectory"]["model"]["t_err"] is None
     assert any("100 m" in note for note in metrics["notes"])
@@ -158,3 +160,14 @@ def test_running_mean_of_the_loss_curves_skips_nan():
 
     out = _running_mean([1.0, 2.0, 3.0, float("nan"), 5.0], 2)
     assert np.allclose(out, [1.0, 1.5, 2.5, 3.0, 5.0])
+
+
+def test_report_refine_steps_zero_leaves_only_posenet_and_negative_is_refused(tiny_run, tmp_path):
+    run, data = tiny_run
+    out = tmp_path / "plain.html"
+    argv = ["report", str(run), "--data", str(data), "--out", str(out), "--no-progress"]
+    assert cli.main([*argv, "--refine-steps", "0"]) == 0
+    trajectory = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))["trajectory"]
+    assert "refined" not in trajectory and trajectory["refine_steps"] == 0
+    assert "refinement (" not in out.read_text(encoding="utf-8")
+    assert cli.main([*argv, "--refine-steps", "-1"]) == 2

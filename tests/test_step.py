@@ -95,3 +95,36 @@ def test_auto_mask_drops_pixels_the_unwarped_source_explains():
     masked = forward_generator(fixed, batch, resolve_config("basic", [*settings, "auto_mask=true"]))
     assert float(plain) > 0.05
     assert float(masked.terms["rec"]) < 1e-6
+
+
+def test_freeze_depth_trains_the_pose_net_only():
+    settings = ["height=32", "width=64", "num_scales=2", "freeze_depth=true", "use_gan=false"]
+    cfg = resolve_config("cpu-small", settings)
+    torch.manual_seed(0)
+    nets = build_networks(cfg)
+    depth_before = {k: v.clone() for k, v in nets.depth.state_dict().items()}  # BN statistics too
+    pose_before = [p.clone() for p in nets.pose.parameters()]
+    result = train_step(nets, make_optimizers(nets, cfg), _batch(2, 2, 32, 64), cfg, step=0)
+    assert not result.skipped
+    assert all(torch.equal(depth_before[k], v) for k, v in nets.depth.state_dict().items())
+    assert any(not torch.equal(a, b) for a, b in zip(pose_before, nets.pose.parameters(), strict=True))
+    assert not nets.depth.training and nets.pose.training
+
+
+def test_full_resolution_loss_warps_every_scale_at_the_input_size():
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=3", "use_gan=false"]
+    batch = _batch(1, 2, 32, 64)
+    torch.manual_seed(0)
+    nets = build_networks(resolve_config("bmp", settings))
+    by_scale = forward_generator(nets, batch, resolve_config("bmp", settings))
+    full = forward_generator(nets, batch, resolve_config("bmp", [*settings, "loss_resolution=full"]))
+    assert [d.shape[-2:] for d in full.tgt_disps] == [torch.Size([32, 64])] * 3
+    assert [d.shape[-1] for d in by_scale.tgt_disps] == [64, 32, 16]
+    assert torch.equal(full.terms["smooth"], by_scale.terms["smooth"])  # smoothness stays per scale
+    assert not torch.allclose(full.terms["rec"], by_scale.terms["rec"])
+    one = [*settings[:3], "num_scales=1", "use_gan=false"]
+    torch.manual_seed(0)
+    nets1 = build_networks(resolve_config("bmp", one))
+    a = forward_generator(nets1, batch, resolve_config("bmp", one)).terms
+    b = forward_generator(nets1, batch, resolve_config("bmp", [*one, "loss_resolution=full"])).terms
+    assert all(torch.equal(a[k], b[k]) for k in a)

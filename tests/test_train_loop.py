@@ -541,3 +541,14 @@ def test_fine_tuning_validates_the_start_so_best_is_never_worse(tmp_path):
     assert read_manifest(tuned.best)["step"] == 0  # the later, equal value does not replace it
     plain = run_training(cfg, tmp_path / "plain", train, val, progress_bar=False)
     assert read_manifest(plain.best)["step"] == 2  # no starting validation without init_from
+
+
+def test_fixed_validation_draw_keeps_the_same_batches_every_epoch():
+    from mgdepth.config import resolve_config
+    from mgdepth.train.loop import validation_batches
+
+    fresh = resolve_config("cpu-small", ["val_batches=3"])
+    fixed = resolve_config("cpu-small", ["val_batches=3", "val_draw=fixed"])
+    assert validation_batches(100, fresh, 1) != validation_batches(100, fresh, 2)
+    assert validation_batches(100, fixed, 1) == validation_batches(100, fixed, 2)
+    assert validation_batches(100, fixed, 5) == validation_batches(100, fixed, 0)

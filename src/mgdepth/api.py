@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +160,26 @@ def _as_uint8_image(image: np.ndarray, what: str) -> np.ndarray:
     return image
 
 
+@dataclass
+class _KeptFrames:
+    """Frames kept for the pose refinement: network-size uint8 (3,h,w) and the frames' own size."""
+
+    images: list[torch.Tensor] = field(default_factory=list)
+    frame_hw: tuple[int, int] = (0, 0)
+
+
+def _checked_intrinsics(intrinsics) -> np.ndarray:
+    if intrinsics is None:
+        raise MgdepthError(
+            "pose refinement needs the camera intrinsics (3x3, at the frames' own size); pass intrinsics=K "
+            "or use refine_steps=0."
+        )
+    K = np.asarray(intrinsics, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise MgdepthError(f"intrinsics must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}")
+    return K
+
+
 class DepthPoseModel:
     """A loaded checkpoint on one device. Build it with :func:`load_model`.
 
@@ -272,9 +292,12 @@ class DepthPoseModel:
         poses, _ = self.pose_net(target, sources)
         return pose_vec_to_mat(poses.double(), self.config.rotation_mode).cpu().numpy()
 
-    def _snippet_transforms(self, frames: Iterable[np.ndarray], batch_size: int) -> np.ndarray:
+    def _snippet_transforms(
+        self, frames: Iterable[np.ndarray], batch_size: int, kept: _KeptFrames | None = None
+    ) -> np.ndarray:
         """Stream the frames through the PoseNet, snippet by snippet; only ``sequence_length`` resized
-        frames plus one batch of snippets are held at a time. Returns (N - L + 1, S, 4, 4)."""
+        frames plus one batch of snippets are held at a time (and, with ``kept``, every frame at the
+        network size as uint8, for the refinement). Returns (N - L + 1, S, 4, 4)."""
         if batch_size < 1:
             raise MgdepthError(f"batch_size must be >= 1, got {batch_size}")
         length = self.sequence_length
@@ -294,6 +317,9 @@ class DepthPoseModel:
                         f"{first_hw[1]}x{first_hw[0]}; all frames of a sequence must share one size."
                     )
                 window.append(self._image_tensor(image)[0])
+                if kept is not None:
+                    kept.frame_hw = first_hw
+                    kept.images.append((window[-1] * 255.0).round().to(torch.uint8))
                 count += 1
                 if len(window) == length:
                     pending.append(torch.stack(tuple(window)))
@@ -310,21 +336,74 @@ class DepthPoseModel:
         return np.concatenate(results)
 
     def predict_relative_poses(
-        self, frames: Iterable[np.ndarray], batch_size: int = 8, combine: str = "average"
+        self,
+        frames: Iterable[np.ndarray],
+        batch_size: int = 8,
+        combine: str = "average",
+        refine_steps: int = 0,
+        intrinsics: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N-1,4,4) float64 T_{i->i+1}, mapping points of camera i into camera i+1, for N >=
-        ``sequence_length`` consecutive uint8 HxWx3 frames of one camera (see the module docstring)."""
+        ``sequence_length`` consecutive uint8 HxWx3 frames of one camera (see the module docstring).
+
+        ``refine_steps`` > 0 then refines each pair photometrically against the DepthNet's depth of
+        frame i+1 (:mod:`mgdepth.pose_refine`, not in the paper); it needs ``intrinsics``, the 3x3
+        camera matrix at the frames' own size, and keeps every frame at the network size (h*w*3 bytes
+        each) until the end."""
         if combine not in COMBINE_MODES:
             raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
-        return combine_snippet_transforms(self._snippet_transforms(frames, batch_size), combine)
+        if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
+            raise MgdepthError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+        K = None
+        if refine_steps:
+            K = _checked_intrinsics(intrinsics)
+        kept = _KeptFrames() if refine_steps else None
+        relative = combine_snippet_transforms(self._snippet_transforms(frames, batch_size, kept), combine)
+        if kept is None:
+            return relative
+        return self._refine(relative, kept, K, refine_steps, batch_size)
+
+    def _refine(
+        self, relative: np.ndarray, kept: _KeptFrames, K: np.ndarray, steps: int, batch_size: int
+    ) -> np.ndarray:
+        """Photometric refinement of every T_{i->i+1}, in chunks of ``2 * batch_size`` pairs."""
+        from mgdepth.geometry import resize_intrinsics
+        from mgdepth.pose_refine import refine_relative_poses
+
+        K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
+        K_net = torch.as_tensor(K_net, dtype=torch.float32, device=self.device)
+        out = relative.copy()
+        chunk = 2 * batch_size
+        for start in range(0, len(relative), chunk):
+            pairs = range(start, min(start + chunk, len(relative)))
+            targets = torch.stack([kept.images[i + 1] for i in pairs]).float() / 255.0
+            sources = torch.stack([kept.images[i] for i in pairs]).float() / 255.0
+            with torch.inference_mode():
+                depth = 1.0 / self._disparity(targets)
+            # The pair's target is frame i+1, so it starts from T_{i+1->i} = inv(T_{i->i+1}).
+            T_init = torch.as_tensor(_rigid_inverse(relative[start : start + len(pairs)]), device=self.device)
+            cfg = self.config
+            refined = refine_relative_poses(
+                targets, sources, depth, T_init.float(), K_net, steps, cfg.alpha3, cfg.rotation_mode
+            )
+            out[start : start + len(pairs)] = _rigid_inverse(refined.double().cpu().numpy())
+        return out
 
     def predict_trajectory(
-        self, frames: Iterable[np.ndarray], batch_size: int = 8, combine: str = "average"
+        self,
+        frames: Iterable[np.ndarray],
+        batch_size: int = 8,
+        combine: str = "average",
+        refine_steps: int = 0,
+        intrinsics: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N,4,4) camera-to-world poses, P_0 = I, P_{i+1} = P_i @ inv(T_{i->i+1}), unscaled.
 
-        ``frames`` may be a generator (e.g. video frames): memory stays bounded by one batch."""
-        return chain_relative_poses(self.predict_relative_poses(frames, batch_size, combine))
+        ``frames`` may be a generator (e.g. video frames): memory stays bounded by one batch (without
+        refinement; see :meth:`predict_relative_poses` for ``refine_steps`` and ``intrinsics``)."""
+        return chain_relative_poses(
+            self.predict_relative_poses(frames, batch_size, combine, refine_steps, intrinsics)
+        )
 
     # ------------------------------------------------------------------ masks
 
@@ -353,9 +432,7 @@ class DepthPoseModel:
         for i, s in enumerate(srcs):
             if s.shape != target.shape:
                 raise MgdepthError(f"source {i} is {s.shape} but the target is {target.shape}; use one size.")
-        K = np.asarray(intrinsics, dtype=np.float64)
-        if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise MgdepthError(f"intrinsics must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}")
+        K = _checked_intrinsics(intrinsics)
         hw = (self.height, self.width)
         K_net = resize_intrinsics(K, target.shape[:2], hw)
         with torch.inference_mode():

@@ -44,6 +44,8 @@ class Config:
         "auto"  # drop out-of-view pixels from L_rec: auto (= when MaskNet is off) | always | never
     )
     auto_mask: bool = False  # not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)
+    loss_resolution: str = "scale"  # Eq. (4)/(6) at each scale's size (paper) | "full" (monodepth2)
+    freeze_depth: bool = False  # not in the paper: train PoseNet/MaskNet only, DepthNet stays fixed
     # ---- networks
     depth_encoder: str = "resnet50"  # DispResNet (GeoNet) | resnet18 for small machines
     max_disparity: float = 10.01  # DepthNet output 0.01 + (max - 0.01) sigmoid, GeoNet: 10.01 (method.md)
@@ -72,6 +74,7 @@ class Config:
     skip_bad_frames: bool = True  # an unreadable frame mid-run is logged and its snippet replaced
     # ---- validation and checkpoints
     val_batches: int = 10  # the paper validates on 10 random batches per epoch
+    val_draw: str = "epoch"  # a new random draw each epoch (paper) | "fixed": the same batches every epoch
     best_metric: str = "abs_rel"  # abs_rel (needs ground truth) | photometric
     checkpoint_every: int = 0  # also save 'last' every N steps; 0 = at epoch ends only
     # ---- runtime
@@ -110,6 +113,7 @@ class Config:
         need(self.mask_processing in MASK_PROCESSING, "mask_processing", f"choose one of {MASK_PROCESSING}")
         need(self.scale_depth_norm in ("mean", "none"), "scale_depth_norm", "choose mean or none")
         need(self.smooth_target in ("disparity", "depth"), "smooth_target", "choose disparity or depth")
+        need(self.loss_resolution in ("scale", "full"), "loss_resolution", "choose scale or full")
         need(
             self.rec_valid_mask in ("auto", "always", "never"),
             "rec_valid_mask",
@@ -119,6 +123,7 @@ class Config:
         need(self.rotation_mode in ("euler", "axisangle"), "rotation_mode", "choose euler or axisangle")
         need(self.amp in ("none", "bf16", "fp16"), "amp", "choose none, bf16 or fp16")
         need(self.best_metric in ("abs_rel", "photometric"), "best_metric", "choose abs_rel or photometric")
+        need(self.val_draw in ("epoch", "fixed"), "val_draw", "choose epoch or fixed")
         need(1 <= self.num_scales <= 4, "num_scales", "must be 1..4")
         need(self.sequence_length in (3, 5), "sequence_length", "must be 3 or 5 (target in the middle)")
         need(self.height % 32 == 0 and self.height >= 32, "height", "must be a positive multiple of 32")

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from mgdepth.errors import MgdepthError
+from mgdepth.report import REFINE_STEPS
 
 # World seeds: render_world_dataset(seed=s) draws scene seeds s * SEEDS_PER_BASE + split offset + index,
 # so any base other than the training run's seed gives worlds it never saw. 9000 + --seed is far from
@@ -274,6 +275,7 @@ class DemoOptions:
     frames: int = DEFAULT_FRAMES
     test_frames: int = DEFAULT_TEST_FRAMES
     max_steps: int = 0  # also stop after this many steps (0 = only the time budget)
+    refine_steps: int = REFINE_STEPS  # the report's refined-trajectory row; 0 = PoseNet only
     progress: bool = True
 
     def check(self) -> None:
@@ -289,6 +291,8 @@ class DemoOptions:
             raise MgdepthError("give --height and --width together (multiples of 32, e.g. 64 and 224)")
         if self.max_steps < 0:
             raise MgdepthError(f"--max-steps must be >= 0, got {self.max_steps}")
+        if self.refine_steps < 0:
+            raise MgdepthError(f"--refine-steps must be >= 0, got {self.refine_steps}")
         if self.scenes[0] < 1:
             raise MgdepthError(f"the demo needs at least one training scene, got {self.scenes}")
 
@@ -315,6 +319,7 @@ def demo_config(base, opts: DemoOptions):
         "epoch_size": EPOCH_SIZE,
         "max_steps": opts.max_steps,
         "val_batches": VAL_BATCHES,
+        "val_draw": "fixed",  # 'best' is chosen among rounds: they must see the same frames
         "checkpoint_every": 0,
         "log_every": 5,
         "image_log_every": 25,
@@ -331,9 +336,11 @@ def demo_config(base, opts: DemoOptions):
     return apply_overrides(base, overrides, source="the demo's settings").validate()
 
 
-def evaluation_reserve(budget_s: float, render_s: float) -> float:
-    """Seconds of the budget kept for evaluation and the report once training stops."""
-    return min(max(RESERVE_PER_RENDER_S * render_s, MIN_RESERVE_S), MAX_RESERVE_FRACTION * budget_s)
+def evaluation_reserve(budget_s: float, render_s: float, refine_s: float = 0.0) -> float:
+    """Seconds of the budget kept for evaluation and the report once training stops: the usual
+    evaluation (about twice the rendering) plus the pose refinement's estimated time."""
+    usual = max(RESERVE_PER_RENDER_S * render_s, MIN_RESERVE_S)
+    return min(usual + refine_s, MAX_RESERVE_FRACTION * budget_s)
 
 
 def default_out() -> Path:
@@ -449,7 +456,15 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         render_s = time.monotonic() - render_start
         _write_run_files(run_dir, cfg, data_dir, opts, source)
         if opts.minutes > 0:
-            reserve = evaluation_reserve(budget, render_s)
+            refine_s = 0.0
+            if opts.refine_steps:
+                from mgdepth.perf import resolve_device
+                from mgdepth.pose_refine import estimate_refine_seconds
+
+                device = resolve_device(opts.device)
+                pairs = opts.test_frames - 1
+                refine_s = estimate_refine_seconds(pairs, opts.refine_steps, cfg.height, cfg.width, device)
+            reserve = evaluation_reserve(budget, render_s, refine_s)
             deadline = bar.start + budget - reserve
             what = "train from scratch" if source is None else "fine-tune"
             bar.stage(what, training_status(run_dir))
@@ -468,7 +483,13 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 "training": training,
             }
         }
-        ev = evaluate_run(run_dir, device=opts.device, data=data, stage=lambda name: bar.stage(name))
+        ev = evaluate_run(
+            run_dir,
+            device=opts.device,
+            data=data,
+            stage=lambda name: bar.stage(name),
+            refine_steps=opts.refine_steps,
+        )
         bar.stage("write report")
         # The files get every stage but their own writing (a fraction of a second).
         info["timings"] = {**bar.timings, "total": round(bar.elapsed(), 2)}

@@ -35,6 +35,7 @@ REPORT_FILE = "report.html"
 SUMMARY_FILE = "metrics.json"
 DEPTH_FRAMES = 80  # most test frames the depth metrics average over
 EXAMPLE_FRAMES = 4  # rows of the depth figure
+REFINE_STEPS = 30  # photometric refinement of PoseNet's poses for the second trajectory row (0 = none)
 LAYOUT_FRAMES = 400  # most training frames the average-layout prior is the median of
 DISPLAY_WIDTH = 448  # CSS width of one picture; small network-size images are upscaled
 TRAIN_CURVES = ("total", "rec", "smooth", "scale", "mask", "gan")
@@ -162,15 +163,16 @@ class Evaluation:
     data_description: str
     depth: dict[str, dict[str, float]]  # model / constant / layout -> metrics
     depth_names: list[str]
-    trajectory: dict[str, dict[str, Any]]  # model / straight -> t_err, r_err, ate, ...
+    trajectory: dict[str, dict[str, Any]]  # model / [refined] / straight -> t_err, r_err, ate, ...
     sequence: str
     gt_poses: np.ndarray  # anchored ground truth of the sequence
-    aligned: dict[str, np.ndarray]  # Sim(3)-aligned model / straight-line poses
+    aligned: dict[str, np.ndarray]  # Sim(3)-aligned model / [refined] / straight-line poses
     examples: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]  # name, image, scaled pred, gt
     masks: Any | None  # mgdepth.api.MaskPrediction
     mask_frame: str
     seconds: float
     notes: list[str] = field(default_factory=list)
+    refine_steps: int = 0  # steps of the "refined" trajectory row; 0 = no such row
 
     def summary(self) -> dict[str, Any]:
         traj = {
@@ -192,6 +194,8 @@ class Evaluation:
                 "n_frames": int(len(self.gt_poses)),
                 "path_length_m": float(_path_length(self.gt_poses)),
                 "alignment": "ATE after Sim(3) (7-DoF Umeyama); t_err, r_err after least-squares scale",
+                "model_is": "PoseNet's chained frame-to-frame poses (the paper)",
+                "refine_steps": self.refine_steps,
                 **traj,
             },
             "evaluation_seconds": round(self.seconds, 2),
@@ -227,8 +231,13 @@ def _trajectory_metrics(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[str, flo
     return metrics, sim3["aligned_poses"]
 
 
-def evaluate(model, data: EvalData, stage: Stage = _no_stage) -> Evaluation:
-    """Evaluate a loaded :class:`mgdepth.api.DepthPoseModel` on ``data`` with the baselines."""
+def evaluate(
+    model, data: EvalData, stage: Stage = _no_stage, refine_steps: int = REFINE_STEPS
+) -> Evaluation:
+    """Evaluate a loaded :class:`mgdepth.api.DepthPoseModel` on ``data`` with the baselines.
+
+    The trajectory is PoseNet's (row "model") and, with ``refine_steps`` > 0, also PoseNet's poses
+    refined photometrically against the DepthNet's depth (row "refined", :mod:`mgdepth.pose_refine`)."""
     from mgdepth import baselines
     from mgdepth.data.prepared import load_scene
     from mgdepth.evaluation.depth import aggregate, evaluate_depth_pair
@@ -267,6 +276,15 @@ def evaluate(model, data: EvalData, stage: Stage = _no_stage) -> Evaluation:
     gt = anchor(np.asarray(scene.poses, dtype=np.float64))
     model_metrics, model_aligned = _trajectory_metrics(gt, pred_poses)
     line_metrics, line_aligned = _trajectory_metrics(gt, baselines.straight_line_trajectory(n))
+    trajectory = {"model": model_metrics}
+    aligned = {"model": model_aligned}
+    if refine_steps:
+        stage("refine trajectory")
+        refined = model.predict_trajectory(
+            (read_image(f) for f in scene.frames), refine_steps=refine_steps, intrinsics=scene.intrinsics
+        )
+        trajectory["refined"], aligned["refined"] = _trajectory_metrics(gt, refined)
+    trajectory["straight"], aligned["straight"] = line_metrics, line_aligned
     if model_metrics["n_segments"] == 0:
         notes.append(
             f"t_err and r_err need sub-sequences of at least 100 m; sequence {name} is "
@@ -302,15 +320,16 @@ def evaluate(model, data: EvalData, stage: Stage = _no_stage) -> Evaluation:
         data_description=data.description,
         depth=depth,
         depth_names=test.names,
-        trajectory={"model": model_metrics, "straight": line_metrics},
+        trajectory=trajectory,
         sequence=name,
         gt_poses=gt,
-        aligned={"model": model_aligned, "straight": line_aligned},
+        aligned=aligned,
         examples=examples,
         masks=masks,
         mask_frame=mask_frame,
         seconds=time.monotonic() - start,
         notes=notes,
+        refine_steps=refine_steps,
     )
 
 
@@ -362,7 +381,12 @@ def trajectory_figure(gt: np.ndarray, aligned: dict[str, np.ndarray], title: str
     ax = fig.add_subplot(1, 1, 1)
     styles = (
         (gt, "Ground truth", dict(color="#222222", linewidth=2.0)),
-        (aligned["model"], "mgdepth (Sim(3)-aligned)", dict(color="#d1495b", linewidth=1.6)),
+        (aligned["model"], "mgdepth PoseNet (Sim(3)-aligned)", dict(color="#d1495b", linewidth=1.6)),
+        *(
+            [(aligned["refined"], "PoseNet + refinement (Sim(3)-aligned)", dict(color="#2e86ab", lw=1.6))]
+            if "refined" in aligned
+            else []
+        ),
         (
             aligned["straight"],
             "Straight line (Sim(3)-aligned)",
@@ -543,10 +567,12 @@ def _metrics_section(ev: Evaluation) -> str:
     depth_rows += [
         (BASELINE_LABELS[k], "baseline", ev.depth[k]) for k in ("constant", "layout") if k in ev.depth
     ]
-    traj_rows = [
-        ("mgdepth", "model", ev.trajectory["model"]),
-        (BASELINE_LABELS["straight"], "baseline", ev.trajectory["straight"]),
-    ]
+    traj_rows = [("mgdepth PoseNet", "model", ev.trajectory["model"])]
+    if "refined" in ev.trajectory:
+        traj_rows.append(
+            (f"mgdepth PoseNet + refinement ({ev.refine_steps} steps)", "model", ev.trajectory["refined"])
+        )
+    traj_rows.append((BASELINE_LABELS["straight"], "baseline", ev.trajectory["straight"]))
     length = _path_length(ev.gt_poses)
     return (
         '<section id="metrics"><h2>Metrics beside the baselines</h2>'
@@ -560,7 +586,10 @@ def _metrics_section(ev: Evaluation) -> str:
         + _table(TRAJ_COLUMNS, traj_rows)
         + '<p class="caption">KITTI drift t_err and r_err (scale-aligned, sub-sequences of 100–800 m) '
         "and the absolute trajectory error after a Sim(3) alignment, against a constant-velocity "
-        "straight line of the same number of frames aligned the same way.</p>"
+        "straight line of the same number of frames aligned the same way. PoseNet: its frame-to-frame "
+        "poses chained (the paper's odometry); + refinement: each of those poses then moved by gradient "
+        "steps on the photometric error of Eq. (4) against the DepthNet's depth (not in the paper; "
+        "docs/method.md).</p>"
         + (
             '<ul class="notes">' + "".join(f"<li>{_esc(n)}</li>" for n in ev.notes) + "</ul>"
             if ev.notes
@@ -633,8 +662,8 @@ def _trajectory_section(ev: Evaluation) -> str:
         '<section id="trajectory"><h2>Trajectory</h2>'
         f'<img class="plot" src="{uri}" alt="trajectory top view">'
         '<p class="caption">Top view (x–z plane, as the paper\'s Fig. 7) of the full predicted trajectory, '
-        "chained from PoseNet's frame-to-frame poses and Sim(3)-aligned to the ground truth, with the "
-        "straight-line baseline.</p></section>"
+        "chained from PoseNet's frame-to-frame poses (and, where shown, those poses after the photometric "
+        "refinement) and Sim(3)-aligned to the ground truth, with the straight-line baseline.</p></section>"
     )
 
 
@@ -742,8 +771,10 @@ def evaluate_run(
     data: EvalData | None = None,
     stage: Stage = _no_stage,
     work_dir: str | Path | None = None,
+    refine_steps: int = REFINE_STEPS,
 ) -> Evaluation:
-    """Evaluate ``checkpoint`` (default: the run's best, else its last).
+    """Evaluate ``checkpoint`` (default: the run's best, else its last); ``refine_steps`` as in
+    :func:`evaluate`.
 
     Data: ``data`` if given, else the run's own data if it has test scenes with depth and poses, else a
     small held-out world rendered into ``work_dir`` (default: a temporary folder, deleted after)."""
@@ -771,14 +802,15 @@ def evaluate_run(
                 model.width,
                 train_seed=model.config.seed,
             )
-        return evaluate(model, data, stage)
+        return evaluate(model, data, stage, refine_steps)
 
 
 def format_summary(ev: Evaluation) -> str:
     """Plain-text tables for the terminal: depth (papers' layout) and trajectory."""
     from mgdepth.evaluation.depth import format_depth_table
 
-    names = {"model": "mgdepth", "constant": "constant depth", "layout": "average layout"}
+    names = {"model": "mgdepth", "constant": "constant depth", "layout": "average layout",
+             "refined": "mgdepth + refinement"}
     width = max(len(n) for n in names.values())
     names = {k: v.ljust(width) for k, v in names.items()}  # one name width: the columns line up
     tables = [
@@ -786,7 +818,10 @@ def format_summary(ev: Evaluation) -> str:
     ]
     lines = [tables[0]] + [t.splitlines()[-1] for t in tables[1:]]
     traj = [f"{'trajectory':<{width}} {'t_err %':>8} {'r_err °/100m':>13} {'ATE m':>8}"]
-    for key, label in (("model", "mgdepth"), ("straight", "straight line")):
+    rows = (("model", "mgdepth"), ("refined", "mgdepth + refinement"), ("straight", "straight line"))
+    for key, label in rows:
+        if key not in ev.trajectory:
+            continue
         t = ev.trajectory[key]
         traj.append(
             f"{label:<{width}} {_fmt(t['t_err'], 2):>8} {_fmt(t['r_err'], 2):>13} {_fmt(t['ate'], 2):>8}"

@@ -7,10 +7,21 @@ from pathlib import Path
 
 
 def add_checkpoint_argument(parser: argparse.ArgumentParser) -> None:
-    """The required ``--checkpoint`` of the commands that run a trained model."""
+    """The ``--checkpoint`` of the commands that run a trained model; :func:`checkpoint_or_shipped`
+    turns its default into the shipped model."""
     parser.add_argument(
         "--checkpoint",
-        required=True,
+        default=None,
         type=Path,
-        help="run folder (best, else last checkpoint), checkpoint folder or .safetensors",
+        help="run folder (best, else last checkpoint), checkpoint folder or .safetensors (default: the "
+        "shipped model, trained on the built-in world at 224x64: docs/shipped_model.md)",
     )
+
+
+def checkpoint_or_shipped(checkpoint: Path | None) -> Path:
+    """``--checkpoint`` as given, or the shipped model's folder when it was left out."""
+    if checkpoint is not None:
+        return checkpoint
+    from mgdepth.assets import shipped_checkpoint
+
+    return shipped_checkpoint()

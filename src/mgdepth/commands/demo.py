@@ -36,6 +36,7 @@ def _counts(text: str) -> tuple[int, int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mgdepth.demo import DEFAULT_FRAMES, DEFAULT_MINUTES, DEFAULT_SCENES, DEFAULT_TEST_FRAMES
+    from mgdepth.report import REFINE_STEPS
 
     parser.add_argument(
         "--out", type=Path, default=None, help="run folder (default ./mgdepth-demo-DATE-TIME)"
@@ -85,6 +86,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also stop training after N steps (default 0: the budget only)",
     )
     parser.add_argument(
+        "--refine-steps",
+        type=int,
+        default=REFINE_STEPS,
+        metavar="N",
+        help="also evaluate PoseNet's poses after N steps of photometric refinement against the "
+        f"model's depth (not in the paper; default {REFINE_STEPS}, 0 = PoseNet only)",
+    )
+    parser.add_argument(
         "--no-progress", action="store_true", help="no progress bar or stage lines (a log file gets lines)"
     )
 
@@ -106,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         frames=args.world_frames,
         test_frames=args.test_frames,
         max_steps=args.max_steps,
+        refine_steps=args.refine_steps,
         progress=not args.no_progress,
     )
     result = run_demo(opts)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mgdepth.commands import add_checkpoint_argument
+from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped
 from mgdepth.errors import MgdepthError
 
 NAME = "export"
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from mgdepth.train.checkpoint import load_networks, resolve_checkpoint
 
     networks = tuple(n.strip() for n in args.networks.split(",") if n.strip())
-    checkpoint = resolve_checkpoint(args.checkpoint)
+    checkpoint = resolve_checkpoint(checkpoint_or_shipped(args.checkpoint))
     nets, cfg = load_networks(checkpoint, device="cpu")
     graphs = export_networks(
         nets,

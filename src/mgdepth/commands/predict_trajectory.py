@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mgdepth.commands import add_checkpoint_argument
+from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped
 from mgdepth.errors import MgdepthError
 
 NAME = "predict-trajectory"
@@ -56,6 +56,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="average the forward and inverted backward snippet estimates of each pair "
         "(default) or take the forward one",
     )
+    parser.add_argument(
+        "--refine-steps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="refine each frame-to-frame pose by N gradient steps on the photometric error against the "
+        "model's depth (not in the paper; 30 is a good start; default 0 = PoseNet's poses). Needs the "
+        "intrinsics: a prepared scene's cam.txt or --intrinsics",
+    )
+    parser.add_argument(
+        "--intrinsics",
+        type=Path,
+        default=None,
+        metavar="CAM_TXT",
+        help="3x3 camera matrix (9 numbers, or a 3x4 projection) at the input frames' size, for "
+        "--refine-steps (default: the prepared scene's cam.txt)",
+    )
     parser.add_argument("--batch-size", type=int, default=8, help="snippets per network call (default 8)")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -71,6 +88,7 @@ class FrameSequence:
     fps: float | None
     gt: np.ndarray | None  # (N,4,4) one per input frame (prepared scene's poses.txt)
     close: Callable[[], None]
+    intrinsics: np.ndarray | None = None  # 3x3 at the frames' size (prepared scene's cam.txt)
 
 
 def open_sequence(path: Path) -> FrameSequence:
@@ -88,6 +106,7 @@ def open_sequence(path: Path) -> FrameSequence:
             None,
             scene.poses,
             lambda: None,
+            scene.intrinsics,
         )
     source = open_input(path)  # a folder of frames or a video; errors name the path
 
@@ -180,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from mgdepth.api import load_model
+    from mgdepth.data.prepared import read_intrinsics
     from mgdepth.evaluation.poses_io import read_trajectory, write_kitti_poses, write_tum_trajectory
 
     if args.every < 1:
@@ -190,9 +210,22 @@ def run(args: argparse.Namespace) -> int:
         raise MgdepthError(
             "--gt is only used by --plot; add --plot OUT.png, or evaluate with mgdepth eval-pose."
         )
+    if args.refine_steps < 0:
+        raise MgdepthError(f"--refine-steps must be >= 0, got {args.refine_steps}")
+    if args.intrinsics is not None and not args.refine_steps:
+        raise MgdepthError("--intrinsics is only used by --refine-steps; add --refine-steps N (e.g. 30).")
     gt = read_trajectory(args.gt) if args.gt is not None else None  # errors before the slow part
-    model = load_model(args.checkpoint, device=args.device)
+    K = read_intrinsics(args.intrinsics) if args.intrinsics is not None else None
+    model = load_model(checkpoint_or_shipped(args.checkpoint), device=args.device)
     seq = open_sequence(args.input)
+    if K is None and args.refine_steps:
+        K = seq.intrinsics
+        if K is None:
+            seq.close()
+            raise MgdepthError(
+                f"--refine-steps needs the camera intrinsics: {args.input} is not a prepared scene with "
+                "cam.txt, so give --intrinsics CAM_TXT (3x3 at the frames' size)."
+            )
     out = args.out or Path(f"{seq.name}_{args.format}.txt")
     kept: list[int] = []
     counted = [0]  # input frames read (tqdm does not count when disabled)
@@ -211,7 +244,11 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         poses = model.predict_trajectory(
-            subsample(bar, args.every, kept), batch_size=args.batch_size, combine=args.combine
+            subsample(bar, args.every, kept),
+            batch_size=args.batch_size,
+            combine=args.combine,
+            refine_steps=args.refine_steps,
+            intrinsics=K,
         )
     finally:
         bar.close()

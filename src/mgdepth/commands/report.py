@@ -19,6 +19,8 @@ HELP = "write a self-contained HTML report (metrics vs baselines, depth, masks, 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from mgdepth.report import REFINE_STEPS
+
     parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder with checkpoints/")
     parser.add_argument(
         "--out", type=Path, default=None, help="report file (default RUN_DIR/report.html; metrics beside it)"
@@ -33,6 +35,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--data", type=Path, default=None, help="prepared folder to evaluate on (default: the run's own data)"
     )
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N (default auto)")
+    parser.add_argument(
+        "--refine-steps",
+        type=int,
+        default=REFINE_STEPS,
+        metavar="N",
+        help="also evaluate PoseNet's poses after N steps of photometric refinement against the "
+        f"model's depth (not in the paper; default {REFINE_STEPS}, 0 = PoseNet only)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no stage lines on stderr")
 
 
@@ -40,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from mgdepth.errors import MgdepthError
     from mgdepth.report import eval_data_in, evaluate_run, format_summary, report_paths, write_outputs
 
+    if args.refine_steps < 0:
+        raise MgdepthError(f"--refine-steps must be >= 0, got {args.refine_steps}")
     html_path, json_path = report_paths(args.run_dir, args.out)
     data = None
     if args.data is not None:
@@ -54,7 +66,14 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_progress:
             print(f"[report] {name}", file=sys.stderr, flush=True)
 
-    ev = evaluate_run(args.run_dir, device=args.device, checkpoint=args.checkpoint, data=data, stage=stage)
+    ev = evaluate_run(
+        args.run_dir,
+        device=args.device,
+        checkpoint=args.checkpoint,
+        data=data,
+        stage=stage,
+        refine_steps=args.refine_steps,
+    )
     write_outputs(ev, args.run_dir, html_path, json_path)
     print(format_summary(ev))
     print(f"report:  {html_path}\nmetrics: {json_path}")

@@ -25,8 +25,8 @@ class Networks:
     disc: Discriminator | None = None
 
     def generator_parameters(self) -> list[nn.Parameter]:
-        """Depth + pose/mask parameters: what the generator optimiser updates."""
-        return [*self.depth.parameters(), *self.pose.parameters()]
+        """Depth + pose/mask parameters the generator optimiser updates (a frozen network has none)."""
+        return [p for p in (*self.depth.parameters(), *self.pose.parameters()) if p.requires_grad]
 
     def modules(self) -> dict[str, nn.Module]:
         """The present networks by checkpoint name: "depth", "pose" and, with the GAN, "disc"."""
@@ -42,7 +42,8 @@ class Networks:
 
     def train(self, mode: bool = True) -> Networks:
         for m in self.modules().values():
-            m.train(mode)
+            # A frozen network keeps eval mode: its BatchNorm statistics must not drift either.
+            m.train(mode and any(p.requires_grad for p in m.parameters()))
         return self
 
     def eval(self) -> Networks:
@@ -57,6 +58,8 @@ def build_networks(cfg: Config) -> Networks:
                        num_scales=cfg.num_scales)
     disc = Discriminator(cfg.disc_base_channels) if cfg.use_gan else None
     nets = Networks(depth=depth, pose=pose, disc=disc)
+    if cfg.freeze_depth:
+        depth.requires_grad_(False)
     if cfg.channels_last:
         for m in nets.modules().values():
             m.to(memory_format=torch.channels_last)

@@ -98,7 +98,9 @@ def wrap_networks(nets, ctx: DistContext, device: torch.device):
     ids = [device.index] if device.type == "cuda" else None
 
     def wrap(module):
-        return None if module is None else DDP(module, device_ids=ids, output_device=ids[0] if ids else None)
+        if module is None or not any(p.requires_grad for p in module.parameters()):
+            return module  # DDP refuses a module with nothing to train (freeze_depth)
+        return DDP(module, device_ids=ids, output_device=ids[0] if ids else None)
 
     return dataclasses.replace(nets, depth=wrap(nets.depth), pose=wrap(nets.pose), disc=wrap(nets.disc))
 

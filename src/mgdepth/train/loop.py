@@ -140,9 +140,10 @@ class EpochBatchSampler(torch.utils.data.Sampler):
 
 
 def validation_batches(num_items: int, cfg: Config, epoch: int) -> list[list[int]]:
-    """``cfg.val_batches`` random batches of the validation split (the paper: 10 per epoch)."""
+    """``cfg.val_batches`` random batches of the validation split (the paper: 10 per epoch), drawn anew
+    each epoch or, with ``val_draw=fixed``, the same every epoch so that rounds compare like with like."""
     count = min(num_items, cfg.val_batches * cfg.batch_size)
-    rng = np.random.default_rng([cfg.seed, epoch, VAL_STREAM])
+    rng = np.random.default_rng([cfg.seed, epoch if cfg.val_draw == "epoch" else 0, VAL_STREAM])
     chosen = rng.choice(num_items, size=count, replace=False)
     return [[int(i) for i in chosen[s : s + cfg.batch_size]] for s in range(0, count, cfg.batch_size)]
 

@@ -121,8 +121,13 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
     sums: dict[str, torch.Tensor] = {}
     tgt_disps: list[torch.Tensor] = []
     synthesized = valid0 = None
+    full = cfg.loss_resolution == "full"
     for s in range(cfg.num_scales):
         disp = disps[s].float()
+        smooth_disp = disp
+        if full and disp.shape[-2:] != (H, W):
+            # monodepth2: every scale's disparity is upsampled and warps the full-size images.
+            disp = F.interpolate(disp, size=(H, W), mode="bilinear", align_corners=False)
         h, w = disp.shape[-2:]
         if with_src_depth:
             disp = disp.reshape(B, 1 + S, 1, h, w)
@@ -148,12 +153,19 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             rec_weight = keep if rec_weight is None else rec_weight * keep
         if cfg.use_mask:
             mask = masks[s].float().flatten(0, 1).unsqueeze(1)
+            if mask.shape[-2:] != (h, w):  # loss_resolution=full: the scale's mask covers the full size
+                mask = F.interpolate(mask, size=(h, w), mode="bilinear", align_corners=False)
             rec = losses.masked_reconstruction_loss(error, mask, rec_weight)  # Eq. (8)
             sums["mask"] = sums.get("mask", 0) + losses.mask_regularization(mask)
         else:
             rec = losses.reconstruction_loss(error, rec_weight)  # Eq. (4)
-        smooth_map = disp_t if cfg.smooth_target == "disparity" else 1.0 / disp_t
-        smooth = losses.smoothness_loss(smooth_map, tgt_s) / (2**s)  # Eq. (5), GeoNet's per-scale decay
+        # Smoothness stays at the scale's own size in both modes (as monodepth2 does).
+        smooth_t = (
+            smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 0] if with_src_depth else smooth_disp
+        )
+        smooth_map = smooth_t if cfg.smooth_target == "disparity" else 1.0 / smooth_t
+        smooth_img = _resize(tgt, smooth_t.shape[-2:]).float()
+        smooth = losses.smoothness_loss(smooth_map, smooth_img) / (2**s)  # Eq. (5), GeoNet's per-scale decay
         sums["rec"] = sums.get("rec", 0) + rec
         sums["smooth"] = sums.get("smooth", 0) + smooth
         if with_src_depth:

@@ -1,0 +1,106 @@
+"""Photometric refinement of relative poses against the model's own depth (not in the paper).
+
+The PoseNet regresses a pose from two images in one forward pass; on a 224x64 world it stays far
+from the minimum of its own training objective (Eq. (4): 0.109 for the PoseNet's poses, 0.079 after
+refinement, docs/method.md). Here each pose is a free 6-vector, started at the PoseNet's estimate and
+moved by gradient descent on Eq. (4) between the target and the source warped with the DepthNet's
+target depth (Eq. (3), out-of-view pixels left out) -- direct visual odometry on the learned depth.
+Only the pose moves; depth and images are constants, so the scale stays the network's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from mgdepth import losses
+from mgdepth.errors import MgdepthError
+from mgdepth.geometry import inverse_warp, mat_to_pose_vec, pose_vec_to_mat
+
+ROTATION_LR = 1e-3  # radians per Adam step at the start of the cosine schedule
+TRANSLATION_LR = 1e-2  # relative to the pair's initial translation length (scale-free)
+
+
+def refine_relative_poses(
+    targets: torch.Tensor,
+    sources: torch.Tensor,
+    target_depth: torch.Tensor,
+    T_init: torch.Tensor,
+    K: torch.Tensor,
+    steps: int = 30,
+    alpha3: float = 0.85,
+    rotation_mode: str = "euler",
+) -> torch.Tensor:
+    """Refined T_target->source (N,4,4) for N independent pairs.
+
+    ``targets``/``sources`` (N,3,h,w) in [0,1], ``target_depth`` (N,1,h,w) > 0, ``T_init`` (N,4,4),
+    ``K`` (3,3) or (N,3,3) at (h,w). ``steps`` Adam steps on the per-pair mean of Eq. (4) over in-view
+    pixels, learning rate on a cosine from (ROTATION_LR, TRANSLATION_LR) to 0. Rotations move in
+    radians; translations move relative to the pair's initial length, so the result does not depend
+    on the network's (arbitrary monocular) scale. ``steps=0`` returns ``T_init``.
+    """
+    if steps < 0:
+        raise MgdepthError(f"refinement steps must be >= 0, got {steps}")
+    n = T_init.shape[0]
+    if not (targets.shape[0] == sources.shape[0] == target_depth.shape[0] == n):
+        raise MgdepthError(
+            f"refinement needs as many targets, sources, depths and poses: got {targets.shape[0]}, "
+            f"{sources.shape[0]}, {target_depth.shape[0]}, {n}"
+        )
+    if steps == 0 or n == 0:
+        return T_init.clone()
+    with torch.enable_grad(), torch.autocast(device_type=targets.device.type, enabled=False):
+        # Fresh tensors: inputs made under inference_mode cannot take part in autograd.
+        targets, sources = targets.detach().float().clone(), sources.detach().float().clone()
+        depth = target_depth.detach().float().clone()
+        K = K.detach().float().clone().expand(n, 3, 3)
+        start = mat_to_pose_vec(T_init.detach().float().clone(), rotation_mode)  # (N,6): t, angles
+        length = start[:, :3].norm(dim=1, keepdim=True)
+        # A pair that starts at rest still needs a unit to move in: the median length of the batch.
+        unit = torch.where(length > 1e-8, length, length.median().clamp(min=1e-3))
+        d_trans = torch.zeros_like(start[:, :3], requires_grad=True)
+        d_rot = torch.zeros_like(start[:, 3:], requires_grad=True)
+        opt = torch.optim.Adam(
+            [{"params": [d_rot], "lr": ROTATION_LR}, {"params": [d_trans], "lr": TRANSLATION_LR}]
+        )
+        for step in range(steps):
+            decay = 0.5 * (1.0 + math.cos(math.pi * step / steps))
+            for group, lr in zip(opt.param_groups, (ROTATION_LR, TRANSLATION_LR), strict=True):
+                group["lr"] = lr * decay
+            vec = torch.cat([start[:, :3] + unit * d_trans, start[:, 3:] + d_rot], dim=1)
+            synth, valid = inverse_warp(sources, depth, pose_vec_to_mat(vec, rotation_mode), K)  # Eq. (3)
+            error = losses.reconstruction_error(targets, synth, alpha3)  # Eq. (4)
+            per_pair = (error * valid).flatten(1).sum(1) / valid.flatten(1).sum(1).clamp(min=1.0)
+            opt.zero_grad(set_to_none=True)
+            per_pair.sum().backward()  # pairs are independent: the sum gives each its own gradient
+            opt.step()
+        vec = torch.cat([start[:, :3] + unit * d_trans, start[:, 3:] + d_rot], dim=1).detach()
+        return pose_vec_to_mat(vec, rotation_mode)
+
+
+def estimate_refine_seconds(
+    num_pairs: int, steps: int, height: int, width: int, device: torch.device, probe_pairs: int = 8
+) -> float:
+    """Seconds :func:`refine_relative_poses` will take for ``num_pairs`` pairs on ``device``, timed on
+    ``probe_pairs`` random pairs for two steps (a fraction of a second) and scaled up, with 50 % margin.
+    The demo keeps this much of its budget for the refinement."""
+    import time
+
+    if steps <= 0 or num_pairs <= 0:
+        return 0.0
+    gen = torch.Generator().manual_seed(0)
+    images = torch.rand(2, probe_pairs, 3, height, width, generator=gen).to(device)
+    depth = torch.full((probe_pairs, 1, height, width), 10.0, device=device)
+    T = torch.eye(4, device=device).repeat(probe_pairs, 1, 1)
+    T[:, 2, 3] = -0.5
+    K = torch.tensor([[width / 2, 0, width / 2], [0, width / 2, height / 2], [0, 0, 1.0]], device=device)
+    refine_relative_poses(images[0], images[1], depth, T, K, steps=1)  # warm-up: allocations, kernels
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    start = time.perf_counter()
+    refine_relative_poses(images[0], images[1], depth, T, K, steps=2)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    per_pair_step = (time.perf_counter() - start) / (2 * probe_pairs)
+    return 1.5 * per_pair_step * num_pairs * steps
