@@ -25,3 +25,17 @@ def checkpoint_or_shipped(checkpoint: Path | None) -> Path:
     from mgdepth.assets import shipped_checkpoint
 
     return shipped_checkpoint()
+
+
+def add_refine_steps_argument(parser: argparse.ArgumentParser) -> None:
+    """``--refine-steps`` of the commands that evaluate a trajectory (demo, report)."""
+    from mgdepth.report import REFINE_STEPS
+
+    parser.add_argument(
+        "--refine-steps",
+        type=int,
+        default=REFINE_STEPS,
+        metavar="N",
+        help="also evaluate PoseNet's poses after N steps of photometric refinement against the "
+        f"model's depth (not in the paper; default {REFINE_STEPS}, 0 = PoseNet only)",
+    )

@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from mgdepth.commands import add_refine_steps_argument
 from mgdepth.errors import MgdepthError
 
 NAME = "demo"
@@ -36,7 +37,6 @@ def _counts(text: str) -> tuple[int, int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mgdepth.demo import DEFAULT_FRAMES, DEFAULT_MINUTES, DEFAULT_SCENES, DEFAULT_TEST_FRAMES
-    from mgdepth.report import REFINE_STEPS
 
     parser.add_argument(
         "--out", type=Path, default=None, help="run folder (default ./mgdepth-demo-DATE-TIME)"
@@ -85,14 +85,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0,
         help="also stop training after N steps (default 0: the budget only)",
     )
-    parser.add_argument(
-        "--refine-steps",
-        type=int,
-        default=REFINE_STEPS,
-        metavar="N",
-        help="also evaluate PoseNet's poses after N steps of photometric refinement against the "
-        f"model's depth (not in the paper; default {REFINE_STEPS}, 0 = PoseNet only)",
-    )
+    add_refine_steps_argument(parser)
     parser.add_argument(
         "--no-progress", action="store_true", help="no progress bar or stage lines (a log file gets lines)"
     )

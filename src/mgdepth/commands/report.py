@@ -14,13 +14,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from mgdepth.commands import add_refine_steps_argument
+
 NAME = "report"
 HELP = "write a self-contained HTML report (metrics vs baselines, depth, masks, trajectory, losses) of a run"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mgdepth.report import REFINE_STEPS
-
     parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder with checkpoints/")
     parser.add_argument(
         "--out", type=Path, default=None, help="report file (default RUN_DIR/report.html; metrics beside it)"
@@ -35,14 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--data", type=Path, default=None, help="prepared folder to evaluate on (default: the run's own data)"
     )
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N (default auto)")
-    parser.add_argument(
-        "--refine-steps",
-        type=int,
-        default=REFINE_STEPS,
-        metavar="N",
-        help="also evaluate PoseNet's poses after N steps of photometric refinement against the "
-        f"model's depth (not in the paper; default {REFINE_STEPS}, 0 = PoseNet only)",
-    )
+    add_refine_steps_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no stage lines on stderr")
 
 
