@@ -2096,3 +2096,15 @@ def test_every_command_has_rows_and_every_row_is_in_the_docs():
     docs = DOCS.read_text(encoding="utf-8")
     missing = [r.id for r in ROWS if f"`{r.id}`" not in docs]
     assert not missing, f"rows missing from {DOCS}: {missing}"
+
+
+def test_building_the_cli_does_not_import_torch():
+    """`mgdepth --help` and argument errors answer without loading torch (1.6 s of a 2.3 s start)."""
+    import subprocess
+    import sys
+
+    code = "import sys; from mgdepth.cli import build_parser; build_parser(); print('torch' in sys.modules)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout.strip() == "False"

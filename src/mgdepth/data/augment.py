@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from mgdepth.errors import MgdepthError
-from mgdepth.geometry import crop_intrinsics, flip_intrinsics, resize_intrinsics
 
 # RGB -> YIQ (NTSC); hue is a rotation of the (I, Q) chroma plane, luma Y is kept.
 _RGB_TO_YIQ = np.array(
@@ -135,6 +134,9 @@ def transform_snippet(
 
     The images go from their stored size straight to the scaled size in one resampling.
     """
+    # Imported here: mgdepth.geometry imports torch, and this module is on `mgdepth --help`'s path.
+    from mgdepth.geometry import crop_intrinsics, flip_intrinsics, resize_intrinsics
+
     in_hw = images[0].shape[:2]
     scaled_hw = tuple(out_hw) if params is None else params.scaled_hw
     if scaled_hw[0] < out_hw[0] or scaled_hw[1] < out_hw[1]:

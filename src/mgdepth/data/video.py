@@ -21,7 +21,6 @@ import numpy as np
 from mgdepth.data.augment import resize_image
 from mgdepth.data.prepared_format import Frame, scene_is_complete, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
-from mgdepth.geometry import crop_intrinsics, intrinsics_from_fov, resize_intrinsics
 from mgdepth.io import read_image
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
@@ -229,6 +228,8 @@ def input_intrinsics(args: argparse.Namespace, in_hw: tuple[int, int]) -> np.nda
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
     if not 0.0 < args.hfov < 180.0:
         raise MgdepthError(f"--hfov {args.hfov} must be a horizontal field of view in (0, 180) degrees.")
+    from mgdepth.geometry import intrinsics_from_fov  # torch: not at import (`mgdepth --help`)
+
     return intrinsics_from_fov(in_hw[1], in_hw[0], args.hfov)
 
 
@@ -239,6 +240,8 @@ def output_intrinsics(
     crop_box: tuple[int, int, int, int] | None,
 ) -> np.ndarray:
     """Intrinsics of the written frames: the optional centre crop, then the resize."""
+    from mgdepth.geometry import crop_intrinsics, resize_intrinsics  # torch: not at import
+
     K, hw = K_in, in_hw
     if crop_box is not None:
         top, left, ch, cw = crop_box
