@@ -200,6 +200,8 @@ class DepthPoseModel:
             prepare_for_inference(nets.depth, channels_last=self._channels_last)
         ).eval()
         self.pose_net = nets.pose.eval().requires_grad_(False)
+        # Kept for the diagnostics (is the discriminator fooled, and by what): None without the GAN.
+        self.discriminator = nets.disc.eval().requires_grad_(False) if nets.disc is not None else None
 
     def __repr__(self) -> str:
         return (
@@ -406,6 +408,15 @@ class DepthPoseModel:
         )
 
     # ------------------------------------------------------------------ masks
+
+    def discriminate(self, images: np.ndarray) -> np.ndarray:
+        """The discriminator's logits (N,) for float RGB images (N,h,w,3) in [0, 1] at the network size
+        (e.g. the real and fake inputs of :meth:`predict_masks`); > 0 means "real"."""
+        if self.discriminator is None:
+            raise MgdepthError(f"checkpoint {self.checkpoint} has no discriminator (use_gan=false).")
+        x = torch.as_tensor(np.asarray(images, dtype=np.float32), device=self.device).permute(0, 3, 1, 2)
+        with torch.inference_mode():
+            return self.discriminator(x).float().reshape(-1).cpu().numpy()
 
     def predict_masks(
         self, target: np.ndarray, sources: Sequence[np.ndarray], intrinsics: np.ndarray

@@ -64,6 +64,11 @@ def layout_prior(
     return np.where(np.isfinite(prior), prior, float(np.median(cube[valid]))).astype(np.float32)
 
 
+def fit_prior(prior: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The layout prior at another image size (bilinear)."""
+    return _fit(prior, shape)
+
+
 def _fit(prior: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return prior if prior.shape == shape else resize_bilinear(prior, shape).astype(np.float32)
 

@@ -41,8 +41,12 @@ class Config:
     scale_depth_norm: str = "mean"  # normalisation of depth before Eq. (6): mean | none (docs/method.md)
     smooth_target: str = "disparity"  # Eq. (5) acts on mean-normalised disparity | depth
     rec_valid_mask: str = (
-        "auto"  # drop out-of-view pixels from L_rec: auto (= when MaskNet is off) | always | never
+        "auto"  # out-of-view pixels in L_rec: auto (dropped when MaskNet is off) | always | never | max_error
     )
+    smooth_order: int = 2  # Eq. (5) is second-order (paper); 1 = SC-SfMLearner/monodepth2's first order
+    disc_valid_mask: bool = False  # not in the paper: also zero out-of-view pixels in both D inputs
+    bidirectional: bool = False  # not in the paper: also reconstruct each source from the target (SC)
+    source_reduction: str = "mean"  # Eq. (4)/(8) over sources: mean (paper) | min (monodepth2, per pixel)
     auto_mask: bool = False  # not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)
     loss_resolution: str = "scale"  # Eq. (4)/(6) at each scale's size (paper) | "full" (monodepth2)
     freeze_depth: bool = False  # not in the paper: train PoseNet/MaskNet only, DepthNet stays fixed
@@ -115,15 +119,17 @@ class Config:
         need(self.smooth_target in ("disparity", "depth"), "smooth_target", "choose disparity or depth")
         need(self.loss_resolution in ("scale", "full"), "loss_resolution", "choose scale or full")
         need(
-            self.rec_valid_mask in ("auto", "always", "never"),
+            self.rec_valid_mask in ("auto", "always", "never", "max_error"),
             "rec_valid_mask",
-            "choose auto, always or never",
+            "choose auto, always, never or max_error",
         )
         need(self.depth_encoder in ("resnet50", "resnet18"), "depth_encoder", "choose resnet50 or resnet18")
         need(self.rotation_mode in ("euler", "axisangle"), "rotation_mode", "choose euler or axisangle")
         need(self.amp in ("none", "bf16", "fp16"), "amp", "choose none, bf16 or fp16")
         need(self.best_metric in ("abs_rel", "photometric"), "best_metric", "choose abs_rel or photometric")
         need(self.val_draw in ("epoch", "fixed"), "val_draw", "choose epoch or fixed")
+        need(self.smooth_order in (1, 2), "smooth_order", "must be 1 or 2")
+        need(self.source_reduction in ("mean", "min"), "source_reduction", "choose mean or min")
         need(1 <= self.num_scales <= 4, "num_scales", "must be 1..4")
         need(self.sequence_length in (3, 5), "sequence_length", "must be 3 or 5 (target in the middle)")
         need(self.height % 32 == 0 and self.height >= 32, "height", "must be a positive multiple of 32")
@@ -168,6 +174,18 @@ _TABLE1 = {
 }
 PRESETS: dict[str, dict[str, Any]] = {
     **_TABLE1,
+    # SC-SfMLearner's recipe in this framework (Bian et al., their train.py defaults): the basic+scale row
+    # with first-order edge-aware smoothness at 0.1, Eq. (6) at 0.5, one scale, out-of-view pixels dropped.
+    "sc-sfmlearner": dict(
+        use_gan=False,
+        use_mask=False,
+        mask_processing="none",
+        num_scales=1,
+        smooth_order=1,
+        alpha2=0.1,
+        phi=0.5,
+        rec_valid_mask="always",
+    ),
     "gamma-1e-2": dict(gamma=1e-2),
     "gamma-1e-3": dict(gamma=1e-3),
     "gamma-1e-4": dict(gamma=1e-4),

@@ -65,21 +65,40 @@ def mask_regularization(mask: torch.Tensor) -> torch.Tensor:
     return F.binary_cross_entropy(_f32(mask).clamp(1e-6, 1 - 1e-6), torch.ones_like(_f32(mask)))
 
 
+def out_of_view_error(error: torch.Tensor, valid: torch.Tensor, value: float = 1.0) -> torch.Tensor:
+    """Eq. (4)/(8) at pixels whose sample falls outside the source: the largest error, ``value``.
+
+    Nothing of the source reaches such a pixel, so its reconstruction is as bad as it can be (DSSIM and
+    L1 of images in [0, 1] are at most 1). A constant carries no depth or pose gradient, while Eq. (8)
+    against L_mask gives MaskNet the equilibrium M = beta / (alpha1 value) there (docs/method.md).
+    """
+    error, valid = _f32(error), _f32(valid)
+    return error * valid + value * (1 - valid)
+
+
+def _first_order(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    return x[..., :, 1:] - x[..., :, :-1], x[..., 1:, :] - x[..., :-1, :]
+
+
 def _second_order(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     dxx = x[..., :, 2:] - 2 * x[..., :, 1:-1] + x[..., :, :-2]
     dyy = x[..., 2:, :] - 2 * x[..., 1:-1, :] + x[..., :-2, :]
     return dxx, dyy
 
 
-def smoothness_loss(disp_or_depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+def smoothness_loss(disp_or_depth: torch.Tensor, image: torch.Tensor, order: int = 2) -> torch.Tensor:
     """Eq. (5): second-order edge-aware smoothness |∇²D| exp(-|∇²I|), mean over pixels.
 
     The map is divided by its per-image mean first (monodepth2), so shrinking depth cannot lower it.
+    ``order=1`` is the first-order |∇D| exp(-|∇I|) of SC-SfMLearner and monodepth2 (not the paper's).
     """
+    if order not in (1, 2):
+        raise ValueError(f"smoothness order must be 1 or 2, got {order}")
+    diff = _second_order if order == 2 else _first_order
     d = _f32(disp_or_depth)
     d = d / d.mean(dim=(2, 3), keepdim=True).clamp_min(1e-7)
-    dxx, dyy = _second_order(d)
-    ixx, iyy = _second_order(_f32(image))
+    dxx, dyy = diff(d)
+    ixx, iyy = diff(_f32(image))
     wx = torch.exp(-ixx.abs().mean(1, keepdim=True))
     wy = torch.exp(-iyy.abs().mean(1, keepdim=True))
     return (dxx.abs() * wx).mean() + (dyy.abs() * wy).mean()

@@ -39,7 +39,7 @@ REFINE_STEPS = 30  # photometric refinement of PoseNet's poses for the second tr
 LAYOUT_FRAMES = 400  # most training frames the average-layout prior is the median of
 DISPLAY_WIDTH = 448  # CSS width of one picture; small network-size images are upscaled
 TRAIN_CURVES = ("total", "rec", "smooth", "scale", "mask", "gan")
-VAL_CURVES = ("photometric", "abs_rel")
+VAL_CURVES = ("photometric", "abs_rel", "abs_rel_objects", "d_acc", "d_acc_no_border")
 DEPTH_COLUMNS = (
     ("abs_rel", "Abs Rel", "low"),
     ("sq_rel", "Sq Rel", "low"),
@@ -126,24 +126,33 @@ class _Frames:
     images: list[np.ndarray]
     depths: list[np.ndarray]
     names: list[str]
+    classes: list[np.ndarray | None] = field(default_factory=list)  # class maps where the data has them
 
 
 def _read_frames(root: Path, scenes: list[str], limit: int, need_images: bool = True) -> _Frames:
     """Up to ``limit`` frames with depth from ``scenes``, evenly spaced over all of them."""
+    from mgdepth.data.classes import read_class_map
     from mgdepth.data.prepared import image_size, load_scene, read_depth
     from mgdepth.io import read_image, resolve_under
 
     pairs = []
     for name in scenes:
         scene = load_scene(resolve_under(root, name), name)
-        pairs += [(name, f, d) for f, d in zip(scene.frames, scene.depth_paths, strict=True) if d is not None]
+        cls = scene.class_paths or [None] * len(scene.frames)
+        pairs += [
+            (name, f, d, c)
+            for f, d, c in zip(scene.frames, scene.depth_paths, cls, strict=True)
+            if d is not None
+        ]
     if not pairs:
         return _Frames([], [], [])
     keep = np.unique(np.linspace(0, len(pairs) - 1, min(limit, len(pairs))).round().astype(int))
     out = _Frames([], [], [])
     for i in keep:
-        name, frame, depth = pairs[i]
-        out.depths.append(read_depth(depth, image_size(frame)))
+        name, frame, depth, cls = pairs[i]
+        hw = image_size(frame)
+        out.depths.append(read_depth(depth, hw))
+        out.classes.append(read_class_map(cls, hw) if cls is not None else None)
         out.names.append(f"{name}/{frame.stem}")
         if need_images:
             out.images.append(read_image(frame))
@@ -173,6 +182,8 @@ class Evaluation:
     seconds: float
     notes: list[str] = field(default_factory=list)
     refine_steps: int = 0  # steps of the "refined" trajectory row; 0 = no such row
+    depth_by_class: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # model/... -> group
+    masknet: Any | None = None  # mgdepth.evaluation.masknet.MaskNetEvaluation, with true geometry
 
     def summary(self) -> dict[str, Any]:
         traj = {
@@ -188,6 +199,24 @@ class Evaluation:
                 "protocol": "generic: per-image median scaling, 1e-3 < gt < 80 m",
                 "n_images": len(self.depth_names),
                 **{name: {k: _finite_or_none(v) for k, v in m.items()} for name, m in self.depth.items()},
+                "by_class": {
+                    "protocol": "each image median-scaled on all its pixels, errors pooled per class group",
+                    **{
+                        name: {g: {k: _finite_or_none(v) for k, v in m.items()} for g, m in groups.items()}
+                        for name, groups in self.depth_by_class.items()
+                    },
+                },
+            },
+            "masknet": None
+            if self.masknet is None
+            else {
+                "n_pairs": self.masknet.n_pairs,
+                "theta": self.model_info.get("theta"),
+                "coverage": {
+                    k: {kk: _finite_or_none(vv) for kk, vv in v.items()}
+                    for k, v in self.masknet.coverage.items()
+                },
+                "discriminator": {k: _finite_or_none(v) for k, v in self.masknet.discriminator.items()},
             },
             "trajectory": {
                 "sequence": self.sequence,
@@ -262,6 +291,12 @@ def evaluate(
     else:
         notes.append("average-layout baseline skipped: no training frames with depth of one size")
     depth = {"model": aggregate(per_image), **baselines.evaluate_depth_baselines(test.depths, prior)}
+    depth_by_class = {}
+    if test.classes and all(c is not None for c in test.classes):
+        stage("depth per class")
+        depth_by_class = _depth_by_class(preds, test, prior)
+    else:
+        notes.append("no class maps in the test data: depth is not broken down by class")
     picks = np.unique(np.linspace(0, len(preds) - 1, min(EXAMPLE_FRAMES, len(preds))).round().astype(int))
     examples = [
         (test.names[i], test.images[i], preds[i] * per_image[i]["scale"], test.depths[i]) for i in picks
@@ -302,6 +337,15 @@ def evaluate(
     else:
         notes.append("the model has no MaskNet (use_mask=false): no mask figure")
 
+    masknet = None
+    if model.config.use_mask:
+        stage("MaskNet against the true geometry")
+        from mgdepth.evaluation.masknet import evaluate_masknet
+
+        masknet = evaluate_masknet(model, scene)
+        if masknet is None:
+            notes.append(f"scene {name} lacks depth or poses: MaskNet coverage is not measured")
+
     manifest = read_manifest(Path(model.checkpoint)) if model.checkpoint is not None else None
     cfg = model.config
     return Evaluation(
@@ -330,7 +374,25 @@ def evaluate(
         seconds=time.monotonic() - start,
         notes=notes,
         refine_steps=refine_steps,
+        depth_by_class=depth_by_class,
+        masknet=masknet,
     )
+
+
+def _depth_by_class(preds, test: _Frames, prior) -> dict[str, dict[str, dict[str, float]]]:
+    """Per class group, the model's and the baselines' metrics on the same pixels."""
+    from mgdepth import baselines
+    from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
+
+    out = {"model": evaluate_depth_by_class(preds, test.depths, test.classes)}
+    out["constant"] = evaluate_depth_by_class(
+        [baselines.constant_depth(g.shape) for g in test.depths], test.depths, test.classes
+    )
+    if prior is not None:
+        out["layout"] = evaluate_depth_by_class(
+            [baselines.fit_prior(prior, g.shape) for g in test.depths], test.depths, test.classes
+        )
+    return out
 
 
 # --------------------------------------------------------------------------- pictures
@@ -582,7 +644,8 @@ def _metrics_section(ev: Evaluation) -> str:
         "truth and evaluated where 1e-3 &lt; depth &lt; 80 m; the baselines are a constant depth and the "
         "per-pixel median depth of the training frames (the street's average layout), so beating the "
         "latter means depth is read from each image's geometry.</p>"
-        f"<h3>Trajectory: sequence {_esc(ev.sequence)}, {len(ev.gt_poses)} frames, {length:.0f} m</h3>"
+        + _class_table(ev)
+        + f"<h3>Trajectory: sequence {_esc(ev.sequence)}, {len(ev.gt_poses)} frames, {length:.0f} m</h3>"
         + _table(TRAJ_COLUMNS, traj_rows)
         + '<p class="caption">KITTI drift t_err and r_err (scale-aligned, sub-sequences of 100–800 m) '
         "and the absolute trajectory error after a Sim(3) alignment, against a constant-velocity "
@@ -597,6 +660,86 @@ def _metrics_section(ev: Evaluation) -> str:
         )
         + "</section>"
     )
+
+
+def _class_table(ev: Evaluation) -> str:
+    """Abs Rel and δ<1.25 of the model and the baselines on the pixels of each class group."""
+    if not ev.depth_by_class:
+        return ""
+    sources = [("mgdepth", "model"), ("constant depth", "constant"), ("average layout", "layout")]
+    sources = [(label, key) for label, key in sources if key in ev.depth_by_class]
+    groups = list(ev.depth_by_class["model"])
+    head = "".join(f"<th>{_esc(label)} Abs Rel</th><th>δ&lt;1.25</th>" for label, _ in sources)
+    body = []
+    for g in groups:
+        cells = []
+        for _, key in sources:
+            m = ev.depth_by_class[key].get(g, {})
+            cells.append(f"<td>{_fmt(m.get('abs_rel'))}</td><td>{_fmt(m.get('a1'))}</td>")
+        n = ev.depth_by_class["model"][g]["n_pixels"]
+        body.append(f"<tr><td>{_esc(g)}</td><td>{n}</td>{''.join(cells)}</tr>")
+    return (
+        "<h3>Depth per class (pixels pooled over the test frames)</h3>"
+        f"<table><thead><tr><th>class</th><th>pixels</th>{head}</tr></thead><tbody>{''.join(body)}"
+        "</tbody></table>"
+        '<p class="caption">Each image median-scaled on all its pixels as above, then its pixels split by '
+        "the world's class map. A layout prior does well on the ground; cars, poles and trees "
+        "(\"objects\") are where depth must be read from the image.</p>"
+    )
+
+
+def _masknet_tables(ev: Evaluation) -> str:
+    mn = ev.masknet
+    if mn is None:
+        return ""
+    labels = {
+        "out_of_view": "out of view in the source",
+        "occluded": "occluded in the source",
+        "moving": "on moving cars",
+        "visible_static": "visible and static",
+    }
+    rows = []
+    for key, label in labels.items():
+        c = mn.coverage[key]
+        kept = _fmt(c.get("kept")) if "kept" in c else ""
+        rows.append(
+            f"<tr><td>{label}</td><td>{c['n_pixels']}</td><td>{_fmt(c['masked'])}</td><td>{kept}</td></tr>"
+        )
+    html = (
+        f"<h3>What MaskNet masks: {mn.n_pairs} held-out target/source pairs, true depth and poses</h3>"
+        "<table><thead><tr><th>target pixels</th><th>pixels</th><th>masked (M ≤ θ)</th>"
+        f"<th>kept (M &gt; θ)</th></tr></thead><tbody>{''.join(rows)}</tbody></table>"
+    )
+    d = mn.discriminator
+    if d:
+        html += (
+            "<h3>Discriminator on the same pairs</h3><table><thead><tr><th>inputs</th><th>accuracy</th>"
+            "<th>on real</th><th>on fake</th></tr></thead><tbody>"
+            f"<tr><td>as trained</td><td>{_fmt(d['accuracy'])}</td><td>{_fmt(d['real_accuracy'])}</td>"
+            f"<td>{_fmt(d['fake_accuracy'])}</td></tr>"
+            f"<tr><td>out-of-view border zeroed in both</td><td>{_fmt(d['accuracy_no_border'])}</td>"
+            f"<td>{_fmt(d['real_accuracy_no_border'])}</td><td>{_fmt(d['fake_accuracy_no_border'])}</td></tr>"
+            "</tbody></table>"
+            '<p class="caption">A discriminator that separates real from fake by the black border of the '
+            "warp rather than by the reconstruction loses accuracy when the border is removed from both: "
+            "the gap between the two rows is the shortcut.</p>"
+        )
+    if mn.example is not None:
+        m, cat = mn.example
+        legend = np.zeros((*m.shape, 3), np.float32)
+        legend[cat.visible_static] = (0.75, 0.75, 0.75)
+        legend[cat.out_of_view] = (0.85, 0.2, 0.2)
+        legend[cat.occluded] = (0.95, 0.75, 0.1)
+        legend[cat.moving] = (0.2, 0.4, 0.9)
+        html += _grid(
+            2,
+            ["MaskNet mask M", "True categories"],
+            [
+                _picture(png_data_uri(m), "white = kept"),
+                _picture(png_data_uri(legend), "red: out of view, yellow: occluded, blue: moving"),
+            ],
+        )
+    return html
 
 
 def _depth_section(ev: Evaluation) -> str:
@@ -652,7 +795,9 @@ def _mask_section(ev: Evaluation) -> str:
         + _grid(4, ["MaskNet mask", "Boolean mask", "Discriminator fake input", "Source image"], rows3)
         + '<p class="caption">As the paper\'s Fig. 4: the MaskNet mask (white = explainable), its Boolean '
         "version (Eq. 12), the masked synthesized image the discriminator sees as fake (Eq. 14; the "
-        "BMP-processed target above is its real input) and the source it was warped from.</p></section>"
+        "BMP-processed target above is its real input) and the source it was warped from.</p>"
+        + _masknet_tables(ev)
+        + "</section>"
     )
 
 
@@ -826,7 +971,29 @@ def format_summary(ev: Evaluation) -> str:
         traj.append(
             f"{label:<{width}} {_fmt(t['t_err'], 2):>8} {_fmt(t['r_err'], 2):>13} {_fmt(t['ate'], 2):>8}"
         )
-    return "\n".join(lines) + "\n\n" + "\n".join(traj)
+    text = "\n".join(lines) + "\n\n" + "\n".join(traj)
+    if ev.depth_by_class:
+        bc = ev.depth_by_class
+        keys = [k for k in ("model", "constant", "layout") if k in bc]
+        row = [f"{'abs rel per class':<{width}}"] + [f"{k.replace('model', 'mgdepth'):>9}" for k in keys]
+        out = [" ".join(row)]
+        for g in bc["model"]:
+            vals = [f"{_fmt(bc[k].get(g, {}).get('abs_rel')):>9}" for k in keys]
+            out.append(" ".join([f"{g:<{width}}", *vals]))
+        text += "\n\n" + "\n".join(out)
+    if ev.masknet is not None:
+        c, d = ev.masknet.coverage, ev.masknet.discriminator
+        text += (
+            f"\n\nMaskNet (M <= theta): out of view {_fmt(c['out_of_view']['masked'])}, occluded "
+            f"{_fmt(c['occluded']['masked'])}, moving {_fmt(c['moving']['masked'])}; visible static kept "
+            f"{_fmt(c['visible_static'].get('kept'))}"
+        )
+        if d:
+            text += (
+                f"\ndiscriminator accuracy {_fmt(d['accuracy'])}, "
+                f"border removed {_fmt(d['accuracy_no_border'])}"
+            )
+    return text
 
 
 __all__ = [

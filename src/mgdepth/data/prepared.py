@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import logging
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from mgdepth.data.augment import augment_snippet, sample_params
+from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared_format import COMPLETE_MARKER, scene_is_complete
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image, resolve_under
@@ -166,6 +167,7 @@ class Scene:
     intrinsics: np.ndarray  # 3x3, at the resolution of the stored frames
     poses: np.ndarray | None  # (N, 4, 4) camera-to-world, or None
     depth_paths: list[Path | None]  # depth/<frame>.npy per frame, None where absent
+    class_paths: list[Path | None] = field(default_factory=list)  # classes/<frame>.png, None where absent
 
 
 def load_scene(scene_dir: str | Path, name: str | None = None) -> Scene:
@@ -197,7 +199,10 @@ def load_scene(scene_dir: str | Path, name: str | None = None) -> Scene:
     for frame in frames:
         candidate = depth_dir / f"{frame.stem}.npy"
         depth_paths.append(candidate if candidate.is_file() else None)
-    return Scene(name, frames, intrinsics, poses, depth_paths)
+    class_paths = [
+        p if (p := scene_dir / "classes" / f"{frame.stem}.png").is_file() else None for frame in frames
+    ]
+    return Scene(name, frames, intrinsics, poses, depth_paths, class_paths)
 
 
 def image_size(path: Path) -> tuple[int, int]:
@@ -369,6 +374,14 @@ class SnippetDataset(torch.utils.data.Dataset):
             depth_t = torch.zeros(1, *self.out_hw, dtype=torch.float32)
         else:
             depth_t = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None]
+        # Class maps (built-in world) only where frames are used as stored: validation, no resizing.
+        with_classes = self.with_depth and scene.class_paths and params is None
+        class_path = scene.class_paths[mid] if with_classes else None
+        if class_path is not None and hw == tuple(self.out_hw):
+            classes = torch.from_numpy(_read(read_class_map, class_path, hw).astype(np.int64))[None]
+            has_classes = True
+        else:
+            classes, has_classes = torch.zeros(1, *self.out_hw, dtype=torch.int64), False
         return {
             "tgt": frames[k],
             "srcs": torch.cat([frames[:k], frames[k + 1 :]], 0),
@@ -376,6 +389,8 @@ class SnippetDataset(torch.utils.data.Dataset):
             "K_inv": torch.from_numpy(np.linalg.inv(K).astype(np.float32)),
             "depth": depth_t,
             "has_depth": torch.tensor(depth is not None),
+            "classes": classes,
+            "has_classes": torch.tensor(has_classes),
             "index": torch.tensor(index, dtype=torch.int64),
         }
 

@@ -4,6 +4,7 @@
     DIR/<scene>/cam.txt                3x3 intrinsics at that resolution (9 numbers)
     DIR/<scene>/poses.txt              optional, one KITTI pose (12 numbers, camera-to-world) a frame
     DIR/<scene>/depth/<frame>.npy      optional, float32 metres, 0 = invalid
+    DIR/<scene>/classes/<frame>.png    optional, uint8 class ids (mgdepth.data.classes; built-in world)
     DIR/<scene>/.complete              written last: a scene without it is unfinished and redone
     DIR/train.txt, DIR/val.txt         scene names, one a line (DIR/test.txt optional)
 
@@ -35,6 +36,7 @@ class Frame:
     image: np.ndarray
     depth: np.ndarray | None = None
     pose: np.ndarray | None = None  # camera-to-world, 4x4 or 3x4
+    classes: np.ndarray | None = None  # (H,W) uint8 class ids, mgdepth.data.classes
 
 
 def frame_name(index: int) -> str:
@@ -99,6 +101,11 @@ def write_scene(
             atomic_save_npy(
                 scene_dir / "depth" / f"{frame_name(i)}.npy", np.nan_to_num(depth, nan=0.0, posinf=0.0)
             )
+        if frame.classes is not None:
+            cls = np.asarray(frame.classes)
+            if cls.shape != image.shape[:2] or cls.dtype != np.uint8:
+                raise MgdepthError(f"scene {scene} frame {i}: class map must be uint8 {image.shape[:2]}")
+            atomic_save_image(scene_dir / "classes" / f"{frame_name(i)}.png", cls)
         if frame.pose is not None:
             poses.append(np.asarray(frame.pose, dtype=np.float64))
         count += 1

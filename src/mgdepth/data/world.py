@@ -29,6 +29,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 from scipy.spatial import cKDTree
 
+from mgdepth.data import classes
 from mgdepth.data.prepared_format import Frame, scene_is_complete, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_json
@@ -1187,6 +1188,18 @@ class RenderedFrame:
     depth: np.ndarray  # (H, W) float32
     pose: np.ndarray  # (4, 4) float64, KITTI convention (relative to frame 0)
     moving: np.ndarray  # (H, W) bool: pixels on moving cars
+    classes: np.ndarray  # (H, W) uint8 ids of mgdepth.data.classes.CLASS_NAMES
+
+
+def primitive_classes(prims: Primitives, ids: TextureIds) -> np.ndarray:
+    """Class id of each primitive, read off the texture of its first face."""
+    face = prims.tex[:, 0]
+    cls = np.full(len(prims), classes.OBJECT, np.uint8)
+    cls[np.isin(face, [*ids.facades, ids.roof])] = classes.BUILDING
+    car_tex = [ids.car_side, ids.car_front, ids.car_back, ids.cabin_side, ids.cabin_end, ids.car_top]
+    car = np.isin(face, car_tex)
+    cls[car] = np.where(prims.moving[car], classes.MOVING_CAR, classes.CAR)
+    return cls
 
 
 def _coverage(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray, fp: np.ndarray) -> np.ndarray:
@@ -1301,8 +1314,10 @@ def render_frame(world: World, frame: int, K: np.ndarray, height: int, width: in
     moving = np.zeros((height, width), bool)
     obj = ids >= 0
     moving[obj] = prims.moving[ids[obj]]
+    cls = np.where(ids == SKY_ID, classes.SKY, classes.GROUND).astype(np.uint8)
+    cls[obj] = primitive_classes(prims, world.ids)[ids[obj]]
     pose = np.linalg.inv(world.poses[0]) @ T
-    return RenderedFrame(image, depth, pose, moving)
+    return RenderedFrame(image, depth, pose, moving, cls)
 
 
 def _primitives_near(world: World, frame: int, cam_t: np.ndarray) -> Primitives:
@@ -1480,7 +1495,7 @@ class WorldSequence:
     def frames(self) -> Iterator[Frame]:
         for i in range(self.num_frames):
             r = self.render(i)
-            yield Frame(image=r.image, depth=r.depth, pose=r.pose)
+            yield Frame(image=r.image, depth=r.depth, pose=r.pose, classes=r.classes)
 
 
 def render_sequence(seed: int, num_frames: int, height: int, width: int) -> WorldSequence:

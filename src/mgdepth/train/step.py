@@ -18,6 +18,7 @@ from mgdepth import losses
 from mgdepth.config import Config
 from mgdepth.geometry import (
     depth_consistency_pair,
+    invert_pose,
     pose_vec_to_mat,
     sample,
     scale_intrinsics_torch,
@@ -103,7 +104,8 @@ def use_valid_mask_in_rec(cfg: Config) -> bool:
 def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> GeneratorOutput:
     """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (2)-(9)."""
     tgt, srcs, K = batch["tgt"], batch["srcs"], batch["K"].float()
-    depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if cfg.use_scale else tgt
+    with_src_depth = cfg.use_scale or cfg.bidirectional
+    depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if with_src_depth else tgt
     disps = nets.depth(depth_input)
     poses, masks = nets.pose(tgt, srcs)
     # Geometry and losses run in float32 even under autocast: in bf16 a pixel coordinate near 200 is
@@ -114,8 +116,9 @@ def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> Gene
 
 def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> GeneratorOutput:
     B, S, C, H, W = srcs.shape
-    with_src_depth = cfg.use_scale
+    with_src_depth = cfg.use_scale or cfg.bidirectional
     T = pose_vec_to_mat(poses.float(), cfg.rotation_mode).flatten(0, 1)  # (B*S,4,4)
+    T_inv = invert_pose(T) if cfg.bidirectional else None
     use_valid = use_valid_mask_in_rec(cfg)
 
     sums: dict[str, torch.Tensor] = {}
@@ -144,6 +147,8 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         synth = sample(srcs_s, grid)
         tgt_rep = tgt_s.repeat_interleave(S, 0)
         error = losses.reconstruction_error(tgt_rep, synth, cfg.alpha3)  # Eq. (4)
+        if cfg.rec_valid_mask == "max_error":
+            error = losses.out_of_view_error(error, valid)
         rec_weight = valid if use_valid else None
         if cfg.auto_mask:
             # Pixels that the unwarped source already explains better (objects moving with the camera,
@@ -151,12 +156,16 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             identity = losses.reconstruction_error(tgt_rep, srcs_s, cfg.alpha3)
             keep = (error.detach() < identity).to(error.dtype)
             rec_weight = keep if rec_weight is None else rec_weight * keep
+        mask = None
         if cfg.use_mask:
             mask = masks[s].float().flatten(0, 1).unsqueeze(1)
             if mask.shape[-2:] != (h, w):  # loss_resolution=full: the scale's mask covers the full size
                 mask = F.interpolate(mask, size=(h, w), mode="bilinear", align_corners=False)
-            rec = losses.masked_reconstruction_loss(error, mask, rec_weight)  # Eq. (8)
             sums["mask"] = sums.get("mask", 0) + losses.mask_regularization(mask)
+        if cfg.source_reduction == "min":
+            error, mask, rec_weight = _per_pixel_minimum(error, valid, mask, rec_weight, B, S)
+        if mask is not None:
+            rec = losses.masked_reconstruction_loss(error, mask, rec_weight)  # Eq. (8)
         else:
             rec = losses.reconstruction_loss(error, rec_weight)  # Eq. (4)
         # Smoothness stays at the scale's own size in both modes (as monodepth2 does).
@@ -165,10 +174,23 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         )
         smooth_map = smooth_t if cfg.smooth_target == "disparity" else 1.0 / smooth_t
         smooth_img = _resize(tgt, smooth_t.shape[-2:]).float()
-        smooth = losses.smoothness_loss(smooth_map, smooth_img) / (2**s)  # Eq. (5), GeoNet's per-scale decay
+        # Eq. (5), with GeoNet's per-scale decay
+        smooth = losses.smoothness_loss(smooth_map, smooth_img, cfg.smooth_order) / (2**s)
+        if cfg.bidirectional:
+            # Not in the paper (SC-SfMLearner): each source is also reconstructed from the target with
+            # its own depth, so every frame DepthNet sees is supervised, at the cost of a warp.
+            depth_src = 1.0 / disp_s
+            grid_r, _, valid_r = source_coordinates(depth_src, T_inv, K_s)
+            error_r = losses.reconstruction_error(srcs_s, sample(tgt_rep, grid_r), cfg.alpha3)
+            rec = 0.5 * (rec + losses.reconstruction_loss(error_r, valid_r))
+            smooth_src = smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 1:].flatten(0, 1)
+            smooth_src = smooth_src if cfg.smooth_target == "disparity" else 1.0 / smooth_src
+            src_img = _resize(srcs.flatten(0, 1), smooth_src.shape[-2:]).float()
+            smooth_r = losses.smoothness_loss(smooth_src, src_img, cfg.smooth_order) / (2**s)
+            smooth = 0.5 * (smooth + smooth_r)
         sums["rec"] = sums.get("rec", 0) + rec
         sums["smooth"] = sums.get("smooth", 0) + smooth
-        if with_src_depth:
+        if cfg.use_scale:
             d_ts, d_ss, v_scale = depth_consistency_pair(
                 depth_t, 1.0 / disp_s, T, K_s, coords=coords
             )  # Eq. (7)
@@ -182,13 +204,53 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
     return GeneratorOutput(tgt_disps, poses, masks, synthesized, valid0, terms)
 
 
+def _per_pixel_minimum(error, valid, mask, weight, B: int, S: int):
+    """monodepth2's per-pixel minimum over the sources (not in the paper): at each target pixel only
+    the source that reconstructs it best counts, so a pixel occluded or out of view in one source is
+    explained by the other. Out-of-view pixels lose every comparison (largest error); the MaskNet mask
+    and the pixel weight of the chosen source come along. Returns (error, mask, weight) at (B,1,h,w)."""
+    h, w = error.shape[-2:]
+    e = losses.out_of_view_error(error, valid).reshape(B, S, 1, h, w)
+    best, idx = e.min(dim=1)
+    def pick(x):
+        return None if x is None else x.reshape(B, S, 1, h, w).gather(1, idx[:, None]).squeeze(1)
+    return best, pick(mask), pick(weight)
+
+
 def adversarial_inputs(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
     """(real, fake) discriminator inputs, one pair per source view: Eq. (11), (13)-(14) or (16)."""
     B, S, C, H, W = out.synthesized.shape
     target = batch["tgt"].float().repeat_interleave(S, 0)
     fake = out.synthesized.flatten(0, 1)
     mask = out.masks[0].flatten(0, 1).unsqueeze(1) if out.masks is not None else None
-    return losses.mask_processing(target, fake, mask, cfg.mask_processing, cfg.theta)
+    real, fake = losses.mask_processing(target, fake, mask, cfg.mask_processing, cfg.theta)
+    if cfg.disc_valid_mask:
+        valid = out.valid.flatten(0, 1).to(fake.dtype)
+        real, fake = real * valid, fake * valid
+    return real, fake
+
+
+def _accuracy(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> float:
+    """Mean of the discriminator's hit rates on real (logit > 0) and on fake (logit < 0) inputs."""
+    return 0.5 * float((real_logits > 0).float().mean() + (fake_logits < 0).float().mean())
+
+
+@torch.no_grad()
+def discriminator_accuracy(disc, out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
+    """D's accuracy on its real/fake inputs, and on the same inputs with the out-of-view border zeroed
+    in both: a discriminator that separates them by the border loses that accuracy when it is removed.
+    """
+    real, fake = adversarial_inputs(out, batch, cfg)
+    valid = out.valid.flatten(0, 1).to(fake.dtype)
+    n = real.shape[0]
+    logits = disc(torch.cat([real, fake, real * valid, fake * valid], 0)).float().reshape(-1)
+    r, f, rv, fv = logits.split(n)
+    return {
+        "d_acc": _accuracy(r, f),
+        "d_acc_real": float((r > 0).float().mean()),
+        "d_acc_fake": float((f < 0).float().mean()),
+        "d_acc_no_border": _accuracy(rv, fv),
+    }
 
 
 def _unwrap(module: torch.nn.Module) -> torch.nn.Module:
@@ -239,6 +301,7 @@ def train_step(
         stats["disc"] = float(d_loss.detach())
         stats["d_real"] = float(torch.sigmoid(logits[:n].detach()).mean())
         stats["d_fake"] = float(torch.sigmoid(logits[n:].detach()).mean())
+        stats["d_acc"] = _accuracy(logits[:n].detach(), logits[n:].detach())
         disc = _unwrap(nets.disc)
         disc.requires_grad_(False)  # the generator's adversarial pass must not touch D's gradients
         try:
@@ -276,6 +339,25 @@ def _detach(out: GeneratorOutput) -> GeneratorOutput:
     )
 
 
+def _class_abs_rel(depth, gt, batch) -> dict[str, float]:
+    """abs rel on object pixels (cars, poles, trees) of the batch, pooled: the learning curve where a
+    layout prior fails. Empty without class maps."""
+    from mgdepth.data.classes import CLASS_GROUPS
+    from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
+
+    if "has_classes" not in batch:
+        return {}
+    keep = [i for i in range(len(gt)) if bool(batch["has_classes"][i]) and (gt[i] > 1e-3).any()]
+    if not keep:
+        return {}
+    classes = batch["classes"].cpu().numpy()[:, 0]
+    groups = {"objects": CLASS_GROUPS["objects"]}
+    by_class = evaluate_depth_by_class(
+        [depth[i] for i in keep], [gt[i] for i in keep], [classes[i] for i in keep], groups
+    )
+    return {"abs_rel_objects": by_class["objects"]["abs_rel"]} if "objects" in by_class else {}
+
+
 @torch.no_grad()
 def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[str, float]:
     """Photometric error (Eq. (4) on valid pixels, finest scale) and, with ground truth, the seven
@@ -289,6 +371,8 @@ def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[s
     error = losses.reconstruction_error(target, out.synthesized.flatten(0, 1), cfg.alpha3)
     result = {"photometric": float(losses.reconstruction_loss(error, out.valid.flatten(0, 1)))}
     result.update({f"val_{k}": float(v) for k, v in out.terms.items()})
+    if cfg.use_gan and getattr(nets, "disc", None) is not None:
+        result.update(discriminator_accuracy(nets.disc, out, batch, cfg))
     if "depth" in batch and "has_depth" in batch and bool(batch["has_depth"].any()):
         depth = (1.0 / out.tgt_disps[0]).cpu().numpy()[:, 0]
         gt = batch["depth"].cpu().numpy()[:, 0]
@@ -301,4 +385,5 @@ def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[s
             for key in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"):
                 result[key] = float(sum(m[key] for m in per_image) / len(per_image))
             result["depth_images"] = len(per_image)
+        result.update(_class_abs_rel(depth, gt, batch))
     return {k: v for k, v in result.items() if not (isinstance(v, float) and math.isnan(v))}

@@ -1,0 +1,96 @@
+"""MaskNet and discriminator on held-out snippets of a scene with true depth, poses and classes.
+
+* Coverage (:mod:`mgdepth.evaluation.mask_coverage`): the fraction of out-of-view, occluded and
+  moving-car pixels that MaskNet masks (M <= theta) and of visible static pixels it keeps (M > theta).
+* Discriminator accuracy on its real/fake inputs as trained (Eq. 11, 13-14 or 16), and on the same
+  inputs with the out-of-view border zeroed in both. A discriminator that tells them apart by the
+  border of the warp, not by the reconstruction, loses that accuracy when the border is removed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mgdepth.data.classes import MOVING_CAR, read_class_map
+from mgdepth.data.prepared import Scene, image_size, read_depth
+from mgdepth.evaluation.depth import resize_bilinear
+from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
+from mgdepth.io import read_image
+
+
+@dataclass
+class MaskNetEvaluation:
+    coverage: dict[str, dict[str, float]]
+    discriminator: dict[str, float] = field(default_factory=dict)  # empty without a discriminator
+    n_pairs: int = 0
+    example: tuple[np.ndarray, PixelCategories] | None = None  # (M, categories) of the middle pair
+
+
+def _accuracy(real: np.ndarray, fake: np.ndarray) -> float:
+    return 0.5 * (float((real > 0).mean()) + float((fake < 0).mean()))
+
+
+def _disc_inputs(pred, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    if mode == "boolean":
+        return pred.masked_target, pred.masked_synthesized
+    if mode == "float":
+        return pred.float_masked_target, pred.masks[..., None] * pred.synthesized
+    return np.repeat(pred.target[None], len(pred.synthesized), 0), pred.synthesized
+
+
+def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvaluation | None:
+    """None when the scene lacks what is needed (depth, poses) or the model has no MaskNet."""
+    if not model.config.use_mask or scene.poses is None or any(p is None for p in scene.depth_paths):
+        return None
+    half = model.sequence_length // 2
+    n = len(scene.frames)
+    if n < 2 * half + 1:
+        return None
+    centres = np.unique(np.linspace(half, n - 1 - half, min(n_snippets, n - 2 * half)).round().astype(int))
+    hw = image_size(scene.frames[0])
+    theta = float(model.config.theta)
+    masks, cats = [], []
+    real_l, fake_l, real_nb, fake_nb = [], [], [], []
+    example = None
+    for c in centres:
+        idx = [c + k for k in range(-half, half + 1) if k != 0]
+        pred = model.predict_masks(
+            read_image(scene.frames[c]), [read_image(scene.frames[i]) for i in idx], scene.intrinsics
+        )
+        depth_t = read_depth(scene.depth_paths[c], hw)
+        cls_path = scene.class_paths[c] if scene.class_paths else None
+        moving = read_class_map(cls_path, hw) == MOVING_CAR if cls_path is not None else None
+        for s, i in enumerate(idx):
+            T = np.linalg.inv(scene.poses[i]) @ scene.poses[c]  # target -> source
+            cat = pixel_categories(depth_t, read_depth(scene.depth_paths[i], hw), T, scene.intrinsics, moving)
+            m = pred.masks[s]
+            if m.shape != hw:
+                m = resize_bilinear(m, hw)
+            masks.append(m)
+            cats.append(cat)
+            if example is None and c == centres[len(centres) // 2]:
+                example = (m, cat)
+        if model.discriminator is not None:
+            real, fake = _disc_inputs(pred, model.config.mask_processing)
+            v = pred.valid[..., None].astype(np.float32)
+            logits = model.discriminate(np.concatenate([real, fake, real * v, fake * v]))
+            r, f, rv, fv = np.split(logits, 4)
+            real_l.append(r)
+            fake_l.append(f)
+            real_nb.append(rv)
+            fake_nb.append(fv)
+    disc = {}
+    if real_l:
+        r, f = np.concatenate(real_l), np.concatenate(fake_l)
+        rv, fv = np.concatenate(real_nb), np.concatenate(fake_nb)
+        disc = {
+            "accuracy": _accuracy(r, f),
+            "real_accuracy": float((r > 0).mean()),
+            "fake_accuracy": float((f < 0).mean()),
+            "accuracy_no_border": _accuracy(rv, fv),
+            "real_accuracy_no_border": float((rv > 0).mean()),
+            "fake_accuracy_no_border": float((fv < 0).mean()),
+        }
+    return MaskNetEvaluation(mask_coverage(masks, cats, theta), disc, len(masks), example)

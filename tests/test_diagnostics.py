@@ -1,0 +1,175 @@
+"""The learning diagnostics: class maps, depth per class, MaskNet coverage, discriminator shortcut."""
+
+import numpy as np
+import pytest
+import torch
+
+from mgdepth import losses
+from mgdepth.config import resolve_config
+from mgdepth.data.classes import CAR, GROUND, MOVING_CAR, OBJECT, SKY, group_masks, read_class_map
+from mgdepth.data.prepared import load_scene
+from mgdepth.data.world import render_sequence, render_world_dataset
+from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
+from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
+from mgdepth.train.step import GeneratorOutput, discriminator_accuracy
+
+
+def test_world_writes_a_class_map_that_agrees_with_depth_and_motion(tmp_path):
+    render_world_dataset(tmp_path, 32, 96, train_scenes=1, val_scenes=0, test_scenes=0,
+                         frames_per_scene=4, progress=False)
+    scene = load_scene(tmp_path / "world_train_000")
+    assert all(p is not None for p in scene.class_paths)
+    seq = render_sequence(5, 30, 64, 224)
+    for frame in (0, 15, 29):
+        r = seq.render(frame)
+        assert ((r.classes == SKY) == (r.depth == 0)).all()  # sky is exactly the pixels without depth
+        assert ((r.classes == MOVING_CAR) == r.moving).all()
+    cls = read_class_map(scene.class_paths[2], (32, 96))
+    assert cls.dtype == np.uint8 and cls.shape == (32, 96) and set(np.unique(cls)) <= set(range(6))
+    assert (cls == GROUND).any()
+
+
+def test_depth_per_class_matches_a_hand_computed_case():
+    gt = np.array([[10.0, 20.0], [40.0, 0.0]])  # 0 = invalid
+    pred = np.array([[1.0, 1.0], [4.0, 9.0]])  # median scale: median(10,20,40)=20 / median(1,1,4)=1
+    classes = np.array([[CAR, GROUND], [OBJECT, CAR]])
+    out = evaluate_depth_by_class([pred], [gt], [classes])
+    # scaled prediction 20, 20, 80: car (gt 10) |10-20|/10 = 1; ground (gt 20) 0; object (gt 40) 1
+    assert out["car"]["abs_rel"] == pytest.approx(1.0) and out["car"]["n_pixels"] == 1
+    assert out["ground"]["abs_rel"] == pytest.approx(0.0)
+    assert out["pole/tree/other"]["abs_rel"] == pytest.approx(1.0)
+    assert out["objects"]["abs_rel"] == pytest.approx(1.0) and out["objects"]["n_pixels"] == 2
+    assert "building" not in out  # no valid pixel of that class
+    # pooled over images, every pixel weighs the same
+    two = evaluate_depth_by_class([pred, pred * 3], [gt, gt], [classes, classes])
+    assert two["objects"]["n_pixels"] == 4 and two["objects"]["abs_rel"] == pytest.approx(1.0)
+    masks = group_masks(classes)
+    assert masks["car"].sum() == 2 and masks["objects"].sum() == 3
+
+
+def test_pixel_categories_of_a_sideways_move_in_front_of_a_wall():
+    H, W, f = 20, 60, 100.0
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    wall = np.full((H, W), 10.0)
+    T = np.eye(4)
+    T[0, 3] = -1.0  # the source camera 1 m to the right: target points shift 10 px left
+    depth_s = wall.copy()
+    depth_s[:, 30:40] = 2.0  # something near in the source covers the wall there
+    moving = np.zeros((H, W), bool)
+    moving[:2] = True
+    cats = pixel_categories(wall, depth_s, T, K, moving)
+    u_src = np.arange(W) - 10.0
+    out = (u_src < 0)[None].repeat(H, 0) & ~moving
+    assert (cats.out_of_view == out).all()
+    hidden = ((u_src >= 30) & (u_src < 40))[None].repeat(H, 0) & ~moving
+    assert (cats.occluded == hidden).all()
+    assert (cats.moving == moving).all()
+    assert (cats.visible_static == ~(out | hidden | moving)).all()
+
+
+def test_mask_coverage_of_a_known_mask():
+    shape = (4, 4)
+    z = np.zeros(shape, bool)
+    out = z.copy()
+    out[:, 0] = True  # 4 pixels
+    occ = z.copy()
+    occ[0, 1:3] = True  # 2 pixels
+    mov = z.copy()
+    mov[3, 3] = True
+    vis = ~(out | occ | mov)
+    mask = np.ones(shape)
+    mask[:3, 0] = 0.1  # 3 of 4 out-of-view masked
+    mask[0, 1] = 0.9  # M <= theta counts as masked (Eq. 12)
+    mask[1, 1] = 0.5  # one visible static pixel dropped
+    cov = mask_coverage([mask], [PixelCategories(out, occ, mov, vis)], theta=0.9)
+    assert cov["out_of_view"] == {"n_pixels": 4, "masked": 0.75}
+    assert cov["occluded"]["masked"] == 0.5
+    assert cov["moving"]["masked"] == 0.0
+    assert cov["visible_static"]["n_pixels"] == 9 and cov["visible_static"]["kept"] == pytest.approx(8 / 9)
+
+
+class _BorderDetector(torch.nn.Module):
+    """Says "real" exactly when the left column is not black: a pure border shortcut."""
+
+    def forward(self, x):
+        return (x[:, :, :, 0].abs().sum((1, 2)) > 0).float() * 2 - 1
+
+
+def test_discriminator_shortcut_shows_as_the_gap_with_the_border_removed():
+    B, S, H, W = 2, 2, 8, 8
+    tgt = torch.rand(B, 3, H, W) + 0.1
+    synth = tgt[:, None].repeat(1, S, 1, 1, 1).clone()
+    valid = torch.ones(B, S, 1, H, W)
+    valid[..., 0] = 0  # the warp leaves the left column undefined ...
+    synth = synth * valid  # ... and black
+    out = GeneratorOutput([torch.ones(B, 1, H, W)], torch.zeros(B, S, 6), None, synth, valid)
+    cfg = resolve_config("basic+scale+gan")  # Eq. (11): the images as they are
+    acc = discriminator_accuracy(_BorderDetector(), out, {"tgt": tgt}, cfg)
+    assert acc["d_acc"] == 1.0 and acc["d_acc_no_border"] == 0.5
+    # with the border zeroed in both inputs as well, the shortcut is gone in training too
+    cfg_v = resolve_config("basic+scale+gan", ["disc_valid_mask=true"])
+    acc_v = discriminator_accuracy(_BorderDetector(), out, {"tgt": tgt}, cfg_v)
+    assert acc_v["d_acc"] == 0.5
+
+
+def test_out_of_view_pixels_take_the_largest_error_and_masknet_equilibrium_is_below_theta():
+    error = torch.full((1, 1, 2, 3), 0.1)
+    valid = torch.tensor([[[[1.0, 1.0, 0.0], [1.0, 0.0, 1.0]]]])
+    filled = losses.out_of_view_error(error, valid)
+    assert torch.equal(filled, torch.where(valid > 0, error, torch.ones_like(error)))
+    # minimising alpha1 M e + beta BCE(M, 1) per pixel gives M = beta / (alpha1 e): 0.3 where e = 1
+    cfg = resolve_config("bmp")
+    m = torch.full((1,), 0.5, requires_grad=True)
+    opt = torch.optim.SGD([m], lr=0.05)
+    for _ in range(3000):
+        opt.zero_grad()
+        loss = cfg.alpha1 * m * 1.0 + cfg.beta * losses.mask_regularization(m)
+        loss.backward()
+        opt.step()
+    assert float(m.detach()) == pytest.approx(cfg.beta / cfg.alpha1, abs=0.02)
+    assert float(m.detach()) < cfg.theta
+
+
+def test_first_order_smoothness_and_the_sc_sfmlearner_preset():
+    ramp = torch.linspace(1, 2, 16).repeat(1, 1, 16, 1)
+    img = torch.zeros(1, 3, 16, 16)
+    assert float(losses.smoothness_loss(ramp, img, order=2)) < 1e-6
+    assert float(losses.smoothness_loss(ramp, img, order=1)) > 1e-3  # a ramp has a first derivative
+    cfg = resolve_config("sc-sfmlearner")
+    assert (cfg.num_scales, cfg.smooth_order, cfg.alpha2, cfg.phi) == (1, 1, 0.1, 0.5)
+    assert cfg.use_scale and not cfg.use_gan and not cfg.use_mask and cfg.rec_valid_mask == "always"
+
+
+def test_per_pixel_minimum_takes_the_best_source_and_never_an_out_of_view_one():
+    from mgdepth.train.step import _per_pixel_minimum
+
+    B, S, h, w = 1, 2, 2, 2
+    error = torch.tensor([[[[0.2, 0.5], [0.1, 0.9]]], [[[0.4, 0.3], [0.0, 0.8]]]])  # (B*S,1,h,w)
+    valid = torch.ones_like(error)
+    valid[1, 0, 1, 0] = 0  # source 2 cannot see pixel (1,0), whose error there (0.0) is meaningless
+    mask = torch.stack([torch.full((1, h, w), 0.7), torch.full((1, h, w), 0.9)])
+    best, picked, _ = _per_pixel_minimum(error, valid, mask, None, B, S)
+    assert torch.allclose(best, torch.tensor([[[[0.2, 0.3], [0.1, 0.8]]]]))
+    assert torch.allclose(picked, torch.tensor([[[[0.7, 0.9], [0.7, 0.9]]]]))
+
+
+def test_bidirectional_loss_supervises_the_source_depth():
+    from mgdepth.geometry import mat_to_pose_vec
+    from mgdepth.train.step import _generator_terms
+    from tests.plane_scene import two_views
+
+    v = two_views(48, 64)
+    tgt, srcs, K = v["img_t"].float(), v["img_s"][:, None].float(), v["K"].float()
+    pose = mat_to_pose_vec(v["T_t2s"].float())[:, None]  # (B,S,6)
+
+    def rec(bidirectional: bool, source_depth_factor: float) -> float:
+        disp = torch.cat([1 / v["depth_t"], 1 / (v["depth_s"] * source_depth_factor)]).float()
+        # one way: Eq. (6) needs the source depth too, but the photometric term does not see it
+        overrides = [f"bidirectional={bidirectional}", f"use_scale={not bidirectional}"]
+        cfg = resolve_config("sc-sfmlearner", overrides)
+        return float(_generator_terms(tgt, srcs, K, [disp], pose, None, cfg).terms["rec"])
+
+    exact = rec(True, 1.0)
+    assert exact < 0.02  # both directions reconstruct with the true depths
+    assert rec(True, 3.0) > 2 * exact  # a wrong source depth now costs photometric error ...
+    assert rec(False, 3.0) == pytest.approx(rec(False, 1.0))  # ... which the one-way loss never sees
