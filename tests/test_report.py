@@ -61,7 +61,16 @@ def test_report_command_writes_self_contained_html_and_metrics(tiny_run, tmp_pat
     assert "<style>" in page and "<link" not in page and "<script src" not in page
     assert not re.search(r'(src|href)="(https?:)?//', page)
     sources = _images(page)
-    assert len(sources) == 3 * 4 + 2 * 8 + 2  # depth grid, two mask grids, trajectory, loss curves
+    # depth grid, two mask grids, the MaskNet-vs-true-geometry panel, trajectory, loss curves
+    assert len(sources) == 3 * 4 + 2 * 8 + 2 + 2
+    assert "Depth per class" in page and "What MaskNet masks" in page
+    assert "out-of-view border zeroed in both" in page  # the discriminator-shortcut rows
+    summary = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))
+    by_class = summary["depth"]["by_class"]
+    assert set(by_class["model"]) >= {"ground", "objects"} and "layout" in by_class
+    coverage = summary["masknet"]["coverage"]
+    assert set(coverage) == {"out_of_view", "occluded", "moving", "visible_static"}
+    assert 0.0 <= coverage["visible_static"]["kept"] <= 1.0
     for uri in sources:
         prefix = "data:image/png;base64,"
         assert uri.startswith(prefix)

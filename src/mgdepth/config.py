@@ -61,6 +61,7 @@ class Config:
     height: int = 128
     width: int = 416
     sequence_length: int = 3  # 3 for pose (paper), 5 for depth
+    frame_stride: int = 1  # frames between snippet members; 1 = consecutive (paper)
     augment: bool = True
     # ---- optimisation (Section IV-A)
     lr: float = 2e-4
@@ -134,7 +135,7 @@ class Config:
         need(self.sequence_length in (3, 5), "sequence_length", "must be 3 or 5 (target in the middle)")
         need(self.height % 32 == 0 and self.height >= 32, "height", "must be a positive multiple of 32")
         need(self.width % 32 == 0 and self.width >= 32, "width", "must be a positive multiple of 32")
-        for key in ("epochs", "batch_size"):
+        for key in ("epochs", "batch_size", "frame_stride"):
             need(getattr(self, key) >= 1, key, "must be >= 1")
         for key in (
             "epoch_size",

@@ -329,9 +329,10 @@ def evaluate(
     stage("masks")
     masks, mask_frame = None, ""
     if model.config.use_mask:
-        half = model.sequence_length // 2
+        stride = model.config.frame_stride  # the snippets the model was trained on
+        half = (model.sequence_length // 2) * stride
         c = min(max(n // 2, half), n - 1 - half)
-        sources = [read_image(scene.frames[c + k]) for k in range(-half, half + 1) if k != 0]
+        sources = [read_image(scene.frames[c + k]) for k in range(-half, half + 1, stride) if k != 0]
         masks = model.predict_masks(read_image(scene.frames[c]), sources, scene.intrinsics)
         mask_frame = f"{name}/{scene.frames[c].stem}"
     else:

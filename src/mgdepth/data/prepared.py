@@ -256,6 +256,7 @@ class SnippetDataset(torch.utils.data.Dataset):
         seed: int = 0,
         with_depth: bool = True,
         skip_unreadable: bool = False,
+        frame_stride: int = 1,
     ) -> None:
         if split not in SPLITS:
             raise MgdepthError(f"split must be one of {SPLITS}, got {split!r}")
@@ -265,7 +266,12 @@ class SnippetDataset(torch.utils.data.Dataset):
             raise MgdepthError(f"height and width must be positive, got {height}x{width}")
         if seed < 0:
             raise MgdepthError(f"seed must be >= 0, got {seed}")
+        if frame_stride < 1:
+            raise MgdepthError(f"frame_stride must be >= 1, got {frame_stride}")
         self.root = Path(root)
+        # Frames of a snippet are frame_stride apart: more parallax between target and sources.
+        self.frame_stride = int(frame_stride)
+        self.span = (int(sequence_length) - 1) * self.frame_stride + 1
         self.split = split
         self.out_hw = (int(height), int(width))
         self.sequence_length = int(sequence_length)
@@ -285,11 +291,11 @@ class SnippetDataset(torch.utils.data.Dataset):
         snippet_start: list[int] = []
         for name in read_split(self.root, split):
             scene = load_scene(resolve_under(self.root, name), name=name)
-            if len(scene.frames) < self.sequence_length:
+            if len(scene.frames) < self.span:
                 self.skipped_scenes.append(name)
                 continue
             hw = _common_size(scene)
-            n = len(scene.frames) - self.sequence_length + 1
+            n = len(scene.frames) - self.span + 1
             snippet_scene.extend([len(self.scenes)] * n)
             snippet_start.extend(range(n))
             self.scenes.append(scene)
@@ -326,7 +332,7 @@ class SnippetDataset(torch.utils.data.Dataset):
         """The frame files of snippet ``index`` in temporal order (the target is the middle one)."""
         scene = self.scenes[int(self.snippet_scene[index])]
         start = int(self.snippet_start[index])
-        return scene.frames[start : start + self.sequence_length]
+        return scene.frames[start : start + self.span : self.frame_stride]
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         if not -len(self) <= index < len(self):
@@ -355,7 +361,7 @@ class SnippetDataset(torch.utils.data.Dataset):
         scene_i = int(self.snippet_scene[index])
         scene, hw = self.scenes[scene_i], self.scene_hw[scene_i]
         start = int(self.snippet_start[index])
-        mid = start + self.sequence_length // 2
+        mid = start + (self.sequence_length // 2) * self.frame_stride
         paths = self.snippet_paths(index)
         images = [_read(read_image, p) for p in paths]
         for path, image in zip(paths, images, strict=True):

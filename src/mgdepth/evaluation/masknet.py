@@ -44,7 +44,8 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
     """None when the scene lacks what is needed (depth, poses) or the model has no MaskNet."""
     if not model.config.use_mask or scene.poses is None or any(p is None for p in scene.depth_paths):
         return None
-    half = model.sequence_length // 2
+    stride = int(getattr(model.config, "frame_stride", 1))  # the snippets the model was trained on
+    half = (model.sequence_length // 2) * stride
     n = len(scene.frames)
     if n < 2 * half + 1:
         return None
@@ -55,7 +56,7 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
     real_l, fake_l, real_nb, fake_nb = [], [], [], []
     example = None
     for c in centres:
-        idx = [c + k for k in range(-half, half + 1) if k != 0]
+        idx = [c + k for k in range(-half, half + 1, stride) if k != 0]
         pred = model.predict_masks(
             read_image(scene.frames[c]), [read_image(scene.frames[i]) for i in idx], scene.intrinsics
         )

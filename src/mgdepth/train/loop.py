@@ -68,7 +68,7 @@ def build_datasets(cfg: Config, data: Path):
     from mgdepth.data.prepared import SnippetDataset
 
     common = dict(height=cfg.height, width=cfg.width, sequence_length=cfg.sequence_length, seed=cfg.seed,
-                  skip_unreadable=cfg.skip_bad_frames)  # fmt: skip
+                  skip_unreadable=cfg.skip_bad_frames, frame_stride=cfg.frame_stride)  # fmt: skip
     train_set = SnippetDataset(data, "train", augment=cfg.augment, **common)
     val_set = None
     if cfg.val_batches > 0 and (Path(data) / "val.txt").is_file():
