@@ -71,3 +71,20 @@ def evaluate_depth_by_class(
             gt_v, pred_v = np.concatenate(g), np.concatenate(p)
             out[name] = {**compute_depth_errors(gt_v, pred_v), "n_pixels": int(gt_v.size)}
     return out
+
+
+def format_class_table(by_source: dict[str, dict[str, dict[str, float]]]) -> str:
+    """Plain-text abs rel / δ<1.25 per class group, one column pair per source (model, baselines)."""
+    sources = list(by_source)
+    groups = list(next(iter(by_source.values()), {}))
+    width = max([len("class")] + [len(g) for g in groups])
+    head = f"{'class':<{width}} {'pixels':>8} " + " ".join(f"{s[:16]:>16} {'δ<1.25':>7}" for s in sources)
+    lines = [head, "-" * len(head)]
+    for g in groups:
+        n = by_source[sources[0]][g]["n_pixels"]
+        cells = []
+        for s in sources:
+            m = by_source[s].get(g)
+            cells.append(f"{m['abs_rel']:>16.3f} {m['a1']:>7.3f}" if m else f"{'-':>16} {'-':>7}")
+        lines.append(f"{g:<{width}} {n:>8} " + " ".join(cells))
+    return "\n".join(lines)
