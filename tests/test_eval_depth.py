@@ -340,11 +340,16 @@ def test_eval_depth_kitti_with_gt_npz(tmp_path):
     ]
     assert main([*base, "--predictions", str(tmp_path / "p.npz"), "--crop", "eigen", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
-    expected = aggregate(
-        [evaluate_depth_pair(p, g, "kitti", "eigen") for p, g in zip(preds, gts, strict=True)]
-    )
-    assert data["abs_rel"] == pytest.approx(expected["abs_rel"], rel=1e-12)
+    pairs = list(zip(preds, gts, strict=True))
+    expected = aggregate([evaluate_depth_pair(p, g, "kitti", "eigen", resize="inverse") for p, g in pairs])
+    assert data["abs_rel"] == pytest.approx(expected["abs_rel"], rel=1e-12)  # disparity resized
     assert 0.0 < data["abs_rel"] < 0.01  # smooth gt: resampling error only
+    assert data["resize"] == "disparity"
+    argv = [*base, "--predictions", str(tmp_path / "p.npz"), "--crop", "eigen", "--json", str(out)]
+    assert main([*argv, "--resize", "depth"]) == 0
+    by_depth = aggregate([evaluate_depth_pair(p, g, "kitti", "eigen", resize="depth") for p, g in pairs])
+    assert json.loads(out.read_text())["abs_rel"] == pytest.approx(by_depth["abs_rel"], rel=1e-12)
+    assert by_depth["abs_rel"] != pytest.approx(expected["abs_rel"], rel=1e-3)
     assert data["crop"] == "eigen" and data["max_depth"] == 80.0 and data["rmse_log_base"] == "e"
     save_gt_depths_npz(tmp_path / "gt1.npz", gts[:1])
     bad = [

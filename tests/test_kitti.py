@@ -106,18 +106,22 @@ def test_missing_calibration_file_is_named(tmp_path):
 # --------------------------------------------------------------------------- velodyne depth, real frames
 
 
-def naive_depth(points: np.ndarray, M: np.ndarray, hw: tuple[int, int], offset: int = 1) -> np.ndarray:
-    """Reference written step by step (monodepth2's protocol: x >= 0, round, minus ``offset``, and a plain
+def naive_depth(
+    points: np.ndarray, M: np.ndarray, hw: tuple[int, int], offset: int = 1, vel_depth: bool = True
+) -> np.ndarray:
+    """Reference written step by step (monodepth2's protocol: x >= 0, round, minus ``offset``, the stored
+    value the velodyne x with ``vel_depth`` as export_gt_depth.py asks, else the camera z, and a plain
     loop keeping the nearest point per pixel)."""
     pts = points[points[:, 0] >= 0].astype(np.float64)
     uvw = np.c_[pts[:, :3], np.ones(len(pts))] @ M.T
     depth = np.zeros(hw)
-    for u, v, w in uvw:
+    for (u, v, w), x in zip(uvw, pts[:, 0], strict=True):
         if w <= 0:
             continue
+        value = x if vel_depth else w
         col, row = int(np.round(u / w)) - offset, int(np.round(v / w)) - offset
-        if 0 <= col < hw[1] and 0 <= row < hw[0] and (depth[row, col] == 0 or w < depth[row, col]):
-            depth[row, col] = w
+        if 0 <= col < hw[1] and 0 <= row < hw[0] and (depth[row, col] == 0 or value < depth[row, col]):
+            depth[row, col] = value
     return depth
 
 
@@ -137,15 +141,38 @@ def test_generate_depth_map_on_real_frames(frame):
 
     # An independent per-point loop of monodepth2's protocol agrees exactly.
     np.testing.assert_allclose(naive_depth(load_velodyne_points(velo), obj_calib.matrix(), FULL_HW), depth)
+    camera_z = generate_depth_map(RAW_CALIB_0926, velo, cam=2, value="camera-z")
+    np.testing.assert_allclose(
+        naive_depth(load_velodyne_points(velo), obj_calib.matrix(), FULL_HW, vel_depth=False), camera_z
+    )
+
+
+@pytest.mark.parametrize("frame", ["000001", "000002"])
+def test_default_ground_truth_is_the_velodyne_forward_coordinate(frame):
+    """The standard Eigen gt (vel_depth=True) lies about 0.28 m beyond the camera z: the velodyne sits
+    behind the camera. Both maps hold the same pixels; the difference is the x-to-camera offset."""
+    velo = need(OBJECT_VIS / "velodyne" / f"{frame}.bin")
+    lidar_x = generate_depth_map(need(RAW_CALIB_0926), velo)
+    camera_z = generate_depth_map(RAW_CALIB_0926, velo, value="camera-z")
+    garg = np.zeros(FULL_HW, dtype=bool)
+    garg[int(0.40810811 * 375) : int(0.99189189 * 375), int(0.03594771 * 1242) : int(0.96405229 * 1242)] = 1
+    both = (lidar_x > 0) & (camera_z > 0) & garg
+    assert both.sum() > 0.99 * ((lidar_x > 0) & garg).sum()
+    assert 0.26 < np.median(lidar_x[both] - camera_z[both]) < 0.30
+    # A prediction equal to the camera z is off by about 1 % in abs rel against the standard gt.
+    abs_rel = np.mean(np.abs(lidar_x[both] - camera_z[both]) / lidar_x[both])
+    assert 0.005 < abs_rel < 0.03
 
 
 def monodepth2_literal(points: np.ndarray, M: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """monodepth2's kitti_utils.generate_depth_map steps as published, its sub2ind included."""
+    """monodepth2's kitti_utils.generate_depth_map steps as published, its sub2ind included, called as
+    export_gt_depth.py calls it (vel_depth=True)."""
     velo = points.astype(np.float64).copy()
     velo[:, 3] = 1
     velo = velo[velo[:, 0] >= 0]
     v = (M @ velo.T).T
     v[:, :2] /= v[:, 2:3]
+    v[:, 2] = velo[:, 0]  # vel_depth
     v[:, :2] = np.round(v[:, :2]) - 1
     v = v[(v[:, 0] >= 0) & (v[:, 1] >= 0) & (v[:, 0] < hw[1]) & (v[:, 1] < hw[0])]
     depth = np.zeros(hw)
@@ -197,14 +224,20 @@ def test_nearest_point_kept_and_outside_points_dropped(tmp_path):
     M = raw_projection(hw, 2) @ R_rect @ T
     # monodepth2's offset: pixel (u, v) lands in column round(u) - 1, row round(v) - 1.
     targets = [(11.0, 6.0, 8.0), (11.2, 5.9, 5.0), (11.0, 6.0, 9.0), (51.0, 21.0, 30.0), (400.0, 10.0, 7.0)]
-    write_velodyne(tmp_path / "v.bin", points_at_pixels(M, targets))
-    depth = generate_depth_map(date_dir, tmp_path / "v.bin", cam=2)
+    points = points_at_pixels(M, targets)
+    write_velodyne(tmp_path / "v.bin", points)
+    depth = generate_depth_map(date_dir, tmp_path / "v.bin", cam=2, value="camera-z")
     assert depth.shape == hw
     assert depth[5, 10] == pytest.approx(5.0, rel=1e-5)  # three points on one pixel: the nearest wins
     assert depth[20, 50] == pytest.approx(30.0, rel=1e-5)
     assert (depth > 0).sum() == 2  # the point at u = 400 is outside the 100-pixel-wide image
-    wider = generate_depth_map(date_dir, tmp_path / "v.bin", cam=2, image_shape=(30, 500))
+    wider = generate_depth_map(date_dir, tmp_path / "v.bin", cam=2, image_shape=(30, 500), value="camera-z")
     assert (wider > 0).sum() == 3 and wider[9, 399] == pytest.approx(7.0, rel=1e-5)
+    # The default stores each kept point's velodyne x (the nearest by x wins), not its camera z.
+    lidar_x = generate_depth_map(date_dir, tmp_path / "v.bin", cam=2)
+    assert lidar_x[5, 10] == pytest.approx(points[1, 0], rel=1e-6)
+    assert lidar_x[20, 50] == pytest.approx(points[3, 0], rel=1e-6)
+    assert abs(points[1, 0] - 5.0) > 0.2  # the synthetic rig puts the velodyne behind the camera
 
 
 def test_truncated_velodyne_file(tmp_path):
@@ -436,10 +469,14 @@ def test_kitti_raw_with_depth_projects_with_rescaled_intrinsics(tmp_path):
     make_kitti_drive(root, "2011_09_28_drive_0001_sync", 3, hw, cams=(2,), velodyne=pts)
     argv = ["prepare", "kitti-raw", "--raw", str(root), "--out", str(tmp_path / "out"), "--cam", "02",
             "--with-depth", "--height", "15", "--width", "50"]  # fmt: skip
-    assert main(argv) == 0
+    assert main([*argv, "--velodyne-depth", "camera-z"]) == 0
     depth = np.load(tmp_path / "out" / "2011_09_28_drive_0001_sync_02" / "depth" / "000001.npy")
     assert depth[3, 7] == pytest.approx(12.0, rel=1e-5) and depth[12, 40] == pytest.approx(6.5, rel=1e-5)
     assert (depth > 0).sum() == 2
+    argv[argv.index("--out") + 1] = str(tmp_path / "default")
+    assert main(argv) == 0  # default: the velodyne forward coordinate of the same two points
+    depth = np.load(tmp_path / "default" / "2011_09_28_drive_0001_sync_02" / "depth" / "000001.npy")
+    assert depth[3, 7] == pytest.approx(pts[0, 0], rel=1e-5) and depth[12, 40] == pytest.approx(pts[2, 0])
 
 
 def test_kitti_raw_bad_inputs_name_the_file(tmp_path, capsys):

@@ -4,6 +4,9 @@ prepared-format folder with depth/*.npy, from a checkpoint or from saved predict
 Saved predictions (``--save-predictions`` / ``--predictions``) are an ``.npz`` without pickles:
 ``depth`` float32 (N,H,W), ``names`` str (N,), and ``hw`` int32 (N,2), each prediction's own size:
 predictions of different sizes are stored top-left in the (N, max H, max W) array, zero-padded.
+``--predictions`` also reads a bare ``.npy`` of N maps in the test set's order, with
+``--predictions-hold disparity`` (monodepth2's ``--ext_disp_to_eval`` / ``--save_pred_disps`` file) or
+``depth`` (SC-SfMLearner's ``test_disp.py`` ``predictions.npy``).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 from mgdepth.errors import MgdepthError
 
 NAME = "eval-depth"
+RESIZE_MODES = ("disparity", "depth", "sc-sfmlearner")
 HELP = "evaluate single-image depth (KITTI Eigen, Make3D, prepared folders) from a checkpoint or predictions"
 
 
@@ -30,7 +34,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--checkpoint", type=Path, help="model checkpoint to predict with (mgdepth.api.load_model)"
     )
     src.add_argument(
-        "--predictions", type=Path, metavar="FILE.npz", help="saved predictions to evaluate instead"
+        "--predictions",
+        type=Path,
+        metavar="FILE",
+        help="saved predictions to evaluate instead: mgdepth's .npz (--save-predictions), or an .npy of N "
+        "maps in the test set's order (monodepth2's disparities, SC-SfMLearner's predictions.npy) with "
+        "--predictions-hold",
+    )
+    parser.add_argument(
+        "--predictions-hold",
+        choices=("disparity", "depth"),
+        default=None,
+        help="what an .npy --predictions file holds: disparity (monodepth2's --ext_disp_to_eval / "
+        "disps_eigen_split.npy) or depth (SC-SfMLearner's predictions.npy); required for .npy",
     )
     parser.add_argument(
         "--data",
@@ -53,6 +69,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="kitti: ground truth in split order (default: projected from the velodyne scans)",
     )
     parser.add_argument(
+        "--velodyne-depth",
+        choices=("lidar-x", "camera-z"),
+        default="lidar-x",
+        help="kitti without --gt-depth: what the projected ground truth stores, the velodyne forward "
+        "coordinate (default, as monodepth2's export_gt_depth.py) or the camera z",
+    )
+    parser.add_argument(
         "--allow-pickle",
         action="store_true",
         help="kitti: accept a --gt-depth file that needs unpickling (monodepth2's export_gt_depth.py "
@@ -64,6 +87,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--no-median-scaling", action="store_true", help="evaluate metric-scale predictions as is"
+    )
+    parser.add_argument(
+        "--resize",
+        choices=RESIZE_MODES,
+        default="disparity",
+        help="kitti/generic: how a prediction is resized (bilinear) to the ground-truth size: as "
+        "disparity, 1/depth (default; monodepth2's evaluate_depth.py), as depth (SfMLearner), or "
+        "sc-sfmlearner (disparity with the 1e-6 that SC-SfMLearner's eval_depth.py adds before each "
+        "inversion)",
     )
     parser.add_argument(
         "--min-depth", type=float, default=1e-3, help="lower depth bound in metres (default 1e-3)"
@@ -97,7 +129,11 @@ def kitti_name(folder: str, frame: int, side: str) -> str:
 
 
 def kitti_samples(
-    root: Path, split: Path, gt_depth: Path | None, allow_pickle: bool = False
+    root: Path,
+    split: Path,
+    gt_depth: Path | None,
+    allow_pickle: bool = False,
+    velodyne_depth: str = "lidar-x",
 ) -> list[DepthSample]:
     """Frames of a KITTI split list (mgdepth.data.kitti.read_split_list formats); gt from the npz
     (split order) or projected from each frame's velodyne scan."""
@@ -125,7 +161,8 @@ def kitti_samples(
                     "or pass --gt-depth."
                 )
             calib_dir = resolve_under(root, e.folder.split("/")[0])
-            return kitti.generate_depth_map(calib_dir, velo, cam=kitti.side_to_cam(e.side))
+            cam = kitti.side_to_cam(e.side)
+            return kitti.generate_depth_map(calib_dir, velo, cam=cam, value=velodyne_depth)
 
         return project
 
@@ -301,6 +338,58 @@ class PredictionFile:
         return np.array(self.depths[i, :h, :w], dtype=np.float32)
 
 
+class ArrayPredictions:
+    """A bare ``.npy`` of N maps (N,H,W or N,1,H,W) in the test set's order, without names:
+    disparities (monodepth2) or depths (SC-SfMLearner). ``depth(i)`` returns depth, 1 / disparity for
+    disparities (resizing 1/depth later is then resizing the disparity, as monodepth2 does)."""
+
+    names = None
+
+    def __init__(self, path: Path, hold: str | None):
+        if hold not in ("disparity", "depth"):
+            raise MgdepthError(
+                f"{path} is an .npy array without names; say what it holds with --predictions-hold "
+                "disparity (monodepth2's --ext_disp_to_eval file) or --predictions-hold depth "
+                "(SC-SfMLearner's predictions.npy)."
+            )
+        if not path.is_file():
+            raise MgdepthError(f"predictions file {path} does not exist.")
+        try:
+            maps = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError, EOFError) as err:
+            raise MgdepthError(
+                f"predictions file {path} is not a readable .npy of plain numbers ({err})."
+            ) from err
+        if maps.ndim == 4 and maps.shape[1] == 1:
+            maps = maps[:, 0]
+        if maps.ndim != 3 or maps.dtype.kind != "f":
+            raise MgdepthError(
+                f"{path} holds {maps.dtype} {maps.shape}; expected N floating-point (H,W) maps (N,H,W)."
+            )
+        self.path, self.hold, self.maps = path, hold, maps
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+    def depth(self, i: int) -> np.ndarray:
+        m = np.array(self.maps[i], dtype=np.float64)
+        if self.hold == "depth":
+            return m
+        if not (m > 0).all():
+            raise MgdepthError(f"{self.path} map {i} has disparities <= 0; cannot invert them to depth.")
+        return 1.0 / m
+
+
+def open_predictions(path: Path, hold: str | None) -> PredictionFile | ArrayPredictions:
+    if path.suffix.lower() == ".npy":
+        return ArrayPredictions(path, hold)
+    if hold is not None:
+        raise MgdepthError(
+            "--predictions-hold is for an .npy array; mgdepth's .npz files hold depth and name each map."
+        )
+    return PredictionFile(path)
+
+
 # --------------------------------------------------------------------------- predicting
 
 
@@ -341,7 +430,7 @@ def _predictions_for(
     """(sample, prediction) in sample order, from the saved file (matched by name) or from the model
     batch by batch. Samples are consumed lazily, so only a batch of images is ever in memory."""
     if args.predictions is not None:
-        preds = PredictionFile(args.predictions)
+        preds = open_predictions(args.predictions, args.predictions_hold)
 
         def count_error(count: int) -> MgdepthError:
             return MgdepthError(
@@ -351,6 +440,16 @@ def _predictions_for(
 
         if isinstance(samples, list) and len(samples) != len(preds):
             raise count_error(len(samples))  # known up front: say so before evaluating anything
+        if preds.names is None:  # an unnamed array: the test set's order
+            count = 0
+            for s in samples:
+                if count == len(preds):
+                    raise count_error(count + 1 + sum(1 for _ in samples))
+                yield s, preds.depth(count)
+                count += 1
+            if count != len(preds):
+                raise count_error(count)
+            return
         where = {n: i for i, n in enumerate(preds.names)}
         count = 0
         for s in samples:
@@ -382,10 +481,20 @@ def build_samples(args: argparse.Namespace) -> Iterable[DepthSample]:
     if args.protocol == "kitti":
         if args.split is None:
             raise MgdepthError("--protocol kitti needs --split (e.g. the Eigen test_files.txt)")
-        return kitti_samples(args.data, args.split, args.gt_depth, args.allow_pickle)
+        return kitti_samples(args.data, args.split, args.gt_depth, args.allow_pickle, args.velodyne_depth)
     if args.protocol == "make3d":
         return make3d_samples(args.data)
     return generic_samples(args.data, args.split)
+
+
+def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """SC-SfMLearner's eval_depth.py resizing: ``1 / (resize(1 / (depth + 1e-6)) + 1e-6)``."""
+    from mgdepth.evaluation.depth import resize_bilinear
+
+    pred = np.asarray(pred, dtype=np.float64)
+    if pred.shape == tuple(hw):
+        return pred
+    return 1.0 / (resize_bilinear(1.0 / (pred + 1e-6), hw) + 1e-6)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -409,9 +518,19 @@ def run(args: argparse.Namespace) -> int:
     total = len(samples) if isinstance(samples, list) else None
     pairs = tqdm(_predictions_for(samples, args), total=total, unit="img", disable=None, leave=False)
     for sample, pred in pairs:
+        gt = sample.load_gt()
+        if args.resize == "sc-sfmlearner" and args.protocol != "make3d":
+            pred = sc_sfmlearner_resize(pred, gt.shape)
         try:
             metrics = evaluate_depth_pair(
-                pred, sample.load_gt(), args.protocol, args.crop, median_scaling, args.min_depth, max_depth
+                pred,
+                gt,
+                args.protocol,
+                args.crop,
+                median_scaling,
+                args.min_depth,
+                max_depth,
+                resize="inverse" if args.resize == "disparity" else "depth",
             )
         except MgdepthError as err:
             raise MgdepthError(f"image {sample.name}: {err}") from err
@@ -445,6 +564,7 @@ def run(args: argparse.Namespace) -> int:
                 if args.protocol == "kitti"
                 else ("central 21 gt rows" if args.protocol == "make3d" else "none"),
                 "median_scaling": median_scaling,
+                "resize": args.resize,
                 "min_depth": args.min_depth,
                 "max_depth": max_depth,
                 "rmse_log_base": "10" if args.protocol == "make3d" else "e",

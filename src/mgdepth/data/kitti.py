@@ -148,17 +148,33 @@ def load_velodyne_points(path: str | os.PathLike) -> np.ndarray:
     return np.frombuffer(data, dtype="<f4").reshape(-1, 4)
 
 
+VELODYNE_DEPTH = ("lidar-x", "camera-z")
+
+
+def _check_value(value: str) -> None:
+    if value not in VELODYNE_DEPTH:
+        raise MgdepthError(f"velodyne depth must be one of {', '.join(VELODYNE_DEPTH)}, got {value!r}.")
+
+
 def project_velodyne(
-    points: np.ndarray, velo_to_image: np.ndarray, image_hw: tuple[int, int], kitti_matlab_offset: bool
+    points: np.ndarray,
+    velo_to_image: np.ndarray,
+    image_hw: tuple[int, int],
+    kitti_matlab_offset: bool,
+    value: str = "lidar-x",
 ) -> np.ndarray:
     """Sparse depth (H, W) float32, 0 invalid, from velodyne points and a 3x4 velodyne-to-pixel matrix.
 
     Points behind the velodyne (x < 0) or the camera (depth <= 0) and points outside the image are
-    dropped; where several points hit a pixel the nearest is kept. The depth is the projected z
-    (monodepth2's protocol). ``kitti_matlab_offset`` subtracts 1 after rounding, as monodepth2 does to
-    reproduce the KITTI devkit's 1-based MATLAB indexing; without it a point goes to the pixel whose
-    centre (integer coordinates) is nearest.
+    dropped; where several points hit a pixel the nearest is kept. ``value`` is what a pixel stores:
+    ``lidar-x``, the point's forward coordinate in the velodyne frame (monodepth2's
+    ``generate_depth_map(..., vel_depth=True)``, the ground truth of the published Eigen-split numbers),
+    or ``camera-z``, its depth along the camera axis (``vel_depth=False``; about 0.27 m smaller).
+    ``kitti_matlab_offset`` subtracts 1 after rounding, as monodepth2 does to reproduce the KITTI
+    devkit's 1-based MATLAB indexing; without it a point goes to the pixel whose centre (integer
+    coordinates) is nearest.
     """
+    _check_value(value)
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[np.isfinite(pts[:, :3]).all(axis=1) & (pts[:, 0] >= 0)]
     homo = np.concatenate([pts[:, :3], np.ones((len(pts), 1))], axis=1)
@@ -166,6 +182,7 @@ def project_velodyne(
     z = proj[:, 2]
     front = z > 0
     proj, z = proj[front], z[front]
+    stored = pts[front, 0] if value == "lidar-x" else z
     col = np.round(proj[:, 0] / z)
     row = np.round(proj[:, 1] / z)
     if kitti_matlab_offset:
@@ -173,11 +190,11 @@ def project_velodyne(
     height, width = image_hw
     inside = (col >= 0) & (row >= 0) & (col < width) & (row < height)
     flat = row[inside].astype(np.int64) * width + col[inside].astype(np.int64)
-    z = z[inside]
-    order = np.lexsort((z, flat))  # by pixel, then nearest first
+    stored = stored[inside]
+    order = np.lexsort((stored, flat))  # by pixel, then nearest first
     pixels, first = np.unique(flat[order], return_index=True)
     depth = np.zeros(height * width, dtype=np.float32)
-    depth[pixels] = z[order][first]
+    depth[pixels] = stored[order][first]
     return depth.reshape(height, width)
 
 
@@ -186,37 +203,44 @@ def generate_depth_map(
     velo_path: str | os.PathLike,
     cam: int = 2,
     image_shape: tuple[int, int] | None = None,
+    value: str = "lidar-x",
 ) -> np.ndarray:
     """Velodyne ground-truth depth (H, W) float32 in metres, 0 invalid, for camera ``cam`` (2 or 3) of a
     KITTI raw frame: points projected by ``P_rect_0{cam} @ R_rect_00 @ [R|T]_velo_to_cam`` (the
     calibration of the date folder ``calib_dir``), image size from ``S_rect_0{cam}`` unless
-    ``image_shape`` = (H, W) is given. Matches monodepth2's ``generate_depth_map``, including its
-    pixel offset, so evaluations compare with published numbers."""
+    ``image_shape`` = (H, W) is given. ``value`` as in :func:`project_velodyne`: the default ``lidar-x``
+    matches monodepth2's ``generate_depth_map(calib_dir, velo, cam, vel_depth=True)`` (what its
+    ``export_gt_depth.py`` stores), pixel offset included, so evaluations compare with published numbers."""
     if cam not in (2, 3):
         raise MgdepthError(f"cam must be 2 or 3 (the colour cameras), got {cam!r}.")
     calib = read_raw_velo_to_image(calib_dir, cam)
     hw = tuple(image_shape) if image_shape is not None else calib.image_hw
-    return depth_from_calib(calib, velo_path, hw)
+    return depth_from_calib(calib, velo_path, hw, value)
 
 
 def depth_from_calib(
-    calib: VeloToImage, velo_path: str | os.PathLike, image_hw: tuple[int, int]
+    calib: VeloToImage, velo_path: str | os.PathLike, image_hw: tuple[int, int], value: str = "lidar-x"
 ) -> np.ndarray:
     """:func:`generate_depth_map` for an already-read calibration (raw or object format)."""
     return project_velodyne(
-        load_velodyne_points(velo_path), calib.matrix(), image_hw, kitti_matlab_offset=True
+        load_velodyne_points(velo_path), calib.matrix(), image_hw, kitti_matlab_offset=True, value=value
     )
 
 
 def resized_depth(
-    calib: VeloToImage, velo_path: str | os.PathLike, full_hw: tuple[int, int], out_hw: tuple[int, int]
+    calib: VeloToImage,
+    velo_path: str | os.PathLike,
+    full_hw: tuple[int, int],
+    out_hw: tuple[int, int],
+    value: str = "lidar-x",
 ) -> np.ndarray:
     """Depth at a training resolution: the points are projected with the rescaled projection, not the
     sparse full-size map resized (which would drop or smear points)."""
     from mgdepth.geometry import resize_intrinsics
 
     rescale = resize_intrinsics(np.eye(3), full_hw, out_hw)  # pixel map u' = (u + 0.5) s - 0.5
-    return project_velodyne(load_velodyne_points(velo_path), rescale @ calib.matrix(), out_hw, False)
+    points = load_velodyne_points(velo_path)
+    return project_velodyne(points, rescale @ calib.matrix(), out_hw, False, value=value)
 
 
 # --------------------------------------------------------------------------- gt_depths.npz
@@ -238,6 +262,22 @@ def save_gt_depths_npz(path: str | os.PathLike, depths: Iterable[np.ndarray]) ->
                     np.lib.format.write_array(f, arr, allow_pickle=False)
                 count += 1
     return count
+
+
+def save_gt_depths_monodepth2(path: str | os.PathLike, depths: Iterable[np.ndarray]) -> int:
+    """Write depth maps as monodepth2's ``export_gt_depth.py`` does: ``np.savez_compressed`` with one
+    key ``data``, a 1-D object array of float32 maps (reading it needs ``allow_pickle=True``).
+    Returns the number written."""
+    maps = [np.asarray(d, dtype=np.float32) for d in depths]
+    for i, arr in enumerate(maps):
+        if arr.ndim != 2:
+            raise MgdepthError(f"depth map {i} for {path} has shape {arr.shape}; expected (H, W).")
+    data = np.empty(len(maps), dtype=object)  # object array even when all sizes agree
+    for i, arr in enumerate(maps):
+        data[i] = arr
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, data=data)
+    return len(maps)
 
 
 _KEY_RE = re.compile(r"depth_(\d{6,})")
@@ -417,6 +457,7 @@ class SceneJob:
     depth: list[Path] | None = None  # velodyne scans, one per image
     velo_calib: VeloToImage | None = None
     poses: list[np.ndarray] | None = None
+    depth_value: str = "lidar-x"  # what a depth pixel stores (project_velodyne)
 
 
 def complete_scene_matches(scene_dir: Path, frames: int, out_hw: tuple[int, int], image_ext: str) -> bool:
@@ -463,7 +504,7 @@ def _job_frames(job: SceneJob, out_hw: tuple[int, int], bar) -> Iterator[Frame]:
     for i, image in enumerate(sized_frames(job.images, job.full_hw, out_hw)):
         depth = None
         if job.depth is not None:
-            depth = resized_depth(job.velo_calib, job.depth[i], job.full_hw, out_hw)
+            depth = resized_depth(job.velo_calib, job.depth[i], job.full_hw, out_hw, job.depth_value)
         pose = job.poses[i] if job.poses is not None else None
         yield Frame(image=image, depth=depth, pose=pose)
         bar.update(1)
@@ -543,7 +584,12 @@ def find_raw_drives(root: Path) -> list[Path]:
 
 
 def plan_raw_scenes(
-    root: Path, cams: list[int], static: dict[str, set[int]], test_scenes: set[str], with_depth: bool
+    root: Path,
+    cams: list[int],
+    static: dict[str, set[int]],
+    test_scenes: set[str],
+    with_depth: bool,
+    depth_value: str = "lidar-x",
 ) -> tuple[list[SceneJob], list[str]]:
     """(jobs for the training drives, names of the excluded test drives); validates all inputs."""
     jobs, excluded = [], []
@@ -564,6 +610,7 @@ def plan_raw_scenes(
             job = SceneJob(f"{drive.name}_0{cam}", frames, full_hw, K)
             if with_depth:
                 job.velo_calib = read_raw_velo_to_image(date_dir, cam)
+                job.depth_value = depth_value
                 job.depth = [drive / "velodyne_points" / "data" / f"{f.stem}.bin" for f in frames]
                 missing = [p for p in job.depth if not p.is_file()]
                 if missing:
@@ -589,6 +636,7 @@ def add_raw_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--cam", choices=("02", "03", "both"), default="both", help="colour camera(s) to use")
     parser.add_argument("--with-depth", action="store_true", help="also write velodyne depth per frame")
+    add_velodyne_depth_argument(parser)
     parser.add_argument(
         "--val-fraction", type=float, default=VAL_FRACTION, help="share of drives for val.txt"
     )
@@ -603,7 +651,9 @@ def run_raw(args: argparse.Namespace) -> int:
             "note: no --test-scenes given; every drive is used for training "
             "(pass test_scenes_eigen.txt for the Eigen split)"
         )
-    jobs, excluded = plan_raw_scenes(Path(args.raw), _cams(args.cam), static, test_scenes, args.with_depth)
+    jobs, excluded = plan_raw_scenes(
+        Path(args.raw), _cams(args.cam), static, test_scenes, args.with_depth, args.velodyne_depth
+    )
     if not jobs:
         raise MgdepthError(f"no training drives left under {args.raw} after excluding the test scenes.")
     val_drives = pick_val({j.name[:-3] for j in jobs}, args.val_fraction)
@@ -731,7 +781,20 @@ def run_odom(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- kitti-gt-depth
 
 
-def gt_depth_maps(raw_root: Path, entries: list[SplitEntry], split_path: Path) -> Iterator[np.ndarray]:
+def add_velodyne_depth_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--velodyne-depth",
+        choices=VELODYNE_DEPTH,
+        default="lidar-x",
+        help="what a ground-truth pixel stores: lidar-x, the point's forward coordinate in the velodyne "
+        "frame (default; monodepth2's export_gt_depth.py, vel_depth=True, the published Eigen numbers), "
+        "or camera-z, its depth along the camera axis (about 0.27 m smaller)",
+    )
+
+
+def gt_depth_maps(
+    raw_root: Path, entries: list[SplitEntry], split_path: Path, value: str = "lidar-x"
+) -> Iterator[np.ndarray]:
     """Velodyne ground truth for each split entry (camera from its side), validated before the first map."""
     jobs = []
     calibs: dict[str, VeloToImage] = {}  # one read per date and camera, local to this call
@@ -753,7 +816,7 @@ def gt_depth_maps(raw_root: Path, entries: list[SplitEntry], split_path: Path) -
         if key not in calibs:
             calibs[key] = read_raw_velo_to_image(resolve_under(raw_root, parts[0]), cam)
         jobs.append((calibs[key], velo))
-    return (depth_from_calib(calib, velo, calib.image_hw) for calib, velo in jobs)
+    return (depth_from_calib(calib, velo, calib.image_hw, value) for calib, velo in jobs)
 
 
 def add_gt_arguments(parser: argparse.ArgumentParser) -> None:
@@ -762,6 +825,14 @@ def add_gt_arguments(parser: argparse.ArgumentParser) -> None:
         "--split", required=True, type=Path, help="split list, e.g. splits/eigen/test_files.txt"
     )
     parser.add_argument("--out", required=True, type=Path, help="output .npz (e.g. gt_depths.npz)")
+    add_velodyne_depth_argument(parser)
+    parser.add_argument(
+        "--layout",
+        choices=("mgdepth", "monodepth2"),
+        default="mgdepth",
+        help="mgdepth: one array a map, readable without pickle (default); monodepth2: the pickled "
+        "object array under key 'data' that monodepth2's evaluate_depth.py reads",
+    )
 
 
 def run_gt(args: argparse.Namespace) -> int:
@@ -771,8 +842,10 @@ def run_gt(args: argparse.Namespace) -> int:
     if not raw.is_dir():
         raise MgdepthError(f"KITTI raw root {raw} does not exist or is not a folder.")
     entries = read_split_list(args.split, root=raw)
-    maps = gt_depth_maps(raw, entries, Path(args.split))
-    count = save_gt_depths_npz(args.out, tqdm(maps, total=len(entries), desc="kitti-gt-depth", unit="frame"))
+    maps = gt_depth_maps(raw, entries, Path(args.split), args.velodyne_depth)
+    bar = tqdm(maps, total=len(entries), desc="kitti-gt-depth", unit="frame")
+    save = save_gt_depths_monodepth2 if args.layout == "monodepth2" else save_gt_depths_npz
+    count = save(args.out, bar)
     print(f"wrote {count} ground-truth depth map(s) to {args.out}")
     return 0
 
