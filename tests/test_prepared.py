@@ -287,10 +287,56 @@ def test_malformed_scene_files_refused_by_dataset(root: Path):
         SnippetDataset(root, "val", height=16, width=24, augment=False)
 
 
-def test_incomplete_scene_refused(root: Path):
-    (root / "a" / ".complete").unlink()
+def test_interrupted_scene_refused(root: Path):
+    def frames_then_crash():
+        for i in range(4):
+            if i == 3:
+                raise KeyboardInterrupt  # the preparer stopped after three frames
+            yield Frame(image=np.full((H0, W0, 3), 10 * i, np.uint8))
+
+    with pytest.raises(KeyboardInterrupt):
+        write_scene(root, "a", frames_then_crash(), K_STORED, overwrite=True)
+    assert len(list_frames(root / "a")) == 3 and not (root / "a" / ".complete").exists()
     with pytest.raises(MgdepthError, match="did not finish. Rerun the preparer"):
         SnippetDataset(root, "val", height=16, width=24, augment=False)
+    make_scene(root, "a", 6)  # the rerun redoes it; the finished scene has no in-progress marker
+    assert not (root / "a" / ".in_progress").exists() and (root / "a" / ".complete").is_file()
+    assert len(SnippetDataset(root, "val", height=16, width=24, augment=False)) == 4
+
+
+def sc_sfmlearner_folder(root: Path, frames: int = 5) -> Path:
+    """The layout SC-SfMLearner's / SfmLearner-Pytorch's prepare_train_data.py writes: per scene
+    <frame>.jpg (KITTI raw frame ids), cam.txt by np.savetxt, poses.txt by np.savetxt(fmt='%.6e'),
+    <frame>.npy depth beside the frames; train.txt / val.txt; no marker of any kind."""
+    rng = np.random.default_rng(3)
+    for scene in ("2011_09_26_drive_0001_sync_02", "2011_09_26_drive_0002_sync_02"):
+        d = root / scene
+        d.mkdir(parents=True)
+        np.savetxt(d / "cam.txt", K_STORED)
+        poses = []
+        for i in range(frames):
+            atomic_save_image(d / f"{i:010d}.jpg", rng.integers(0, 255, (H0, W0, 3), dtype=np.uint8))
+            np.save(d / f"{i:010d}.npy", np.full((H0, W0), 5.0 + i, np.float32))
+            pose = np.eye(4)[:3]
+            pose[2, 3] = 0.8 * i
+            poses.append(pose.reshape(-1))
+        np.savetxt(d / "poses.txt", np.array(poses), fmt="%.6e")
+    (root / "train.txt").write_text("2011_09_26_drive_0001_sync_02\n")
+    (root / "val.txt").write_text("2011_09_26_drive_0002_sync_02\n")
+    return root
+
+
+def test_sc_sfmlearner_layout_without_markers_is_read(tmp_path: Path):
+    root = sc_sfmlearner_folder(tmp_path / "dump")
+    scene = load_scene(root / "2011_09_26_drive_0001_sync_02")
+    assert [f.name for f in scene.frames][:2] == ["0000000000.jpg", "0000000001.jpg"]
+    np.testing.assert_allclose(scene.intrinsics, K_STORED)
+    assert scene.poses.shape == (5, 4, 4) and scene.poses[4, 2, 3] == pytest.approx(3.2)
+    assert [p.name for p in scene.depth_paths] == [f"{i:010d}.npy" for i in range(5)]
+    ds = SnippetDataset(root, "train", height=16, width=24, sequence_length=3, augment=False)
+    assert len(ds) == 3
+    item = ds[0]
+    assert bool(item["has_depth"]) and float(item["depth"].mean()) == pytest.approx(6.0)  # frame 1
 
 
 def test_missing_frames_refused(root: Path):
@@ -361,3 +407,32 @@ def test_a_run_of_unreadable_snippets_stops_with_a_clear_error(tmp_path: Path):
     ds = SnippetDataset(tmp_path, "train", height=16, width=24, skip_unreadable=True)
     with pytest.raises(MgdepthError, match="in a row .* unreadable.*000002.png"):
         ds[0]
+
+
+def test_sc_sfmlearner_layout_trains_and_evaluates(tmp_path: Path, capsys):
+    """A folder from SC-SfMLearner's prepare_train_data.py, read as it is: train a step on it, and score
+    predictions on its val scene (depth <frame>.npy beside the frames) with eval-depth."""
+    import json
+
+    from mgdepth.cli import main
+    from mgdepth.commands.eval_depth import save_predictions
+
+    root = sc_sfmlearner_folder(tmp_path / "dump", frames=5)
+    tiny = ["height=32", "width=32", "batch_size=2", "num_workers=0", "max_steps=1", "num_scales=1",
+            "disc_base_channels=8", "val_batches=0", "log_every=1", "image_log_every=0", "device=cpu"]
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(root), "--out", str(run), "--no-progress", *tiny]) == 0
+    assert (run / "checkpoints" / "last").is_dir()
+    names = [f"2011_09_26_drive_0002_sync_02/{i:010d}" for i in range(5)]
+    preds = [np.full((H0, W0), 2.0 * (5.0 + i), np.float32) for i in range(5)]
+    preds[0][:, : W0 // 2] *= 1.5  # one imperfect image
+    save_predictions(tmp_path / "p.npz", names, preds)
+    out = tmp_path / "d.json"
+    argv = ["eval-depth", "--protocol", "generic", "--data", str(root), "--predictions",
+            str(tmp_path / "p.npz"), "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    data = json.loads(out.read_text())
+    assert data["n_images"] == 5
+    # Median scaling: four perfect images; the first's median is 2.5 gt, so its halves end at 1.2 and
+    # 0.8 gt: abs rel 0.2 on every pixel.
+    assert data["abs_rel"] == pytest.approx(0.2 / 5, rel=1e-5)

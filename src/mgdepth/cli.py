@@ -6,8 +6,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
+from mgdepth import __version__
 from mgdepth.errors import MgdepthError
 
 # Imported lazily so that `mgdepth --help` and light commands do not pay for torch start-up twice.
@@ -25,6 +27,7 @@ COMMAND_MODULES = [
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mgdepth", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show full tracebacks")
+    parser.add_argument("--version", action="version", version=f"mgdepth {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         module = importlib.import_module(name)
@@ -70,10 +73,24 @@ def _configure_logging(debug: bool) -> None:
     logger.propagate = False
 
 
+OVERRIDE_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_.]*=.*", re.DOTALL)
+
+
+def parse_command_line(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
+    """``parser.parse_args``, except that a command taking ``KEY=VALUE`` overrides gets every one of
+    them wherever it sits (argparse alone takes only the run before the first option)."""
+    args, extra = parser.parse_known_args(argv)
+    if extra and hasattr(args, "overrides") and all(OVERRIDE_RE.fullmatch(x) for x in extra):
+        args.overrides = [*(args.overrides or []), *extra]
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_command_line(parser, argv)
     _configure_logging(bool(getattr(args, "debug", False)))
     if not getattr(args, "_run", None):
         parser.print_help()

@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "input",
         type=Path,
         metavar="SEQUENCE|VIDEO",
-        help="prepared scene folder (with .complete), folder of frames, or video file",
+        help="prepared scene folder (frames and cam.txt), folder of frames, or video file",
     )
     add_checkpoint_argument(parser)
     parser.add_argument(
@@ -92,12 +92,11 @@ class FrameSequence:
 
 
 def open_sequence(path: Path) -> FrameSequence:
-    from mgdepth.data.prepared import load_scene
-    from mgdepth.data.prepared_format import scene_is_complete
+    from mgdepth.data.prepared import is_prepared_scene, load_scene
     from mgdepth.data.video import open_input
     from mgdepth.io import read_image
 
-    if path.is_dir() and scene_is_complete(path):
+    if is_prepared_scene(path):
         scene = load_scene(path)
         return FrameSequence(
             scene.name,

@@ -17,7 +17,7 @@ import torch
 
 from mgdepth.data.augment import augment_snippet, sample_params
 from mgdepth.data.classes import read_class_map
-from mgdepth.data.prepared_format import COMPLETE_MARKER, scene_is_complete
+from mgdepth.data.prepared_format import COMPLETE_MARKER, IN_PROGRESS_MARKER, scene_is_interrupted
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image, resolve_under
 
@@ -170,19 +170,28 @@ class Scene:
     class_paths: list[Path | None] = field(default_factory=list)  # classes/<frame>.png, None where absent
 
 
+def is_prepared_scene(path: str | Path) -> bool:
+    """A folder with ``cam.txt`` whose mgdepth preparation is not in progress (any preparer's)."""
+    path = Path(path)
+    return path.is_dir() and (path / "cam.txt").is_file() and not scene_is_interrupted(path)
+
+
 def load_scene(scene_dir: str | Path, name: str | None = None) -> Scene:
-    """Read one complete prepared scene (frames, ``cam.txt``, optional ``poses.txt`` and depth)."""
+    """Read one prepared scene (frames, ``cam.txt``, optional ``poses.txt`` and depth), written by
+    mgdepth or by SfmLearner-Pytorch's / SC-SfMLearner's ``prepare_train_data.py``. Depth is
+    ``depth/<frame>.npy`` (mgdepth) or ``<frame>.npy`` beside the frame (theirs)."""
     scene_dir = Path(scene_dir)
     name = scene_dir.name if name is None else name
-    if not scene_is_complete(scene_dir):
+    if scene_is_interrupted(scene_dir):
         raise MgdepthError(
-            f"scene {scene_dir} has no {COMPLETE_MARKER} marker: its preparation did not finish. "
-            "Rerun the preparer (it resumes and redoes unfinished scenes)."
+            f"scene {scene_dir} has an {IN_PROGRESS_MARKER} marker: its mgdepth preparation did not "
+            "finish. Rerun the preparer (it resumes and redoes unfinished scenes)."
         )
     frames = list_frames(scene_dir)
     if not frames:
         raise MgdepthError(f"scene {scene_dir} holds no frames (png/jpg); rerun the preparer.")
-    recorded = (scene_dir / COMPLETE_MARKER).read_text(encoding="utf-8", errors="replace").strip()
+    marker = scene_dir / COMPLETE_MARKER
+    recorded = marker.read_text(encoding="utf-8", errors="replace").strip() if marker.is_file() else ""
     if recorded.isdigit() and int(recorded) != len(frames):
         raise MgdepthError(
             f"scene {scene_dir} was written with {recorded} frames but {len(frames)} are there now "
@@ -190,15 +199,19 @@ def load_scene(scene_dir: str | Path, name: str | None = None) -> Scene:
         )
     cam = scene_dir / "cam.txt"
     if not cam.is_file():
-        raise MgdepthError(f"scene {scene_dir} has no cam.txt; rerun the preparer.")
+        raise MgdepthError(
+            f"scene {scene_dir} has no cam.txt (3x3 intrinsics): it is not a prepared scene, or its "
+            "preparation was interrupted before the end (preparers write cam.txt after the frames); "
+            "rerun the preparer."
+        )
     intrinsics = read_intrinsics(cam)
     pose_file = scene_dir / "poses.txt"
     poses = read_poses(pose_file, expected=len(frames)) if pose_file.is_file() else None
     depth_dir = scene_dir / "depth"
     depth_paths: list[Path | None] = []
     for frame in frames:
-        candidate = depth_dir / f"{frame.stem}.npy"
-        depth_paths.append(candidate if candidate.is_file() else None)
+        candidates = (depth_dir / f"{frame.stem}.npy", scene_dir / f"{frame.stem}.npy")
+        depth_paths.append(next((c for c in candidates if c.is_file()), None))
     class_paths = [
         p if (p := scene_dir / "classes" / f"{frame.stem}.png").is_file() else None for frame in frames
     ]

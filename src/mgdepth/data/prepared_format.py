@@ -5,12 +5,19 @@
     DIR/<scene>/poses.txt              optional, one KITTI pose (12 numbers, camera-to-world) a frame
     DIR/<scene>/depth/<frame>.npy      optional, float32 metres, 0 = invalid
     DIR/<scene>/classes/<frame>.png    optional, uint8 class ids (mgdepth.data.classes; built-in world)
-    DIR/<scene>/.complete              written last: a scene without it is unfinished and redone
     DIR/train.txt, DIR/val.txt         scene names, one a line (DIR/test.txt optional)
 
-Every file is written atomically, and a scene is marked complete only after all its files exist, so
-an interrupted preparation is resumed by rerunning the same command: complete scenes are skipped,
-unfinished ones are rewritten from the start.
+and the writer's own bookkeeping, which readers do not require:
+
+    DIR/<scene>/.in_progress           written first, removed last: the scene is unfinished
+    DIR/<scene>/.complete              frame count, written before .in_progress is removed
+
+Every file is written atomically. An interrupted preparation is resumed by rerunning the same command:
+scenes with ``.complete`` and no ``.in_progress`` are skipped, the others rewritten from the start.
+Readers (:func:`mgdepth.data.prepared.load_scene`) refuse a scene with ``.in_progress`` and accept one
+without any marker, so folders written by SfmLearner-Pytorch's or SC-SfMLearner's
+``prepare_train_data.py`` (frames, ``cam.txt``, optional ``poses.txt`` and ``<frame>.npy`` depth beside
+the frames) are read as they are.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_save_image, atomic_save_npy, atomic_write_text
 
 COMPLETE_MARKER = ".complete"
+IN_PROGRESS_MARKER = ".in_progress"
 SPLIT_FILES = ("train.txt", "val.txt", "test.txt")
 
 
@@ -44,7 +52,15 @@ def frame_name(index: int) -> str:
 
 
 def scene_is_complete(scene_dir: Path) -> bool:
-    return (scene_dir / COMPLETE_MARKER).is_file()
+    """Whether mgdepth's writer finished this scene (its resume test; readers use
+    :func:`scene_is_interrupted` instead, as other preparers write no marker)."""
+    scene_dir = Path(scene_dir)
+    return (scene_dir / COMPLETE_MARKER).is_file() and not scene_is_interrupted(scene_dir)
+
+
+def scene_is_interrupted(scene_dir: Path) -> bool:
+    """Whether an mgdepth preparation of this scene started and did not finish."""
+    return (Path(scene_dir) / IN_PROGRESS_MARKER).exists()
 
 
 def format_intrinsics(K: np.ndarray) -> str:
@@ -80,6 +96,7 @@ def write_scene(
     if scene_dir.exists():
         shutil.rmtree(scene_dir)  # unfinished: start it again rather than trust partial files
     scene_dir.mkdir(parents=True)
+    atomic_write_text(scene_dir / IN_PROGRESS_MARKER, "mgdepth is writing this scene\n")
     poses: list[np.ndarray] = []
     shape = None
     count = 0
@@ -117,6 +134,7 @@ def write_scene(
     if poses:
         atomic_write_text(scene_dir / "poses.txt", format_kitti_poses(poses))
     atomic_write_text(scene_dir / COMPLETE_MARKER, f"{count}\n")
+    (scene_dir / IN_PROGRESS_MARKER).unlink()
     return True
 
 
