@@ -170,9 +170,25 @@ def test_predict_trajectory_on_a_prepared_scene(run_dir, model, tmp_path, capsys
     np.testing.assert_array_equal(t.timestamps, [0.0, 2.0, 4.0])  # frame index (no frame rate known)
     every = tmp_path / "every.txt"
     assert main([*base, "--out", str(every), "--every", "2", "--plot", str(tmp_path / "e.png")]) == 0
-    sub = read_kitti_poses(every)
+    lines = every.read_text().splitlines()
+    assert len(lines) == 3 and all(len(line.split()) == 12 for line in lines)  # what evo reads
+    np.testing.assert_allclose(read_kitti_poses(every).poses, t.poses, atol=1e-9)
+    indexed = tmp_path / "indexed.txt"
+    assert main([*base, "--out", str(indexed), "--every", "2", "--format", "kitti-indexed"]) == 0
+    sub = read_kitti_poses(indexed)
     np.testing.assert_array_equal(sub.frame_indices, [0, 2, 4])  # 13 columns: input frame index first
     np.testing.assert_allclose(sub.poses, t.poses, atol=1e-9)
+    # TUM stamps from a KITTI times.txt (one per input frame) or from a frame rate.
+    times = tmp_path / "times.txt"
+    times.write_text("".join(f"{0.1036 * i:e}\n" for i in range(6)))
+    assert main([*base, "--out", str(tum), "--format", "tum", "--every", "2", "--times", str(times)]) == 0
+    np.testing.assert_allclose(read_tum_trajectory(tum).timestamps, [0.0, 0.2072, 0.4144])
+    assert main([*base, "--out", str(tum), "--format", "tum", "--every", "2", "--rate", "10"]) == 0
+    np.testing.assert_allclose(read_tum_trajectory(tum).timestamps, [0.0, 0.2, 0.4])
+    times.write_text("0\n0.1\n0.2\n")
+    assert main([*base, "--out", str(tum), "--format", "tum", "--times", str(times)]) == 2
+    assert "has 3 stamps but the input has 6 frames" in capsys.readouterr().err
+    assert main([*base, "--out", str(tum), "--rate", "10"]) == 2  # a rate means nothing to KITTI files
 
 
 def test_predict_trajectory_on_a_video_with_gt(run_dir, video, tmp_path):

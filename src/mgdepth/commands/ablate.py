@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=300, help="training steps per preset (default 300)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--world-frames", type=int, default=60, help="frames per world scene (default 60)")
+    parser.add_argument(
+        "--no-progress", action="store_true", help="hide the per-preset lines and progress bars"
+    )
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides for every preset")
 
 
@@ -50,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
         )
     elif not data.is_dir():
         raise MgdepthError(f"--data {data} is not a folder; prepare a dataset first (mgdepth prepare ...).")
-    rows = run_ablation(data, args.out, args.presets, args.steps, args.overrides, args.device)
+    rows = run_ablation(
+        data, args.out, args.presets, args.steps, args.overrides, args.device, progress=not args.no_progress
+    )
     command = "mgdepth " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     table = write_outputs(rows, args.out, f"{base.width}x{base.height}", command)
     print(table)

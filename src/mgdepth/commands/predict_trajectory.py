@@ -1,9 +1,11 @@
 """`mgdepth predict-trajectory`: a camera trajectory from a prepared scene, a folder of frames or a video.
 
 The PoseNet's snippet estimates are combined into consecutive transforms and chained without any
-rescaling (mgdepth.api, docs/inference.md). Output: KITTI (12 numbers a line; 13 with the input frame
-index first when ``--every`` skips frames) or TUM (timestamp = input frame index / fps for videos,
-the frame index otherwise), and optionally a top-view plot against the ground truth (the scene's
+rescaling (mgdepth.api, docs/inference.md). Output: KITTI (12 numbers a line, one line a kept frame, as
+evo and kitti-odom-eval read), ``kitti-indexed`` (13: the input frame index first, which kitti-odom-eval
+and mgdepth eval-pose match to the ground truth when ``--every`` skips frames) or TUM (timestamp from a
+KITTI ``times.txt`` given with ``--times``, else input frame index / ``--rate``, the video's fps by
+default, 1 without either), and optionally a top-view plot against the ground truth (the scene's
 ``poses.txt`` or ``--gt``), the prediction scale-aligned to it for display.
 """
 
@@ -38,7 +40,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="trajectory file (default ./<input name>_<format>.txt)",
     )
-    parser.add_argument("--format", choices=("kitti", "tum"), default="kitti", help="default kitti")
+    parser.add_argument(
+        "--format",
+        choices=("kitti", "kitti-indexed", "tum"),
+        default="kitti",
+        help="kitti: 12 numbers a line (evo, kitti-odom-eval; default); kitti-indexed: the input frame "
+        "index first (13 columns: kitti-odom-eval and mgdepth eval-pose match skipped frames by it); "
+        "tum: timestamp tx ty tz qx qy qz qw",
+    )
+    parser.add_argument(
+        "--times",
+        type=Path,
+        default=None,
+        metavar="TIMES_TXT",
+        help="tum: KITTI times.txt, one stamp a line for every input frame (sequences/NN/times.txt)",
+    )
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="tum without --times: input frames per second, stamp = frame index / rate (default: the "
+        "video's fps, else 1, the frame index)",
+    )
     parser.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="write an x-z top view")
     parser.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th input frame")
     parser.add_argument(
@@ -125,6 +149,21 @@ def subsample(frames: Iterator[np.ndarray], every: int, kept: list[int]) -> Iter
             yield frame
 
 
+def frame_stamps(
+    indices: np.ndarray, n_input: int, times: np.ndarray | None, rate: float | None, times_path: Path | None
+) -> np.ndarray:
+    """Seconds of the kept input frames: ``times[index]`` from a times.txt (which must have one stamp
+    per input frame), else index / rate, else the index."""
+    if times is not None:
+        if len(times) != n_input:
+            raise MgdepthError(
+                f"--times {times_path} has {len(times)} stamps but the input has {n_input} frames; use the "
+                "times.txt of the same sequence."
+            )
+        return times[indices]
+    return indices / rate if rate else indices.astype(np.float64)
+
+
 def ground_truth_for_plot(
     gt, gt_path: Path | None, scene_gt: np.ndarray | None, kept: np.ndarray, stamps: np.ndarray, n_input: int
 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -199,7 +238,12 @@ def run(args: argparse.Namespace) -> int:
 
     from mgdepth.api import load_model
     from mgdepth.data.prepared import read_intrinsics
-    from mgdepth.evaluation.poses_io import read_trajectory, write_kitti_poses, write_tum_trajectory
+    from mgdepth.evaluation.poses_io import (
+        read_kitti_times,
+        read_trajectory,
+        write_kitti_poses,
+        write_tum_trajectory,
+    )
 
     if args.every < 1:
         raise MgdepthError(f"--every must be >= 1, got {args.every}")
@@ -213,6 +257,13 @@ def run(args: argparse.Namespace) -> int:
         raise MgdepthError(f"--refine-steps must be >= 0, got {args.refine_steps}")
     if args.intrinsics is not None and not args.refine_steps:
         raise MgdepthError("--intrinsics is only used by --refine-steps; add --refine-steps N (e.g. 30).")
+    if (args.times is not None or args.rate is not None) and args.format != "tum":
+        raise MgdepthError("--times and --rate set TUM timestamps; add --format tum.")
+    if args.times is not None and args.rate is not None:
+        raise MgdepthError("give --times or --rate, not both: the stamps come from one of them.")
+    if args.rate is not None and not (np.isfinite(args.rate) and args.rate > 0):
+        raise MgdepthError(f"--rate must be a positive number of frames per second, got {args.rate}")
+    times = read_kitti_times(args.times) if args.times is not None else None
     gt = read_trajectory(args.gt) if args.gt is not None else None  # errors before the slow part
     K = read_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     model = load_model(checkpoint_or_shipped(args.checkpoint), device=args.device)
@@ -253,11 +304,11 @@ def run(args: argparse.Namespace) -> int:
         bar.close()
         seq.close()
     indices = np.asarray(kept, dtype=np.int64)
-    stamps = indices / seq.fps if seq.fps else indices.astype(np.float64)
-    if args.format == "kitti":
-        write_kitti_poses(out, poses, indices if args.every > 1 else None)
-    else:
+    stamps = frame_stamps(indices, counted[0], times, args.rate or seq.fps, args.times)
+    if args.format == "tum":
         write_tum_trajectory(out, poses, stamps)
+    else:
+        write_kitti_poses(out, poses, indices if args.format == "kitti-indexed" else None)
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
     print(
         f"{len(poses)} poses of {counted[0]} input frames -> {out} ({args.format}); "

@@ -318,6 +318,20 @@ def read_tum_trajectory(
     return Trajectory(poses=poses, timestamps=stamps)
 
 
+def read_kitti_times(path: str | os.PathLike) -> np.ndarray:
+    """A KITTI ``times.txt``: one timestamp (seconds) a frame, non-decreasing -> (N,) float64."""
+    path = Path(path)
+    rows = _read_rows(path, "KITTI times")
+    stamps = _to_array(path, rows, (1,), "KITTI times")[:, 0]
+    bad = np.flatnonzero(np.diff(stamps) < 0)
+    if bad.size:
+        raise MgdepthError(
+            f"KITTI times file {path} line {rows[bad[0] + 1][0]}: the time goes backwards; one stamp a "
+            "frame, in frame order."
+        )
+    return stamps
+
+
 def format_tum_trajectory(poses: np.ndarray, timestamps: np.ndarray) -> str:
     poses = np.asarray(poses, dtype=np.float64)
     q = matrix_to_quaternion(poses[:, :3, :3])

@@ -9,6 +9,7 @@ Reruns skip presets whose result exists and resume interrupted ones.
 from __future__ import annotations
 
 import json
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ from mgdepth.io import atomic_write_json, atomic_write_text
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 RESULT_FILE = "ablation_result.json"
+log = logging.getLogger(__name__)
 
 # Table 1's row labels, by preset.
 ROW_LABELS = {
@@ -61,13 +63,17 @@ def evaluate_run(run_dir: Path, data: Path, device: str, batch_size: int = 8) ->
     return {k: float(summary[k]) for k in METRICS} | {"n_images": len(per_image)}
 
 
-def train_preset(preset: str, data: Path, run_dir: Path, overrides: list[str], steps: int) -> float:
-    """Train (or resume) one preset through the train command; returns wall seconds spent here."""
+def train_preset(
+    preset: str, data: Path, run_dir: Path, overrides: list[str], steps: int, progress: bool = False
+) -> float:
+    """Train (or resume) one preset through the train command; returns wall seconds spent here.
+    ``progress`` shows the train command's progress bar."""
     from mgdepth.cli import main
 
+    quiet = [] if progress else ["--no-progress"]
     args = [f"max_steps={steps}", *overrides]
     if (run_dir / "checkpoints" / "last" / "manifest.json").is_file():
-        argv = ["train", "--resume", str(run_dir), "--no-progress", *args]
+        argv = ["train", "--resume", str(run_dir), *quiet, *args]
     else:
         argv = [
             "train",
@@ -77,7 +83,7 @@ def train_preset(preset: str, data: Path, run_dir: Path, overrides: list[str], s
             str(data),
             "--out",
             str(run_dir),
-            "--no-progress",
+            *quiet,
             *args,
         ]
     t0 = time.perf_counter()
@@ -94,25 +100,35 @@ def run_ablation(
     steps: int = 300,
     overrides: list[str] | None = None,
     device: str = "auto",
+    progress: bool = False,
 ) -> list[AblationRow]:
+    """Train and evaluate each preset; with ``progress``, a line per preset on the ``mgdepth`` logger
+    (which preset, how far, its figures) and the train command's progress bar."""
     presets = presets or list(TABLE1_PRESETS)
     overrides = overrides or []
     for p in presets:
         resolve_config(p, overrides)  # refuse a bad preset or override before hours of training
     rows = []
-    for preset in presets:
+    say = log.info if progress else log.debug
+    for number, preset in enumerate(presets, start=1):
         run_dir = out / run_dir_name(preset)
         result_path = run_dir / RESULT_FILE
+        where = f"ablate [{number}/{len(presets)}] {preset}"
         if result_path.is_file():
             stored = json.loads(result_path.read_text(encoding="utf-8"))
             if stored.get("steps") == steps:
                 rows.append(AblationRow(**stored))
+                say(f"{where}: done earlier ({result_path})")
                 continue
-        seconds = train_preset(preset, data, run_dir, overrides, steps)
+        say(f"{where}: training {steps} steps into {run_dir}")
+        seconds = train_preset(preset, data, run_dir, overrides, steps, progress)
+        say(f"{where}: evaluating depth")
         metrics = evaluate_run(run_dir, data, device)
         row = AblationRow(preset, ROW_LABELS.get(preset, preset), metrics, steps, seconds)
         atomic_write_json(result_path, row.__dict__)
         rows.append(row)
+        figures = f"abs rel {metrics['abs_rel']:.3f}, rmse {metrics['rmse']:.3f}"
+        say(f"{where}: {figures} ({seconds:.0f} s training)")
     return rows
 
 
