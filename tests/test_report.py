@@ -180,3 +180,46 @@ def test_report_refine_steps_zero_leaves_only_posenet_and_negative_is_refused(ti
     assert "refined" not in trajectory and trajectory["refine_steps"] == 0
     assert "refinement (" not in out.read_text(encoding="utf-8")
     assert cli.main([*argv, "--refine-steps", "-1"]) == 2
+
+
+def _prepared_without(root, what: str):
+    """A prepared folder whose test scene lacks depth (KITTI odometry) or poses (KITTI raw)."""
+    from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
+
+    K = np.array([[40.0, 0, 48], [0, 40.0, 16], [0, 0, 1]])
+    frames = []
+    for i in range(6):
+        pose = np.eye(4)
+        pose[2, 3] = i
+        frames.append(Frame(np.full((32, 96, 3), 20 * i, np.uint8),
+                            depth=None if what == "depth" else np.full((32, 96), 5.0, np.float32),
+                            pose=None if what == "poses" else pose))  # fmt: skip
+    write_scene(root, "09", iter(frames), K)
+    write_split_files(root, {"train": [], "test": ["09"]})
+    return root
+
+
+def test_report_says_when_the_runs_data_cannot_be_scored(tiny_run, tmp_path, capsys, monkeypatch):
+    import mgdepth.demo
+    from mgdepth.report import eval_data_in, run_data_problem
+
+    run, data = tiny_run
+    # The held-out world the report falls back to: the fixture's, already rendered (saves 30 s).
+    monkeypatch.setattr(mgdepth.demo, "render_held_out_world", lambda *a, **k: eval_data_in(data, "world"))
+    assert run_data_problem(run) is None  # no run.json: nothing to explain
+    odom = _prepared_without(tmp_path / "odom", "depth")
+    raw = _prepared_without(tmp_path / "raw", "poses")
+    try:
+        (run / "run.json").write_text(json.dumps({"data": str(odom)}), encoding="utf-8")
+        assert "has no depth/*.npy in its test scenes" in run_data_problem(run)
+        (run / "run.json").write_text(json.dumps({"data": str(raw)}), encoding="utf-8")
+        assert "has no poses.txt in its test scenes" in run_data_problem(run)
+        out = tmp_path / "r.html"
+        assert cli.main(["report", str(run), "--out", str(out), "--refine-steps", "0"]) == 0
+        captured = capsys.readouterr()
+        assert "evaluating on a rendered held-out world instead" in captured.err
+        assert "not the run's own data" in captured.out
+        notes = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))["notes"]
+        assert "has no poses.txt" in notes[0] and "rendered held-out world instead" in notes[0]
+    finally:
+        (run / "run.json").unlink()

@@ -118,6 +118,35 @@ def run_data(run_dir: Path) -> EvalData | None:
     return eval_data_in(root, "the run's own held-out data")
 
 
+def run_data_problem(run_dir: Path) -> str | None:
+    """Why the run's own data cannot be evaluated on (no depth: KITTI odometry; no poses: KITTI raw),
+    or None when the run names no data folder."""
+    from mgdepth.commands.train import RUN_FILE
+    from mgdepth.data.prepared import load_scene, read_split
+    from mgdepth.io import resolve_under
+
+    try:
+        info = json.loads((run_dir / RUN_FILE).read_text(encoding="utf-8"))
+        data = Path(info["data"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    root = data if data.is_absolute() else run_dir / data
+    if not root.is_dir():
+        return f"the run's data {root} is not there any more"
+    split = "test" if (root / "test.txt").is_file() else "val"
+    try:
+        scenes = [load_scene(resolve_under(root, n), n) for n in read_split(root, split)]
+    except MgdepthError as err:
+        return f"the {split} scenes of the run's data {root} cannot be read ({err})"
+    depth = any(any(p is not None for p in s.depth_paths) for s in scenes)
+    poses = any(s.poses is not None for s in scenes)
+    lacks = " and ".join(w for w, has in (("depth/*.npy", depth), ("poses.txt", poses)) if not has)
+    return (
+        f"the run's data {root} has no {lacks or 'scene of 5+ frames with both depth and poses'} in its "
+        f"{split} scenes (KITTI raw has no poses, KITTI odometry no depth), so its figures are not computed"
+    )
+
+
 # --------------------------------------------------------------------------- loading frames
 
 
@@ -935,20 +964,29 @@ def evaluate_run(
     resolved = resolve_checkpoint(checkpoint if checkpoint is not None else run_dir)
     stage("load model")
     model = load_model(resolved, device=device)
+    problem = None
     with tempfile.TemporaryDirectory(prefix="mgdepth-report-") as tmp:
         if data is None:
             data = run_data(run_dir)
         if data is None:
             from mgdepth.demo import render_held_out_world
 
-            stage("render held-out world")
+            problem = run_data_problem(run_dir)
+            if problem:
+                stage(f"{problem}: evaluating on a rendered held-out world instead")
+            else:
+                stage("render held-out world")
             data = render_held_out_world(
                 Path(work_dir) if work_dir is not None else Path(tmp) / "world",
                 model.height,
                 model.width,
                 train_seed=model.config.seed,
             )
-        return evaluate(model, data, stage, refine_steps)
+        ev = evaluate(model, data, stage, refine_steps)
+    if problem:
+        ev.notes.insert(0, f"{problem}; every figure here is on the rendered held-out world instead")
+        ev.data_description += f" (not the run's own data: {problem})"
+    return ev
 
 
 def format_summary(ev: Evaluation) -> str:

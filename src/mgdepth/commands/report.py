@@ -68,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         refine_steps=args.refine_steps,
     )
     write_outputs(ev, args.run_dir, html_path, json_path)
+    print(f"evaluated on: {ev.data_description}")
     print(format_summary(ev))
     print(f"report:  {html_path}\nmetrics: {json_path}")
     return 0
