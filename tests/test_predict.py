@@ -250,7 +250,7 @@ def test_eval_depth_with_a_checkpoint_end_to_end(run_dir, model, tmp_path):
         assert data[key] == pytest.approx(expected[key], rel=1e-4)
 
 
-def test_predict_depth_defaults_to_the_shipped_model(tmp_path):
+def test_predict_depth_defaults_to_the_shipped_model(tmp_path, capsys, run_dir):
     from mgdepth.assets import shipped_checkpoint
 
     image = tmp_path / "frame.png"
@@ -260,3 +260,10 @@ def test_predict_depth_defaults_to_the_shipped_model(tmp_path):
     depth = np.load(out / "frame_depth.npy")
     expected = load_model(shipped_checkpoint(), device="cpu").predict_depth(read_image(image))
     assert depth.shape == (64, 224) and np.allclose(depth, expected, rtol=1e-4)
+    assert "trained only on mgdepth's synthetic world" in capsys.readouterr().err
+    # The same when it is named explicitly; a model of one's own gets no such warning.
+    argv = ["predict-depth", str(image), "--out", str(out), "--overwrite", "--no-progress", "--checkpoint"]
+    assert main([*argv, str(shipped_checkpoint())]) == 0
+    assert "synthetic world" in capsys.readouterr().err
+    assert main([*argv, str(run_dir)]) == 0
+    assert "synthetic world" not in capsys.readouterr().err

@@ -27,6 +27,25 @@ def checkpoint_or_shipped(checkpoint: Path | None) -> Path:
     return shipped_checkpoint()
 
 
+def warn_if_shipped(checkpoint: Path, what: str) -> None:
+    """A warning on the ``mgdepth`` logger when ``checkpoint`` is the shipped model, which only ever saw
+    the synthetic world: on real photos its output is not a real depth (or trajectory)."""
+    import logging
+
+    from mgdepth.assets import ASSETS_DIR, SHIPPED_MODEL
+
+    try:
+        shipped = Path(checkpoint).resolve() == (ASSETS_DIR / SHIPPED_MODEL).resolve()
+    except OSError:
+        return
+    if shipped:
+        logging.getLogger("mgdepth.commands").warning(
+            f"warning: the shipped model was trained only on mgdepth's synthetic world "
+            f"(docs/shipped_model.md); on real photos its {what} is not meaningful. Train on your own "
+            "footage (mgdepth prepare, mgdepth train) and pass --checkpoint RUN."
+        )
+
+
 def add_refine_steps_argument(parser: argparse.ArgumentParser) -> None:
     """``--refine-steps`` of the commands that evaluate a trajectory (demo, report)."""
     from mgdepth.report import REFINE_STEPS

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped
+from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped, warn_if_shipped
 from mgdepth.errors import MgdepthError
 
 NAME = "predict-depth"
@@ -209,7 +209,9 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise MgdepthError(f"--out {args.out} exists and is not a folder; give a folder for the depth maps.")
     plans = plan_inputs(list(args.inputs), args.out)
-    model = load_model(checkpoint_or_shipped(args.checkpoint), device=args.device)
+    checkpoint = checkpoint_or_shipped(args.checkpoint)
+    warn_if_shipped(checkpoint, "depth")
+    model = load_model(checkpoint, device=args.device)
     known = all(p.kind != "video" for p in plans)
     total = sum(1 if p.kind == "image" else len(p.files or []) for p in plans) if known else None
     written = skipped = 0

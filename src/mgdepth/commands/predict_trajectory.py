@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped
+from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped, warn_if_shipped
 from mgdepth.errors import MgdepthError
 
 NAME = "predict-trajectory"
@@ -266,7 +266,9 @@ def run(args: argparse.Namespace) -> int:
     times = read_kitti_times(args.times) if args.times is not None else None
     gt = read_trajectory(args.gt) if args.gt is not None else None  # errors before the slow part
     K = read_intrinsics(args.intrinsics) if args.intrinsics is not None else None
-    model = load_model(checkpoint_or_shipped(args.checkpoint), device=args.device)
+    checkpoint = checkpoint_or_shipped(args.checkpoint)
+    warn_if_shipped(checkpoint, "trajectory")
+    model = load_model(checkpoint, device=args.device)
     seq = open_sequence(args.input)
     if K is None and args.refine_steps:
         K = seq.intrinsics
