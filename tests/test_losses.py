@@ -58,9 +58,15 @@ def test_scale_consistency_is_zero_for_exact_geometry_and_grows_with_rescaling()
     rescaled = float(losses.scale_consistency_loss(d_ts2, d_ss2, valid2, 0.2))
     assert rescaled > 0.05
     assert rescaled > 50 * exact
-    # Both scaled together keep the scale consistent: still ~0 (mean normalisation).
-    d_ts3, d_ss3, valid3 = depth_consistency_pair(2 * v["depth_t"], 2 * v["depth_s"], v["T_t2s"] * 1, v["K"])
-    assert float(losses.scale_consistency_loss(d_ts3, d_ss3, valid3, 0.2)) < 0.2
+    # The whole scene twice as large (both depths and the translation doubled) is still consistent: as
+    # small as the exact case, while the same depths with the old translation are not.
+    T2 = v["T_t2s"].clone()
+    T2[..., :3, 3] *= 2
+    d_ts3, d_ss3, valid3 = depth_consistency_pair(2 * v["depth_t"], 2 * v["depth_s"], T2, v["K"])
+    doubled = float(losses.scale_consistency_loss(d_ts3, d_ss3, valid3, 0.2))
+    assert doubled < 1e-3 and doubled == pytest.approx(exact, abs=1e-4)
+    d_ts4, d_ss4, valid4 = depth_consistency_pair(2 * v["depth_t"], 2 * v["depth_s"], v["T_t2s"], v["K"])
+    assert float(losses.scale_consistency_loss(d_ts4, d_ss4, valid4, 0.2)) > 10 * max(doubled, 1e-4)
 
 
 def test_boolean_mask_processing_zeroes_both_images_at_or_below_theta():
@@ -82,7 +88,10 @@ def test_gan_gradient_reaches_depth_and_pose_through_synthesis_not_through_the_b
     v = two_views(dtype=torch.float32)
     depth = v["depth_t"].float().clone().requires_grad_()
     T = v["T_t2s"].float().clone().requires_grad_()
-    mask = torch.rand(1, 1, *depth.shape[-2:]).requires_grad_()
+    h, w = depth.shape[-2:]
+    mask = torch.full((1, 1, h, w), 0.9)
+    mask[..., :, : w // 2] = 0.2  # M_b removes the left half
+    mask.requires_grad_()
     synth, _ = inverse_warp(v["img_s"].float(), depth, T, v["K"].float())
     real, fake = losses.mask_processing(v["img_t"].float(), synth, mask, "boolean", 0.5)
     disc = torch.nn.Conv2d(3, 1, 3)
@@ -96,8 +105,9 @@ def test_gan_gradient_reaches_depth_and_pose_through_synthesis_not_through_the_b
     interior[2:-2, 2:-2] = True
     # Pixels removed by M_b get no gradient (away from the 3x3 conv's reach of kept pixels).
     removed = ~mb & interior & ~torch.nn.functional.max_pool2d(mb[None, None].float(), 5, 1, 2)[0, 0].bool()
-    if removed.any():
-        assert float(depth.grad[0, 0][removed].abs().max()) == 0.0
+    assert int(removed.sum()) > 0.3 * h * w
+    assert float(depth.grad[0, 0][removed].abs().max()) == 0.0
+    assert float(depth.grad[0, 0][mb & interior].abs().sum()) > 0  # kept pixels do get a gradient
 
 
 def test_discriminator_and_generator_adversarial_losses():
