@@ -317,3 +317,23 @@ def test_orbslam2_stereo_kitti00_matches_published_figures():
     se3 = evaluate_trajectory(gt, orb, align_mode="6dof")
     assert round(se3["ate"], 1) == 1.3
     assert se3["t_err"] == pytest.approx(metric["t_err"], rel=1e-9)  # a rigid motion cannot change drift
+
+
+# evo's own APE results on these files (evo_ape kitti KITTI_00_gt.txt KITTI_00_X.txt -a: translation
+# part, SE(3) Umeyama alignment), from the stats.json of MichaelGrupp/evo test/data/res_files/orb_ape.zip
+# and sptam_ape.zip (commit 26d0953d4da0f0cb56f90ba6269a15e72f69d3ad): figures of an external tool.
+EVO_APE_RMSE = {"KITTI_00_ORB.txt": 1.3034497145650266, "KITTI_00_SPTAM.txt": 3.738487907582613}
+
+
+@pytest.mark.skipif(not (SHARED / "evo").is_dir(), reason=f"reference data absent: {SHARED / 'evo'}")
+@pytest.mark.parametrize("name", sorted(EVO_APE_RMSE))
+def test_ate_matches_evo_ape_on_kitti00(name):
+    """mgdepth anchors both trajectories at the first frame as kitti-odom-eval does (P <- inv(P0) P). The
+    files' first rotations are orthonormal only to ~1e-7, so that anchoring is not exactly rigid and moves
+    the RMSE in the 6th digit; Umeyama on the raw positions (evo) gives evo's figure to 1e-12."""
+    gt = read_kitti_poses(SHARED / "evo" / "KITTI_00_gt.txt")
+    est = read_kitti_poses(SHARED / "evo" / name)
+    result = evaluate_trajectory(gt, est, align_mode="6dof")
+    assert result["ate"] == pytest.approx(EVO_APE_RMSE[name], rel=1e-5)
+    aligned, _ = align(gt.poses, est.poses, "6dof")  # no anchoring: evo's procedure
+    assert ate(gt.poses, aligned) == pytest.approx(EVO_APE_RMSE[name], rel=1e-12)
