@@ -62,6 +62,48 @@ def test_resnet50_depth_forward_at_416x128():
     assert all(bool(torch.isfinite(d).all()) for d in disps)
 
 
+def test_resnet50_depthnet_is_geonets_decoder_and_coarser_disparities_feed_finer_ones():
+    """GeoNet's disp_net_res50: BN + ReLU 3x3 convs, widths 512..16, each disparity fed (upsampled x2)
+    into the next finer level. Perturbing the coarsest head changes the finest output only there."""
+    torch.manual_seed(0)
+    geo = DispResNet("resnet50").eval()
+    assert geo.decoder == "geonet" and geo.decoder_channels == (16, 32, 64, 128, 256, 512)
+    assert [seq[0].out_channels for seq in geo.geonet.upconv] == [16, 32, 64, 128, 256]
+    # iconv inputs: upconv + skip (+ the coarser disparity at 1/1, 1/2, 1/4): torchvision skips 64..1024
+    widths = [16 + 1, 32 + 64 + 1, 64 + 256 + 1, 128 + 512, 256 + 1024]
+    assert [seq[0].in_channels for seq in geo.geonet.iconv] == widths
+    assert any(isinstance(m, nn.BatchNorm2d) for m in geo.geonet.modules())
+    sc = DispResNet("resnet50", decoder="sc-sfmlearner").eval()
+    assert sc.decoder == "sc-sfmlearner" and not hasattr(sc, "geonet")
+    x = torch.rand(1, 3, 64, 96)
+    for net, feeds in ((geo, True), (sc, False)):
+        with torch.no_grad():
+            before = net(x)
+            net.disp_heads[3].bias.add_(1.0)  # the 1/8 disparity only
+            after = net(x)
+        assert not torch.allclose(before[3], after[3])
+        assert torch.allclose(before[0], after[0]) is not feeds, net.decoder
+    one = DispResNet("resnet50", num_scales=1).eval()
+    assert len(one.disp_heads) == 4  # still all four: the finest is computed from the coarser ones
+    with torch.no_grad():
+        assert [tuple(d.shape) for d in one(x)] == [(1, 1, 64, 96)]
+    assert DispResNet("resnet18").decoder == "sc-sfmlearner"  # auto: the shipped model's decoder
+    assert DispResNet("resnet18", decoder="geonet").decoder == "geonet"
+    with pytest.raises(MgdepthError, match="unknown depth decoder"):
+        DispResNet("resnet50", decoder="vgg")
+
+
+def test_checkpoints_without_a_depth_decoder_key_load_as_sc_sfmlearner():
+    import json
+
+    from mgdepth.train.checkpoint import config_from_metadata
+
+    old = {k: v for k, v in preset("bmp").to_dict().items() if k != "depth_decoder"}
+    assert config_from_metadata({"config": json.dumps(old)}, "old").depth_decoder == "sc-sfmlearner"
+    assert preset("bmp").depth_decoder == "auto"
+    assert build_networks(preset("bmp")).depth.decoder == "geonet"
+
+
 def test_depth_same_outputs_in_train_and_eval_mode_and_num_scales():
     torch.manual_seed(0)
     net = DispResNet("resnet18", num_scales=2)

@@ -51,9 +51,10 @@ class Config:
     loss_resolution: str = "scale"  # Eq. (4)/(6) at each scale's size (paper) | "full" (monodepth2)
     freeze_depth: bool = False  # not in the paper: train PoseNet/MaskNet only, DepthNet stays fixed
     # ---- networks
-    depth_encoder: str = "resnet50"  # DispResNet (GeoNet) | resnet18 for small machines
-    max_disparity: float = 10.01  # DepthNet output 0.01 + (max - 0.01) sigmoid, GeoNet: 10.01 (method.md)
-    init_disparity: float = 0.0  # initial disparity everywhere; 0 = the sigmoid midpoint (GeoNet)
+    depth_encoder: str = "resnet50"  # DispResNet encoder | resnet18 for small machines
+    depth_decoder: str = "auto"  # geonet (GeoNet's disp_net_res50) | sc-sfmlearner; auto: geonet on resnet50
+    max_disparity: float = 10.01  # DepthNet output 0.01 + (max - 0.01) sigmoid, SC-SfMLearner's (method.md)
+    init_disparity: float = 0.0  # initial disparity everywhere; 0 = the sigmoid midpoint
     mask_skips: bool = True  # the paper's encoder->decoder skips; False = SfMLearner's PoseExpNet
     rotation_mode: str = "euler"
     disc_base_channels: int = 16  # DispNet encoder widths x 16/64; 64 = DispNet exactly (docs/method.md)
@@ -125,6 +126,8 @@ class Config:
             "choose auto, always, never or max_error",
         )
         need(self.depth_encoder in ("resnet50", "resnet18"), "depth_encoder", "choose resnet50 or resnet18")
+        need(self.depth_decoder in ("auto", "geonet", "sc-sfmlearner"), "depth_decoder",
+             "choose auto, geonet or sc-sfmlearner")
         need(self.rotation_mode in ("euler", "axisangle"), "rotation_mode", "choose euler or axisangle")
         need(self.amp in ("none", "bf16", "fp16"), "amp", "choose none, bf16 or fp16")
         need(self.best_metric in ("abs_rel", "photometric"), "best_metric", "choose abs_rel or photometric")

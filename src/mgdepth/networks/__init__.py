@@ -53,7 +53,7 @@ class Networks:
 def build_networks(cfg: Config) -> Networks:
     """Networks for a config: depth encoder, scales, sources = sequence_length - 1, mask, skips, GAN."""
     depth = DispResNet(cfg.depth_encoder, cfg.num_scales, max_disparity=cfg.max_disparity,
-                       init_disparity=cfg.init_disparity)
+                       init_disparity=cfg.init_disparity, decoder=cfg.depth_decoder)
     pose = PoseMaskNet(num_sources=cfg.sequence_length - 1, with_mask=cfg.use_mask, skips=cfg.mask_skips,
                        num_scales=cfg.num_scales)
     disc = Discriminator(cfg.disc_base_channels) if cfg.use_gan else None

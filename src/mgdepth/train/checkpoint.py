@@ -45,6 +45,7 @@ MODULE_NAMES = ("depth", "pose", "disc")
 # Config keys that decide which tensors exist and their shapes.
 ARCHITECTURE_KEYS = (
     "depth_encoder",
+    "depth_decoder",
     "num_scales",
     "sequence_length",
     "use_mask",
@@ -415,6 +416,8 @@ def config_from_metadata(metadata: dict[str, str], source: str) -> Config:
         raise MgdepthError(f"checkpoint {source} stores no readable config ({err}).") from err
     if not isinstance(values, dict):
         raise MgdepthError(f"checkpoint {source} stores a config that is not a mapping.")
+    # Checkpoints from before depth_decoder existed all have SC-SfMLearner's decoder.
+    values.setdefault("depth_decoder", "sc-sfmlearner")
     return apply_overrides(Config(), values, source=f"the config stored in {source}").validate()
 
 
