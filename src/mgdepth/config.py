@@ -189,6 +189,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         alpha2=0.1,
         phi=0.5,
         rec_valid_mask="always",
+        depth_decoder="sc-sfmlearner",  # SC-SfMLearner's DispResNet decoder, not GeoNet's
     ),
     "gamma-1e-2": dict(gamma=1e-2),
     "gamma-1e-3": dict(gamma=1e-3),
