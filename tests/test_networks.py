@@ -73,24 +73,24 @@ def test_resnet50_depthnet_is_geonets_decoder_and_coarser_disparities_feed_finer
     widths = [16 + 1, 32 + 64 + 1, 64 + 256 + 1, 128 + 512, 256 + 1024]
     assert [seq[0].in_channels for seq in geo.geonet.iconv] == widths
     assert any(isinstance(m, nn.BatchNorm2d) for m in geo.geonet.modules())
-    sc = DispResNet("resnet50", decoder="sc-sfmlearner").eval()
-    assert sc.decoder == "sc-sfmlearner" and not hasattr(sc, "geonet")
+    # The behaviour on the (cheaper) ResNet-18 trunk: the decoder is the same code.
+    geo18 = DispResNet("resnet18", decoder="geonet").eval()
+    sc = DispResNet("resnet18").eval()
+    assert geo18.decoder == "geonet" and sc.decoder == "sc-sfmlearner" and not hasattr(sc, "geonet")
     x = torch.rand(1, 3, 64, 96)
-    for net, feeds in ((geo, True), (sc, False)):
+    for net, feeds in ((geo18, True), (sc, False)):
         with torch.no_grad():
             before = net(x)
             net.disp_heads[3].bias.add_(1.0)  # the 1/8 disparity only
             after = net(x)
         assert not torch.allclose(before[3], after[3])
         assert torch.allclose(before[0], after[0]) is not feeds, net.decoder
-    one = DispResNet("resnet50", num_scales=1).eval()
+    one = DispResNet("resnet18", num_scales=1, decoder="geonet").eval()
     assert len(one.disp_heads) == 4  # still all four: the finest is computed from the coarser ones
     with torch.no_grad():
         assert [tuple(d.shape) for d in one(x)] == [(1, 1, 64, 96)]
-    assert DispResNet("resnet18").decoder == "sc-sfmlearner"  # auto: the shipped model's decoder
-    assert DispResNet("resnet18", decoder="geonet").decoder == "geonet"
     with pytest.raises(MgdepthError, match="unknown depth decoder"):
-        DispResNet("resnet50", decoder="vgg")
+        DispResNet("resnet18", decoder="vgg")
 
 
 def test_checkpoints_without_a_depth_decoder_key_load_as_sc_sfmlearner():
