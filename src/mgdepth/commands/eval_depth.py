@@ -121,6 +121,7 @@ class DepthSample:
     name: str
     load_gt: Callable[[], np.ndarray]
     load_image: Callable[[], np.ndarray]
+    load_classes: Callable[[], np.ndarray] | None = None  # class map at the gt size (built-in world)
 
 
 def kitti_name(folder: str, frame: int, side: str) -> str:
@@ -225,10 +226,13 @@ def generic_samples(root: Path, split: Path | None) -> list[DepthSample]:
 
     if not root.is_dir():
         raise MgdepthError(f"data folder {root} does not exist; pass a prepared-format folder with --data.")
+    from mgdepth.data.classes import read_class_map
+
     samples = []
     for scene_name in _generic_scenes(root, split):
         scene = load_scene(resolve_under(root, scene_name), scene_name)
-        for frame, depth in zip(scene.frames, scene.depth_paths, strict=True):
+        classes = scene.class_paths or [None] * len(scene.frames)
+        for frame, depth, cls in zip(scene.frames, scene.depth_paths, classes, strict=True):
             if depth is None:
                 continue
             samples.append(
@@ -236,6 +240,7 @@ def generic_samples(root: Path, split: Path | None) -> list[DepthSample]:
                     f"{scene_name}/{frame.stem}",
                     (lambda d=depth, f=frame: read_depth(d, image_size(f))),
                     (lambda f=frame: read_image(f)),
+                    None if cls is None else (lambda c=cls, f=frame: read_class_map(c, image_size(f))),
                 )
             )
     if not samples:
@@ -497,6 +502,38 @@ def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return 1.0 / (resize_bilinear(1.0 / (pred + 1e-6), hw) + 1e-6)
 
 
+def _depth_by_class(inputs, data: Path, max_depth: float) -> dict[str, dict[str, dict[str, float]]]:
+    """Per class group: the predictions and, on the same pixels, a constant depth and (when the folder
+    has a training split with depth) the average-layout prior of its training frames."""
+    from mgdepth import baselines
+    from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
+    from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
+    from mgdepth.io import resolve_under
+
+    preds, gts, classes = inputs
+    out = {
+        "model": evaluate_depth_by_class(preds, gts, classes, max_depth=max_depth),
+        "constant": evaluate_depth_by_class(
+            [baselines.constant_depth(g.shape) for g in gts], gts, classes, max_depth=max_depth
+        ),
+    }
+    try:
+        train = read_split(data, "train") if (data / "train.txt").is_file() else []
+        depths = []
+        for name in train:
+            scene = load_scene(resolve_under(data, name), name)
+            paths = [(f, d) for f, d in zip(scene.frames, scene.depth_paths, strict=True) if d is not None]
+            depths += [read_depth(d, image_size(f)) for f, d in paths[:: max(1, len(paths) // 10)]]
+        if depths and len({d.shape for d in depths}) == 1:
+            prior = baselines.layout_prior(depths, max_depth=max_depth)
+            out["layout"] = evaluate_depth_by_class(
+                [baselines.fit_prior(prior, g.shape) for g in gts], gts, classes, max_depth=max_depth
+            )
+    except MgdepthError:
+        pass  # no usable training split: the layout column is left out
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from mgdepth.evaluation.depth import (
         DEFAULT_MAX_DEPTH,
@@ -505,6 +542,7 @@ def run(args: argparse.Namespace) -> int:
         format_depth_table,
         scale_statistics,
     )
+    from mgdepth.evaluation.depth_classes import format_class_table
     from mgdepth.io import atomic_write_json
 
     if args.save_predictions is not None and args.checkpoint is None:
@@ -513,6 +551,10 @@ def run(args: argparse.Namespace) -> int:
     max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
     samples = build_samples(args)
     per_image, kept_names, kept_depths = [], [], []
+    # Per-class breakdown (generic protocol, data with class maps): the arrays are kept for it.
+    by_class_inputs: tuple[list, list, list] | None = None
+    if args.protocol == "generic" and median_scaling and all(s.load_classes is not None for s in samples):
+        by_class_inputs = ([], [], [])
     from tqdm import tqdm
 
     total = len(samples) if isinstance(samples, list) else None
@@ -535,6 +577,9 @@ def run(args: argparse.Namespace) -> int:
         except MgdepthError as err:
             raise MgdepthError(f"image {sample.name}: {err}") from err
         per_image.append({"name": sample.name, **metrics})
+        if by_class_inputs is not None:
+            for kept, value in zip(by_class_inputs, (pred, gt, sample.load_classes()), strict=True):
+                kept.append(value)
         if args.save_predictions is not None:
             kept_names.append(sample.name)
             kept_depths.append(pred)
@@ -554,6 +599,10 @@ def run(args: argparse.Namespace) -> int:
         med, spread = scales["median"], scales["std_over_median"]
         print(f"median scaling ratios: median {med:.3f}, std/median {spread:.3f}")
     print(f"{len(per_image)} images")
+    by_class = None
+    if by_class_inputs is not None:
+        by_class = _depth_by_class(by_class_inputs, args.data, max_depth)
+        print(format_class_table(by_class))
     if args.json:
         atomic_write_json(
             args.json,
@@ -572,6 +621,7 @@ def run(args: argparse.Namespace) -> int:
                 "scale_ratios": scales,
                 "data": str(args.data),
                 "source": str(args.checkpoint or args.predictions),
+                **({"by_class": by_class} if by_class is not None else {}),
                 "per_image": per_image,
             },
         )
