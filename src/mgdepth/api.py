@@ -7,7 +7,9 @@
 Images are resized to the network's input size (``model.height`` x ``model.width``, from the
 checkpoint's config) with antialiased bilinear interpolation (PIL's ``BILINEAR``, what the preparers
 use), and each predicted disparity is resized back to its image's own size before ``depth = 1/disp``.
-Depth is in the network's own (monocular, relative) scale.
+Depth is in the network's own (monocular, relative) scale, unless a camera height is given: then
+the road plane fitted to each depth map makes it metric (``predict_depth(image, camera_height=1.65,
+intrinsics=K)``; ``predict_metric_depth`` also returns the plane and scale; :mod:`mgdepth.metric_scale`).
 
 Relative poses (see :func:`combine_snippet_transforms`): the PoseNet sees snippets of
 ``sequence_length`` frames with the target in the middle and returns ``T_target->source``. The snippet
@@ -39,6 +41,7 @@ __all__ = [
     "COMBINE_MODES",
     "DepthPoseModel",
     "MaskPrediction",
+    "MetricDepth",
     "chain_relative_poses",
     "combine_snippet_transforms",
     "load_model",
@@ -145,6 +148,25 @@ class MaskPrediction:
     masked_synthesized: np.ndarray  # Î_s^{M_b} = M_b Î_s, Eq. (14) (S,h,w,3): its fake input
     float_masked_target: np.ndarray  # I_t^{M_f} = M I_t, Eq. (16) (S,h,w,3), for Fig. 5's comparison
     theta: float  # the threshold of Eq. (12), from the checkpoint's config
+
+
+@dataclass
+class MetricDepth:
+    """One image's depth made metric by its road plane (:meth:`DepthPoseModel.predict_metric_depth`).
+
+    ``depth`` is None (and ``reason`` says why) when no road plane was found; ``relative_depth`` is
+    the network's own output either way, and ``depth = scale * relative_depth``."""
+
+    depth: np.ndarray | None  # float32 HxW metres
+    relative_depth: np.ndarray  # float32 HxW, the network's scale
+    scale: float | None
+    plane: object | None  # mgdepth.metric_scale.GroundPlane, in relative_depth's units
+    reason: str | None
+    camera_height: float
+
+    @property
+    def ok(self) -> bool:
+        return self.depth is not None
 
 
 # --------------------------------------------------------------------------- the model
@@ -265,9 +287,27 @@ class DepthPoseModel:
 
     # ------------------------------------------------------------------ depth
 
-    def predict_depth(self, images, batch_size: int = 8):
+    def predict_depth(
+        self, images, batch_size: int = 8, camera_height: float | None = None, intrinsics=None
+    ):
         """Depth for one uint8 HxWx3 image (-> float32 HxW), a list of them of any sizes (-> list), or a
-        float tensor (B,3,H,W) in [0,1] (-> list of B arrays). Each map has its input's size."""
+        float tensor (B,3,H,W) in [0,1] (-> list of B arrays). Each map has its input's size.
+
+        With ``camera_height`` (metres above the road, KITTI 1.65) and ``intrinsics`` (3x3 at the
+        images' size, or one per image) the depth is metric, scaled by the road plane of each image
+        (:meth:`predict_metric_depth` also returns the plane and the scale); an image without a road
+        plane raises :class:`mgdepth.metric_scale.NoGroundPlaneError`."""
+        if camera_height is not None:
+            results = self.predict_metric_depth(images, intrinsics, camera_height, batch_size)
+            single = not isinstance(results, list)
+            for i, r in enumerate([results] if single else results):
+                if not r.ok:
+                    from mgdepth.metric_scale import NoGroundPlaneError
+
+                    raise NoGroundPlaneError(f"image {i}: {r.reason}")
+            return results.depth if single else [r.depth for r in results]
+        if intrinsics is not None:
+            raise MgdepthError("intrinsics are only used with camera_height (metric depth); pass both.")
         if batch_size < 1:
             raise MgdepthError(f"batch_size must be >= 1, got {batch_size}")
         items, single = self._inputs(images)
@@ -279,6 +319,39 @@ class DepthPoseModel:
                 for k, (_, hw) in enumerate(prepared):
                     d = self._resize(disp[k : k + 1], hw)
                     out.append((1.0 / d)[0, 0].cpu().numpy().astype(np.float32))
+        return out[0] if single else out
+
+    def predict_metric_depth(
+        self, images, intrinsics, camera_height: float = 1.65, batch_size: int = 8, **fit_options
+    ):
+        """:class:`MetricDepth` (metric depth, scale, road plane, or the reason it was refused) for
+        one image (-> one) or several (-> list), each scaled by its own road plane so that the camera
+        sits ``camera_height`` metres above it (:mod:`mgdepth.metric_scale`; ``fit_options`` go to
+        its ``fit_ground_plane``). ``intrinsics``: 3x3 at the images' size, or a list, one per image.
+        For a whole sequence, :class:`mgdepth.metric_scale.SequenceScale` gives one robust scale."""
+        from mgdepth.metric_scale import check_camera_height, estimate_scale
+
+        camera_height = check_camera_height(camera_height)
+        if intrinsics is None:
+            raise MgdepthError(
+                "metric depth needs the camera intrinsics (3x3 at the image size) to find the road "
+                "plane; pass intrinsics=K."
+            )
+        depths = self.predict_depth(images, batch_size)
+        single = not isinstance(depths, list)
+        depths = [depths] if single else depths
+        Ks = np.asarray(intrinsics, dtype=np.float64)
+        if Ks.shape == (3, 3):
+            Ks = np.broadcast_to(Ks, (len(depths), 3, 3))
+        if Ks.shape != (len(depths), 3, 3):
+            raise MgdepthError(
+                f"intrinsics must be one 3x3 matrix or one per image ({len(depths)}), got shape {Ks.shape}"
+            )
+        out = []
+        for depth, K in zip(depths, Ks, strict=True):
+            est = estimate_scale(depth, K, camera_height, **fit_options)
+            metric = (depth * np.float32(est.scale)).astype(np.float32) if est.ok else None
+            out.append(MetricDepth(metric, depth, est.scale, est.plane, est.reason, camera_height))
         return out[0] if single else out
 
     # ------------------------------------------------------------------ poses

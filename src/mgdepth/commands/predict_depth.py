@@ -3,6 +3,8 @@
 Outputs, per input frame, under ``--out`` (names from the input names, see docs/inference.md):
 ``<name>_depth.png`` (uint16, depth * 256, like KITTI's depth PNGs; 0 never occurs), ``<name>_depth.npy``
 (float32) and ``<name>_colour.png`` (inverse depth, magma). A rerun skips frames whose outputs all exist.
+``depth_info.json`` in ``--out`` says the units: relative, or metres with ``--camera-height``
+(mgdepth.commands.depth_metric: intrinsics, undistortion, road-plane scale, point clouds).
 """
 
 from __future__ import annotations
@@ -57,6 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     parser.add_argument("--overwrite", action="store_true", help="redo frames whose outputs already exist")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    from mgdepth.commands import depth_metric
+
+    depth_metric.add_arguments(parser)
 
 
 # --------------------------------------------------------------------------- planning the outputs
@@ -148,24 +153,25 @@ def output_paths(base: Path, fmt: str, colour: bool) -> dict[str, Path]:
     return out
 
 
-def frames_of(plans: list[InputPlan]) -> Iterator[tuple[Path, Callable[[], np.ndarray]]]:
-    """(output base, image loader) of every frame; videos are decoded one frame at a time."""
+def frames_of(plans: list[InputPlan]) -> Iterator[tuple[Path, Callable[[], np.ndarray], Path | None]]:
+    """(output base, image loader, image file or None for a video frame) of every frame; videos are
+    decoded one frame at a time."""
     from mgdepth.data.video import open_video
     from mgdepth.io import read_image
 
     for plan in plans:
         if plan.kind == "image":
-            yield plan.out_dir / plan.name, (lambda p=plan.path: read_image(p))
+            yield plan.out_dir / plan.name, (lambda p=plan.path: read_image(p)), plan.path
         elif plan.kind == "folder":
             taken: set[str] = set()
             for file in plan.files or []:
-                yield plan.out_dir / unique_name(file, taken), (lambda p=file: read_image(p))
+                yield plan.out_dir / unique_name(file, taken), (lambda p=file: read_image(p)), file
         else:
             source = open_video(plan.path)
             try:
-                yield plan.out_dir / "000000", (lambda f=source.first: f)
+                yield plan.out_dir / "000000", (lambda f=source.first: f), None
                 for index, frame in enumerate(source.frames, start=1):
-                    yield plan.out_dir / f"{index:06d}", (lambda f=frame: f)
+                    yield plan.out_dir / f"{index:06d}", (lambda f=frame: f), None
             finally:
                 source.close()
 
@@ -203,41 +209,54 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from mgdepth.api import load_model
+    from mgdepth.commands.depth_metric import DepthMetric
 
     if args.batch_size < 1:
         raise MgdepthError(f"--batch-size must be at least 1, got {args.batch_size}")
     if args.out.exists() and not args.out.is_dir():
         raise MgdepthError(f"--out {args.out} exists and is not a folder; give a folder for the depth maps.")
     plans = plan_inputs(list(args.inputs), args.out)
+    metric = DepthMetric(args, single_image=len(plans) == 1 and plans[0].kind == "image")
     model = load_model(checkpoint_or_shipped(args.checkpoint), device=args.device)
     known = all(p.kind != "video" for p in plans)
     total = sum(1 if p.kind == "image" else len(p.files or []) for p in plans) if known else None
     written = skipped = 0
-    pending: list[tuple[dict[str, Path], np.ndarray]] = []
+    pending: list[tuple[dict[str, Path], np.ndarray, Path, object]] = []
     bar = tqdm(total=total, unit="frame", desc="predict depth", disable=args.no_progress or None)
 
     def flush() -> None:
         nonlocal written
-        depths = model.predict_depth([image for _, image in pending], batch_size=args.batch_size)
-        for (paths, _), depth in zip(pending, depths, strict=True):
+        depths = model.predict_depth([item[1] for item in pending], batch_size=args.batch_size)
+        for (paths, image, base, camera), depth in zip(pending, depths, strict=True):
+            depth = metric.finish(base, depth, camera)
+            if depth is None:  # no road plane and no running scale yet: nothing metric to write
+                continue
             write_outputs(paths, depth)
-        written += len(pending)
+            metric.write_extra(paths, depth, image, camera)
+            written += 1
         bar.update(len(pending))
         pending.clear()
 
     try:
-        for base, load in frames_of(plans):
-            paths = output_paths(base, args.format, args.colour)
+        for base, load, source in frames_of(plans):
+            paths = {**output_paths(base, args.format, args.colour), **metric.extra_paths(base)}
             if not args.overwrite and all(p.exists() for p in paths.values()):
                 skipped += 1
                 bar.update(1)
                 continue
-            pending.append((paths, load()))
+            image, camera = metric.prepare(load(), source)
+            pending.append((paths, image, base, camera))
             if len(pending) == args.batch_size:
                 flush()
         if pending:
             flush()
     finally:
         bar.close()
-    print(f"{written + skipped} frames: {written} predicted, {skipped} skipped (outputs exist) -> {args.out}")
+        metric.write_info()
+    refused = f", {metric.refused} refused" if metric.refused else ""
+    print(
+        f"{written + skipped + metric.refused} frames: {written} predicted{refused}, {skipped} skipped "
+        f"(outputs exist) -> {args.out}"
+    )
+    print(metric.summary())
     return 0

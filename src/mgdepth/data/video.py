@@ -48,6 +48,7 @@ class FrameSource:
     fps: float | None
     total: int | None
     close: Callable[[], None]  # releases the decoder
+    first_path: Path | None = None  # a folder's first image (its EXIF may give the intrinsics)
 
 
 # --------------------------------------------------------------------------- reading
@@ -82,7 +83,7 @@ def open_folder(folder: Path) -> FrameSource:
                 )
             yield image
 
-    return FrameSource(rest(), first, None, len(files), lambda: None)
+    return FrameSource(rest(), first, None, len(files), lambda: None, files[0])
 
 
 def open_video(path: Path) -> FrameSource:
@@ -174,8 +175,10 @@ def prepared_frames(
     static_threshold: float,
     stats: VideoStats,
     progress: bool = True,
+    undistort: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Iterator[Frame]:
-    """Subsample, crop, resize and de-duplicate the source frames, counting each decision in ``stats``."""
+    """Subsample, undistort, crop, resize and de-duplicate the source frames, counting each decision
+    in ``stats``."""
     from tqdm import tqdm
 
     def all_frames() -> Iterator[np.ndarray]:
@@ -195,6 +198,8 @@ def prepared_frames(
             if not subsample_keep(index, every, source.fps, fps_out):
                 stats.subsampled_out += 1
                 continue
+            if undistort is not None:
+                image = undistort(image)
             if crop_box is not None:
                 top, left, ch, cw = crop_box
                 image = image[top : top + ch, left : left + cw]
@@ -219,18 +224,20 @@ def prepared_frames(
 # --------------------------------------------------------------------------- intrinsics
 
 
-def input_intrinsics(args: argparse.Namespace, in_hw: tuple[int, int]) -> np.ndarray:
-    """Intrinsics at the input resolution, from ``--intrinsics fx fy cx cy`` or ``--hfov``."""
-    if args.intrinsics is not None:
-        fx, fy, cx, cy = args.intrinsics
-        if not all(np.isfinite(v) for v in args.intrinsics) or fx <= 0 or fy <= 0:
-            raise MgdepthError(f"--intrinsics {args.intrinsics}: fx, fy must be positive, all values finite.")
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
-    if not 0.0 < args.hfov < 180.0:
-        raise MgdepthError(f"--hfov {args.hfov} must be a horizontal field of view in (0, 180) degrees.")
-    from mgdepth.geometry import intrinsics_from_fov  # torch: not at import (`mgdepth --help`)
+def input_camera(args: argparse.Namespace, in_hw: tuple[int, int], first_path: Path | None = None):
+    """The camera at the input resolution, from the first source given (mgdepth.intrinsics_sources:
+    --intrinsics, --hfov, --calibration, --colmap, the first photo's EXIF)."""
+    from mgdepth.camera_options import camera_from_args, missing_camera_message
 
-    return intrinsics_from_fov(in_hw[1], in_hw[0], args.hfov)
+    camera = camera_from_args(args, in_hw, exif_image=first_path)
+    if camera is None:
+        raise MgdepthError(missing_camera_message("prepare video"))
+    return camera
+
+
+def input_intrinsics(args: argparse.Namespace, in_hw: tuple[int, int]) -> np.ndarray:
+    """Intrinsics at the input resolution (see :func:`input_camera`)."""
+    return input_camera(args, in_hw).K
 
 
 def output_intrinsics(
@@ -277,11 +284,12 @@ def add_split_entry(out_dir: Path, scene: str) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", type=Path, help="video file (mp4/avi/mov/...) or a folder of frames")
     parser.add_argument("--out", type=Path, required=True, help="prepared dataset folder (created if needed)")
-    cam = parser.add_mutually_exclusive_group(required=True)
-    cam.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
-                     help="pinhole intrinsics in pixels at the INPUT resolution")
-    cam.add_argument("--hfov", type=float, metavar="DEG",
-                     help="horizontal field of view in degrees (square pixels assumed)")
+    from mgdepth.camera_options import add_camera_arguments
+
+    # Lens distortion of --calibration/--colmap is removed from every frame before it is written.
+    add_camera_arguments(
+        parser, "pinhole intrinsics FX FY CX CY in pixels at the INPUT resolution, or a cam.txt"
+    )
     parser.add_argument("--height", type=int, default=128, help="output frame height (default 128)")
     parser.add_argument("--width", type=int, default=416, help="output frame width (default 416)")
     step = parser.add_mutually_exclusive_group()
@@ -334,11 +342,16 @@ def run(args: argparse.Namespace) -> int:
     try:
         in_hw = source.first.shape[:2]
         crop_box = aspect_crop_box(in_hw, out_hw) if args.crop_to_aspect else None
-        K = output_intrinsics(input_intrinsics(args, in_hw), in_hw, out_hw, crop_box)
+        camera = input_camera(args, in_hw, source.first_path)
+        print(camera.describe())
+        from mgdepth.undistort import undistorter_for
+
+        undistort = undistorter_for(camera)
+        K = output_intrinsics(camera.K, in_hw, out_hw, crop_box)
         stats = VideoStats()
         frames = prepared_frames(
             source, out_hw, crop_box, args.every, args.fps, args.static_threshold, stats,
-            progress=not args.no_progress,
+            progress=not args.no_progress, undistort=undistort,
         )
         try:
             write_scene(out_dir, scene, frames, K, image_ext=args.image_ext, overwrite=True)

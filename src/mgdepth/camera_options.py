@@ -1,0 +1,88 @@
+"""The camera options shared by ``prepare video``, ``predict-depth`` and ``predict-trajectory``:
+intrinsics from several sources (mgdepth.intrinsics_sources) and metric scale from a camera height
+(mgdepth.metric_scale). Argparse glue, like the preparers' own; no torch here (``mgdepth --help``
+builds these parsers)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+SOURCES_HELP = (
+    "intrinsics, first given wins: --intrinsics, --hfov, --calibration, --colmap, a prepared scene's "
+    "cam.txt, a photo's EXIF 35 mm focal length; the one used is printed"
+)
+
+
+def add_camera_arguments(parser: argparse.ArgumentParser, intrinsics_help: str | None = None) -> None:
+    group = parser.add_argument_group("camera", SOURCES_HELP)
+    group.add_argument(
+        "--intrinsics",
+        nargs="+",
+        default=None,
+        metavar="FX_FY_CX_CY|CAM_TXT",
+        help=intrinsics_help
+        or "four numbers FX FY CX CY in pixels at the input frames' size, or a cam.txt file (3x3, or "
+        "a 3x4 projection)",
+    )
+    group.add_argument("--hfov", type=float, default=None, metavar="DEG",
+                       help="horizontal field of view in degrees (square pixels, centred principal point)")
+    group.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                       help="OpenCV calibration (YAML from cv::FileStorage or ROS camera_info, or JSON): "
+                       "camera matrix, distortion (k1 k2 p1 p2 k3, or fisheye k1..k4), image size")
+    group.add_argument("--colmap", type=Path, default=None, metavar="CAMERAS_TXT",
+                       help="a COLMAP cameras.txt (PINHOLE, SIMPLE_RADIAL, OPENCV, OPENCV_FISHEYE, ...)")
+    group.add_argument("--colmap-camera", type=int, default=None, metavar="ID",
+                       help="which camera of --colmap, when it lists several")
+
+
+def add_camera_height_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG
+
+    parser.add_argument(
+        "--camera-height",
+        type=float,
+        default=None,
+        metavar="METRES",
+        help=f"the camera's height above the road (KITTI: 1.65): {what} in metres, scaled by the road "
+        "plane fitted to the predicted depth (needs the intrinsics)",
+    )
+    parser.add_argument(
+        "--max-tilt",
+        type=float,
+        default=DEFAULT_MAX_TILT_DEG,
+        metavar="DEG",
+        help="with --camera-height: refuse a road plane tilted more than DEG from the camera's vertical "
+        f"(pitch/roll; default {DEFAULT_MAX_TILT_DEG:g})",
+    )
+
+
+def camera_sources_given(args: argparse.Namespace) -> bool:
+    return any(getattr(args, k, None) is not None for k in ("intrinsics", "hfov", "calibration", "colmap"))
+
+
+def camera_from_args(args: argparse.Namespace, hw: tuple[int, int], scene_K=None, exif_image=None):
+    """The :class:`mgdepth.intrinsics_sources.Camera` of frames of size ``hw``, or None."""
+    from mgdepth.errors import MgdepthError
+    from mgdepth.intrinsics_sources import resolve_camera
+
+    if getattr(args, "colmap_camera", None) is not None and getattr(args, "colmap", None) is None:
+        raise MgdepthError("--colmap-camera picks a camera of --colmap CAMERAS_TXT; add --colmap.")
+    return resolve_camera(
+        hw,
+        explicit=args.intrinsics,
+        hfov=args.hfov,
+        calibration=args.calibration,
+        colmap=args.colmap,
+        colmap_camera=getattr(args, "colmap_camera", None),
+        scene_K=scene_K,
+        exif_image=exif_image,
+    )
+
+
+def missing_camera_message(what: str) -> str:
+    return (
+        f"{what} needs the camera intrinsics: give --intrinsics FX FY CX CY (or a cam.txt), --hfov DEG, "
+        "--calibration FILE (OpenCV YAML/JSON) or --colmap cameras.txt, or use photos whose EXIF holds "
+        "the 35 mm-equivalent focal length."
+    )

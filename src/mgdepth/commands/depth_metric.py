@@ -1,0 +1,224 @@
+"""What ``predict-depth`` adds for the user's own camera: intrinsics, lens undistortion, metric scale
+from ``--camera-height`` (per frame, or a running scale per folder/video), point clouds, and the
+``depth_info.json`` that says which units the outputs are in."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mgdepth.errors import MgdepthError
+
+INFO_NAME = "depth_info.json"
+RELATIVE_UNITS = "relative (network scale: up to an unknown factor)"
+METRIC_UNITS = "metres"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from mgdepth.camera_options import add_camera_arguments, add_camera_height_arguments
+
+    add_camera_height_arguments(parser, "depth")
+    parser.add_argument(
+        "--scale-per",
+        choices=("sequence", "frame"),
+        default="sequence",
+        help="with --camera-height: one running scale per folder or video (the median of its frames' "
+        "road-plane scales so far; default), or each frame by its own road plane",
+    )
+    parser.add_argument(
+        "--pointcloud",
+        type=Path,
+        default=None,
+        metavar="OUT.ply",
+        help="also write a coloured point cloud (binary PLY, camera frame x right, y down, z forward; "
+        "metres with --camera-height): OUT.ply for one image, OUT_<frame>.ply for several",
+    )
+    parser.add_argument(
+        "--pointcloud-max-depth",
+        type=float,
+        default=None,
+        metavar="D",
+        help="leave points farther than D (the depth's units) out of the point cloud",
+    )
+    add_camera_arguments(parser)
+
+
+class DepthMetric:
+    """Per run: resolves each frame's camera, undistorts, scales and records (see the module
+    docstring). ``prepare`` runs before the network, ``finish`` after it."""
+
+    def __init__(self, args: argparse.Namespace, single_image: bool) -> None:
+        from mgdepth.camera_options import camera_sources_given
+        from mgdepth.metric_scale import check_camera_height
+
+        self.args = args
+        self.out: Path = args.out
+        self.height = None if args.camera_height is None else check_camera_height(args.camera_height)
+        if not 0.0 < args.max_tilt < 90.0:
+            raise MgdepthError(f"--max-tilt must be in (0, 90) degrees, got {args.max_tilt}")
+        if args.pointcloud_max_depth is not None and not args.pointcloud_max_depth > 0:
+            raise MgdepthError(f"--pointcloud-max-depth must be positive, got {args.pointcloud_max_depth}")
+        if args.pointcloud is not None and args.pointcloud.suffix.lower() != ".ply":
+            raise MgdepthError(f"--pointcloud {args.pointcloud} must name a .ply file.")
+        self.single_image = single_image
+        self.needs_camera = self.height is not None or args.pointcloud is not None
+        self.use_camera = self.needs_camera or camera_sources_given(args)
+        self.units = METRIC_UNITS if self.height is not None else RELATIVE_UNITS
+        self._cameras: dict[tuple[int, int], object] = {}
+        self._undistorters: dict[tuple[int, int], object] = {}
+        self.sequences: dict[str, object] = {}
+        self.records: dict[str, dict] = {}
+        self.described: list[str] = []
+        self.refused = 0
+        self.previous = self._read_info()
+
+    # ------------------------------------------------------------------ before the run
+
+    def _read_info(self) -> dict:
+        path = self.out / INFO_NAME
+        if not path.is_file():
+            return {}
+        try:
+            info = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return {}
+        if not isinstance(info, dict):
+            return {}
+        same = info.get("units") == self.units and info.get("camera_height") == self.height
+        if not same and not self.args.overwrite:
+            raise MgdepthError(
+                f"{self.out} holds depth in {info.get('units')!r} (camera height "
+                f"{info.get('camera_height')}), "
+                f"this run writes {self.units!r} (camera height {self.height}); use another --out, or "
+                "--overwrite to redo every frame."
+            )
+        return info if same else {}
+
+    def extra_paths(self, base: Path) -> dict[str, Path]:
+        if self.args.pointcloud is None:
+            return {}
+        if self.single_image:
+            return {"ply": self.args.pointcloud}
+        name = str(base.relative_to(self.out)).replace("/", "_").replace("\\", "_")
+        pc = self.args.pointcloud
+        return {"ply": pc.with_name(f"{pc.stem}_{name}.ply")}
+
+    # ------------------------------------------------------------------ per frame
+
+    def _camera(self, hw: tuple[int, int], source: Path | None):
+        from mgdepth.camera_options import camera_from_args, camera_sources_given, missing_camera_message
+
+        if not self.use_camera:
+            return None
+        exif = source if not camera_sources_given(self.args) else None
+        if exif is None and hw in self._cameras:
+            return self._cameras[hw]
+        camera = camera_from_args(self.args, hw, exif_image=exif)
+        if camera is None:
+            if self.needs_camera:
+                what = "--camera-height" if self.height is not None else "--pointcloud"
+                where = f" ({source} has no EXIF focal length)" if source is not None else ""
+                raise MgdepthError(missing_camera_message(what) + where)
+            return None
+        if exif is None:
+            self._cameras[hw] = camera
+        text = camera.describe()
+        if text not in self.described:
+            self.described.append(text)
+            print(text)
+        return camera
+
+    def prepare(self, image: np.ndarray, source: Path | None):
+        """(image to predict, its camera or None): undistorted when the camera has distortion."""
+        from mgdepth.undistort import undistorter_for
+
+        camera = self._camera(tuple(image.shape[:2]), source)
+        if camera is None or not camera.distorted:
+            return image, camera
+        key = (camera.hw, camera.model, tuple(np.asarray(camera.distortion)), tuple(camera.K.reshape(-1)))
+        if key not in self._undistorters:
+            self._undistorters[key] = undistorter_for(camera)
+        return self._undistorters[key](image), camera
+
+    def finish(self, base: Path, depth: np.ndarray, camera) -> np.ndarray | None:
+        """The depth to write (metric with --camera-height), or None for a refused frame."""
+        from mgdepth.metric_scale import SequenceScale, estimate_scale
+
+        name = str(base.relative_to(self.out))
+        record: dict = {"units": self.units}
+        if camera is not None:
+            record["intrinsics"] = camera.K.tolist()
+            if camera.distorted:
+                record["undistorted"] = True
+        if self.height is None:
+            self.records[name] = record
+            return depth
+        est = estimate_scale(depth, camera.K, self.height, max_tilt_deg=self.args.max_tilt)
+        if self.args.scale_per == "frame" or base.parent == self.out:
+            scale = est.scale
+        else:
+            key = str(base.parent.relative_to(self.out))
+            scale = self.sequences.setdefault(key, SequenceScale()).add(est)
+        record["frame_scale"] = est.scale
+        if est.plane is not None:
+            p = est.plane
+            record["plane"] = {
+                "normal": p.normal.tolist(), "height_network_units": p.height, "tilt_deg": p.tilt_deg,
+                "pitch_deg": p.pitch_deg, "roll_deg": p.roll_deg, "inlier_fraction": p.inlier_fraction,
+            }
+        if est.reason:
+            record["no_plane"] = est.reason
+        if scale is None:
+            record["refused"] = est.reason
+            self.records[name] = record
+            self.refused += 1
+            return None
+        record["scale"] = scale
+        self.records[name] = record
+        return (depth * np.float32(scale)).astype(np.float32)
+
+    def write_extra(self, paths: dict[str, Path], depth: np.ndarray, image: np.ndarray, camera) -> None:
+        if "ply" not in paths:
+            return
+        from mgdepth.pointcloud import write_point_cloud
+
+        comment = f"mgdepth predict-depth; units {self.units}; camera frame x right, y down, z forward"
+        write_point_cloud(paths["ply"], depth, camera.K, image, self.args.pointcloud_max_depth, comment)
+
+    # ------------------------------------------------------------------ after the run
+
+    def summary(self) -> str:
+        if self.height is None:
+            return "depth is relative (network scale); give --camera-height METRES for metric depth"
+        scales = [r["scale"] for r in self.records.values() if r.get("scale") is not None]
+        text = f"metric depth from camera height {self.height:g} m"
+        if scales:
+            text += f": scale median {np.median(scales):.4g} (min {min(scales):.4g}, max {max(scales):.4g})"
+        if self.refused:
+            text += f"; {self.refused} frame(s) refused (no road plane; reasons in {self.out / INFO_NAME})"
+        return text
+
+    def write_info(self) -> None:
+        if not self.records:
+            return
+        from mgdepth.io import atomic_write_json
+
+        previous = self.previous.get("frames")
+        frames = dict(previous) if isinstance(previous, dict) else {}
+        frames.update(self.records)
+        atomic_write_json(
+            self.out / INFO_NAME,
+            {
+                "units": self.units,
+                "camera_height": self.height,
+                "scale_per": self.args.scale_per if self.height is not None else None,
+                "max_tilt_deg": self.args.max_tilt if self.height is not None else None,
+                "png16": "uint16 = depth * 256",
+                "intrinsics_sources": self.described,
+                "sequences": {k: s.summary() for k, s in self.sequences.items()},
+                "frames": frames,
+            },
+        )
