@@ -66,6 +66,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-median-scaling", action="store_true", help="evaluate metric-scale predictions as is"
     )
     parser.add_argument(
+        "--scaling",
+        choices=("median", "camera-height", "none"),
+        default=None,
+        help="median: per-image median(gt)/median(pred) (default); camera-height: the scale the road "
+        "plane of each prediction gives for --camera-height (kitti, generic; reports its error against "
+        "the median ratio); none: as is (= --no-median-scaling)",
+    )
+    parser.add_argument(
+        "--camera-height", type=float, default=1.65, metavar="METRES",
+        help="with --scaling camera-height: the camera's height above the road (default 1.65, KITTI's)",
+    )
+    parser.add_argument(
+        "--scale-per", choices=("sequence", "frame"), default="sequence",
+        help="with --scaling camera-height: a running scale per scene/drive, as predict-depth writes it "
+        "(default), or each frame's own",
+    )
+    from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG
+
+    parser.add_argument(
+        "--max-tilt", type=float, default=DEFAULT_MAX_TILT_DEG, metavar="DEG",
+        help="with --scaling camera-height: the road plane's largest tilt "
+        f"(default {DEFAULT_MAX_TILT_DEG:g})",
+    )
+    parser.add_argument(
         "--min-depth", type=float, default=1e-3, help="lower depth bound in metres (default 1e-3)"
     )
     parser.add_argument(
@@ -89,6 +113,8 @@ class DepthSample:
     name: str
     load_gt: Callable[[], np.ndarray]
     load_image: Callable[[], np.ndarray]
+    # (K, the image size it is for), for --scaling camera-height
+    load_intrinsics: Callable[[], tuple[np.ndarray, tuple[int, int]]] | None = None
 
 
 def kitti_name(folder: str, frame: int, side: str) -> str:
@@ -133,8 +159,16 @@ def kitti_samples(
         path = f"{e.folder}/image_0{kitti.side_to_cam(e.side)}/data/{e.frame:010d}.png"
         return lambda: read_image(resolve_under(root, path))
 
+    def intrinsics_loader(e) -> Callable[[], tuple[np.ndarray, tuple[int, int]]]:
+        from mgdepth.data.calib import raw_camera_intrinsics
+
+        date = e.folder.split("/")[0]
+        return lambda: raw_camera_intrinsics(resolve_under(root, date), kitti.side_to_cam(e.side))
+
     return [
-        DepthSample(kitti_name(e.folder, e.frame, e.side), gt_loader(i, e), image_loader(e))
+        DepthSample(
+            kitti_name(e.folder, e.frame, e.side), gt_loader(i, e), image_loader(e), intrinsics_loader(e)
+        )
         for i, e in enumerate(entries)
     ]
 
@@ -199,6 +233,7 @@ def generic_samples(root: Path, split: Path | None) -> list[DepthSample]:
                     f"{scene_name}/{frame.stem}",
                     (lambda d=depth, f=frame: read_depth(d, image_size(f))),
                     (lambda f=frame: read_image(f)),
+                    (lambda K=scene.intrinsics, f=frame: (K, image_size(f))),
                 )
             )
     if not samples:
@@ -400,7 +435,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.save_predictions is not None and args.checkpoint is None:
         raise MgdepthError("--save-predictions needs --checkpoint (the predictions file is already saved)")
-    median_scaling = not args.no_median_scaling
+    scaling = resolve_scaling(args)
+    if scaling == "camera-height":
+        return run_camera_height(args)
+    median_scaling = scaling == "median"
     max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
     samples = build_samples(args)
     per_image, kept_names, kept_depths = [], [], []
@@ -453,6 +491,79 @@ def run(args: argparse.Namespace) -> int:
                 "data": str(args.data),
                 "source": str(args.checkpoint or args.predictions),
                 "per_image": per_image,
+            },
+        )
+        print(f"wrote {args.json}")
+    return 0
+
+
+# --------------------------------------------------------------------------- camera-height scaling
+
+
+def resolve_scaling(args: argparse.Namespace) -> str:
+    scaling = getattr(args, "scaling", None)
+    if scaling is None:
+        return "none" if args.no_median_scaling else "median"
+    if args.no_median_scaling and scaling != "none":
+        raise MgdepthError(f"--no-median-scaling contradicts --scaling {scaling}; give one of them.")
+    return scaling
+
+
+def run_camera_height(args: argparse.Namespace) -> int:
+    """eval-depth with each prediction scaled by its road plane (mgdepth.evaluation.camera_height)."""
+    from tqdm import tqdm
+
+    from mgdepth.evaluation.camera_height import CameraHeightEvaluation, format_summary
+    from mgdepth.evaluation.depth import DEFAULT_MAX_DEPTH, format_depth_table
+    from mgdepth.geometry import resize_intrinsics
+    from mgdepth.io import atomic_write_json
+
+    if args.protocol == "make3d":
+        raise MgdepthError(
+            "--scaling camera-height needs each image's intrinsics and a road; Make3D has neither "
+            "(use --protocol kitti or generic)."
+        )
+    max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
+    ev = CameraHeightEvaluation(args.camera_height, args.scale_per, args.max_tilt, args.protocol)
+    samples = build_samples(args)
+    kept_names, kept_depths = [], []
+    total = len(samples) if isinstance(samples, list) else None
+    pairs = tqdm(_predictions_for(samples, args), total=total, unit="img", disable=None, leave=False)
+    for sample, pred in pairs:
+        K, hw = sample.load_intrinsics()
+        K = resize_intrinsics(K, hw, pred.shape[-2:]) if tuple(pred.shape[-2:]) != tuple(hw) else K
+        try:
+            ev.add(
+                sample.name, np.asarray(pred).squeeze(), sample.load_gt(), K, protocol=args.protocol,
+                crop=args.crop, min_depth=args.min_depth, max_depth=max_depth,
+            )
+        except MgdepthError as err:
+            raise MgdepthError(f"image {sample.name}: {err}") from err
+        if args.save_predictions is not None:
+            kept_names.append(sample.name)
+            kept_depths.append(pred)
+    if args.save_predictions is not None:
+        save_predictions(args.save_predictions, kept_names, kept_depths)
+        print(f"wrote {args.save_predictions}")
+    summary = ev.summary()
+    print(format_depth_table(summary["metrics"], name=f"camera height {args.camera_height:g} m"))
+    print(format_depth_table(summary["median_scaled_same_images"], name="median-scaled, same images"))
+    print(format_summary(summary))
+    if args.json:
+        atomic_write_json(
+            args.json,
+            {
+                **summary["metrics"],
+                "scaling": "camera-height",
+                **summary,
+                "protocol": args.protocol,
+                "crop": args.crop if args.protocol == "kitti" else "none",
+                "min_depth": args.min_depth,
+                "max_depth": max_depth,
+                "data": str(args.data),
+                "source": str(args.checkpoint or args.predictions),
+                "per_image": ev.per_image,
+                "refused": ev.refused,
             },
         )
         print(f"wrote {args.json}")

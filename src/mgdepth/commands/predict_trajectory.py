@@ -65,14 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "model's depth (not in the paper; 30 is a good start; default 0 = PoseNet's poses). Needs the "
         "intrinsics: a prepared scene's cam.txt or --intrinsics",
     )
-    parser.add_argument(
-        "--intrinsics",
-        type=Path,
-        default=None,
-        metavar="CAM_TXT",
-        help="3x3 camera matrix (9 numbers, or a 3x4 projection) at the input frames' size, for "
-        "--refine-steps (default: the prepared scene's cam.txt)",
-    )
+    from mgdepth.commands import trajectory_metric
+
+    trajectory_metric.add_arguments(parser)  # --camera-height and the camera's sources
     parser.add_argument("--batch-size", type=int, default=8, help="snippets per network call (default 8)")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -199,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from mgdepth.api import load_model
-    from mgdepth.data.prepared import read_intrinsics
+    from mgdepth.commands import trajectory_metric as tm
     from mgdepth.evaluation.poses_io import read_trajectory, write_kitti_poses, write_tum_trajectory
 
     if args.every < 1:
@@ -212,20 +207,16 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.refine_steps < 0:
         raise MgdepthError(f"--refine-steps must be >= 0, got {args.refine_steps}")
-    if args.intrinsics is not None and not args.refine_steps:
-        raise MgdepthError("--intrinsics is only used by --refine-steps; add --refine-steps N (e.g. 30).")
+    tm.check_arguments(args)
     gt = read_trajectory(args.gt) if args.gt is not None else None  # errors before the slow part
-    K = read_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     model = load_model(checkpoint_or_shipped(args.checkpoint), device=args.device)
     seq = open_sequence(args.input)
-    if K is None and args.refine_steps:
-        K = seq.intrinsics
-        if K is None:
-            seq.close()
-            raise MgdepthError(
-                f"--refine-steps needs the camera intrinsics: {args.input} is not a prepared scene with "
-                "cam.txt, so give --intrinsics CAM_TXT (3x3 at the frames' size)."
-            )
+    try:
+        frames, camera = tm.camera_frames(args, seq.frames, seq.intrinsics, str(args.input))
+    except BaseException:
+        seq.close()
+        raise
+    K = camera.K if camera is not None else None
     out = args.out or Path(f"{seq.name}_{args.format}.txt")
     kept: list[int] = []
     counted = [0]  # input frames read (tqdm does not count when disabled)
@@ -236,15 +227,20 @@ def run(args: argparse.Namespace) -> int:
             yield frame
 
     bar = tqdm(
-        counting(seq.frames),
+        counting(frames),
         total=seq.total,
         unit="frame",
         desc="predict trajectory",
         disable=args.no_progress or None,
     )
+    tap = None
+    used = subsample(bar, args.every, kept)
+    if args.camera_height is not None:
+        tap = tm.ScaleTap(model, K, args.camera_height, args.scale_every, args.batch_size, args.max_tilt)
+        used = tap(used)
     try:
         poses = model.predict_trajectory(
-            subsample(bar, args.every, kept),
+            used,
             batch_size=args.batch_size,
             combine=args.combine,
             refine_steps=args.refine_steps,
@@ -253,6 +249,11 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
         seq.close()
+    units = "in network units"
+    if tap is not None:
+        scale = tap.scale()
+        poses = tm.metric_poses(poses, scale)
+        units = "m"
     indices = np.asarray(kept, dtype=np.int64)
     stamps = indices / seq.fps if seq.fps else indices.astype(np.float64)
     if args.format == "kitti":
@@ -262,8 +263,15 @@ def run(args: argparse.Namespace) -> int:
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
     print(
         f"{len(poses)} poses of {counted[0]} input frames -> {out} ({args.format}); "
-        f"path length {steps.sum():.4g} in network units"
+        f"path length {steps.sum():.4g} {units}"
     )
+    if tap is not None:
+        info = tm.write_scale_info(out, tap, scale, camera)
+        fitted, refused = tap.sequence.summary()["frames_with_plane"], tap.sequence.refused
+        print(
+            f"metric trajectory from camera height {tap.height:g} m: scale {scale:.4g} (median of "
+            f"{fitted} frames' road planes, {refused} refused) -> {info}"
+        )
     if args.plot is not None:
         truth = ground_truth_for_plot(gt, args.gt, seq.gt, indices, stamps, counted[0])
         write_plot(args.plot, poses, truth, title=seq.name)
