@@ -10,8 +10,9 @@ The plane is fitted in the camera frame (x right, y down, z forward) to the back
 residual ``q . X - 1`` is exactly the relative depth error of a road pixel, whatever its distance,
 so one threshold fits near and far road alike. RANSAC on three-point samples whose normal lies
 within ``max_tilt_deg`` of the camera's vertical (0, 1, 0) finds the largest such plane; least
-squares on its inliers refines it. Frames where no plane holds enough of the region, or whose plane
-is tilted past the limit, are refused with a reason (no visible road, strong pitch or roll).
+squares on its inliers, then Tukey-biweight reweighting, refine it. Frames where no plane holds
+enough of the region, or whose plane is tilted past the limit, are refused with a reason (no
+visible road, strong pitch or roll).
 
 Numpy only: no torch, usable on saved predictions.
 """
@@ -42,8 +43,8 @@ class GroundPlane:
     normal: np.ndarray  # unit (3,), pointing from the camera down to the road
     height: float  # camera's distance to the plane, in the depth's units
     tilt_deg: float  # angle between ``normal`` and the camera's vertical (0, 1, 0)
-    pitch_deg: float  # the tilt's part about the x axis (positive: camera looks down)
-    roll_deg: float  # the tilt's part about the z axis
+    pitch_deg: float  # about the camera's x axis (positive: it looks down)
+    roll_deg: float  # about its z axis, after the pitch (camera-to-road R = R_x(pitch) R_z(roll))
     inlier_fraction: float  # of the region's valid points, those within the threshold
     n_points: int  # valid points of the region used in the fit
 
@@ -115,9 +116,31 @@ def _plane_parts(q: np.ndarray) -> tuple[np.ndarray, float, float, float, float]
     height = 1.0 / float(np.linalg.norm(q))
     n = q * height
     tilt = float(np.degrees(np.arccos(np.clip(n[1], -1.0, 1.0))))
-    pitch = float(np.degrees(np.arctan2(n[2], n[1])))
-    roll = float(np.degrees(np.arctan2(-n[0], n[1])))
+    # Camera-to-road rotation R = R_x(pitch) R_z(roll) (yaw is free): n = R^T (0, 1, 0).
+    pitch = float(np.degrees(np.arcsin(np.clip(n[2], -1.0, 1.0))))
+    roll = float(np.degrees(np.arctan2(n[0], n[1])))
     return n, height, tilt, pitch, roll
+
+
+def _refine(X: np.ndarray, q: np.ndarray, threshold: float, iterations: int = 5) -> np.ndarray:
+    """Least squares on the RANSAC inliers, then Tukey-biweight reweighting with the inliers' own
+    spread (1.4826 MAD): outliers that happen to lie inside the threshold lose their weight, so an
+    exact plane among outliers comes out exact."""
+    inliers = np.abs(X @ q - 1.0) < threshold
+    if np.count_nonzero(inliers) >= 3:
+        q = np.linalg.lstsq(X[inliers], np.ones(int(inliers.sum())), rcond=None)[0]
+    for _ in range(iterations):
+        r = X @ q - 1.0
+        inliers = np.abs(r) < threshold
+        if np.count_nonzero(inliers) < 3:
+            break
+        c = max(4.685 * 1.4826 * float(np.median(np.abs(r[inliers]))), 1e-12)
+        w = np.where(np.abs(r) < c, (1.0 - (r / c) ** 2) ** 2, 0.0)
+        if np.count_nonzero(w) < 3:
+            break
+        sw = np.sqrt(w)
+        q = np.linalg.lstsq(X * sw[:, None], sw, rcond=None)[0]
+    return q
 
 
 def fit_ground_plane(
@@ -172,12 +195,7 @@ def fit_ground_plane(
             f"camera's vertical ({tilted} of {iterations} samples were tilted more): no visible road, or a "
             "strongly pitched or rolled camera."
         )
-    q = best_q
-    for _ in range(3):  # least squares on the inliers, which move a little as q does
-        inliers = np.abs(X @ q - 1.0) < inlier_threshold
-        if np.count_nonzero(inliers) < 3:
-            break
-        q = np.linalg.lstsq(X[inliers], np.ones(int(inliers.sum())), rcond=None)[0]
+    q = _refine(X, best_q, inlier_threshold)
     inliers = np.abs(X @ q - 1.0) < inlier_threshold
     fraction = float(inliers.mean())
     n, height, tilt, pitch, roll = _plane_parts(q)

@@ -1,0 +1,274 @@
+"""Metric scale from a known camera height: the road-plane fit on synthetic depth (outliers, a tilted
+camera, frames with no road), the running sequence scale, the API, and the metric round trip through
+predict-depth / eval-depth / predict-trajectory on rendered frames of the built-in world."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mgdepth.cli import main
+from mgdepth.metric_scale import (
+    NoGroundPlaneError,
+    ScaleEstimate,
+    SequenceScale,
+    estimate_scale,
+    fit_ground_plane,
+)
+
+H, W = 60, 180
+
+
+def intrinsics(h: int = H, w: int = W) -> np.ndarray:
+    f = 0.58 * w
+    return np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+
+
+def rotation(pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """Camera-to-world rotation (world y down): pitch about x (positive looks down), then roll."""
+    p, r = np.radians(pitch_deg), np.radians(roll_deg)
+    Rx = np.array([[1, 0, 0], [0, np.cos(p), np.sin(p)], [0, -np.sin(p), np.cos(p)]])
+    Rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
+    return Rx @ Rz
+
+
+def ground_depth(height: float, pitch_deg: float = 0.0, roll_deg: float = 0.0, K=None) -> np.ndarray:
+    """Exact z-depth of the road plane y_world = height seen by a camera at the origin; sky = 0.
+
+    Written out here (ray r = K^-1 [u, v, 1], world direction R r, hit where its y reaches the
+    height), independently of mgdepth's back-projection."""
+    K = intrinsics() if K is None else K
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    down = rays @ rotation(pitch_deg, roll_deg).T
+    with np.errstate(divide="ignore"):
+        t = np.where(down[..., 1] > 1e-6, height / down[..., 1], 0.0)
+    return np.where(t < 1e4, t, 0.0)  # the ray parameter is the z-depth, rays having z = 1
+
+
+def test_level_plane_with_outliers_gives_the_exact_height():
+    depth = ground_depth(1.3)
+    rng = np.random.default_rng(0)
+    bottom = np.zeros_like(depth, bool)
+    bottom[H // 2 :] = True
+    outliers = bottom & (rng.random(depth.shape) < 0.3)
+    depth[outliers] = rng.uniform(0.5, 40.0, outliers.sum())  # 30 % of the road: random depths
+    depth[45:, 20:60] = 4.0  # a box standing on the road (a fronto-parallel face)
+    plane = fit_ground_plane(depth, intrinsics())
+    assert plane.height == pytest.approx(1.3, rel=1e-9)
+    np.testing.assert_allclose(plane.normal, [0, 1, 0], atol=1e-9)
+    assert plane.tilt_deg < 1e-6
+    assert 0.3 < plane.inlier_fraction < 0.75
+    # Depth in "network units" (1/7 of metres): the scale that restores metres is 7.
+    est = estimate_scale(depth / 7.0, intrinsics(), 1.3)
+    assert est.ok and est.scale == pytest.approx(7.0, rel=1e-9)
+
+
+def test_tilted_camera_recovers_height_pitch_and_roll():
+    depth = ground_depth(1.65, pitch_deg=8.0, roll_deg=-4.0)
+    plane = fit_ground_plane(depth / 3.0, intrinsics())
+    assert plane.height == pytest.approx(1.65 / 3.0, rel=1e-9)
+    assert plane.pitch_deg == pytest.approx(8.0, abs=1e-6) and plane.roll_deg == pytest.approx(-4.0, abs=1e-6)
+    expected_normal = rotation(8.0, -4.0).T @ np.array([0.0, 1.0, 0.0])  # the road's down axis, in the camera
+    np.testing.assert_allclose(plane.normal, expected_normal, atol=1e-9)
+    assert plane.tilt_deg == pytest.approx(np.degrees(np.arccos(expected_normal[1])), abs=1e-6)
+    assert estimate_scale(depth / 3.0, intrinsics(), 1.65).scale == pytest.approx(3.0, rel=1e-9)
+
+
+def test_frames_without_a_road_are_refused_with_a_reason():
+    wall = np.full((H, W), 5.0)  # a wall filling the view: its normal is the camera's z axis
+    with pytest.raises(NoGroundPlaneError, match="vertical"):
+        fit_ground_plane(wall, intrinsics())
+    est = estimate_scale(wall, intrinsics(), 1.65)
+    assert not est.ok and est.scale is None and "vertical" in est.reason
+    noise = np.random.default_rng(1).uniform(1.0, 50.0, (H, W))
+    with pytest.raises(NoGroundPlaneError, match="holds only"):
+        fit_ground_plane(noise, intrinsics())
+    with pytest.raises(NoGroundPlaneError, match="positive depth"):
+        fit_ground_plane(np.zeros((H, W)), intrinsics())
+
+
+def test_strong_pitch_is_refused_unless_allowed():
+    depth = ground_depth(1.5, pitch_deg=25.0)
+    with pytest.raises(NoGroundPlaneError, match="tilted|vertical"):
+        fit_ground_plane(depth, intrinsics())
+    plane = fit_ground_plane(depth, intrinsics(), max_tilt_deg=30.0)
+    assert plane.height == pytest.approx(1.5, rel=1e-9) and plane.pitch_deg == pytest.approx(25.0, abs=1e-6)
+
+
+def test_sequence_scale_is_a_running_median_robust_to_bad_frames():
+    seq = SequenceScale()
+    assert seq.add(ScaleEstimate(None, None, "no road")) is None
+    assert seq.add(ScaleEstimate(10.0, None)) == 10.0
+    seq.add(ScaleEstimate(11.0, None))
+    assert seq.add(ScaleEstimate(40.0, None)) == 11.0  # one wild frame does not move it
+    seq.add(ScaleEstimate(10.5, None))
+    assert seq.current == pytest.approx(10.75)
+    summary = seq.summary()
+    assert summary["frames_with_plane"] == 4 and summary["frames_refused"] == 1
+
+
+def test_bad_camera_height_is_a_user_error():
+    from mgdepth.errors import MgdepthError
+
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(MgdepthError, match="camera height"):
+            estimate_scale(ground_depth(1.0), intrinsics(), bad)
+
+
+# --------------------------------------------------------------------------- the built-in world
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory) -> Path:
+    """Two test scenes of 5 frames of the built-in world at 64x224 (the shipped model's size)."""
+    root = tmp_path_factory.mktemp("metric_world") / "world"
+    from mgdepth.data.world import render_world_dataset
+
+    render_world_dataset(root, 64, 224, 0, 0, 2, frames_per_scene=5, seed=4242, progress=False)
+    return root
+
+
+def test_exact_world_depth_gives_the_true_scale(world):
+    from mgdepth.data.prepared import image_size, load_scene, read_depth
+
+    scene = load_scene(world / "world_test_000")
+    for frame, depth_path in zip(scene.frames, scene.depth_paths, strict=True):
+        gt = read_depth(depth_path, image_size(frame))
+        est = estimate_scale(gt / 9.0, scene.intrinsics, 1.65)
+        # the world's camera height varies by +-1 cm around 1.65 m, its pitch by +-0.4 deg
+        assert est.ok and est.scale == pytest.approx(9.0, rel=0.012)
+
+
+def test_eval_depth_camera_height_on_exact_depth_recovers_metres(world, tmp_path, capsys):
+    """Predictions = ground truth / 9 (a perfect network up to scale): the camera-height scaling
+    gives back metres, so its abs rel is near 0 and its scale error within the world's 1 cm."""
+    from mgdepth.commands.eval_depth import save_predictions
+    from mgdepth.data.prepared import image_size, load_scene, read_depth
+
+    names, preds = [], []
+    for scene_name in ("world_test_000", "world_test_001"):
+        scene = load_scene(world / scene_name)
+        for frame, d in zip(scene.frames, scene.depth_paths, strict=True):
+            gt = read_depth(d, image_size(frame))
+            names.append(f"{scene_name}/{frame.stem}")
+            preds.append(np.where(gt > 0, gt, 1000.0).astype(np.float32) / 9.0)
+    npz = tmp_path / "pred.npz"
+    save_predictions(npz, names, preds)
+    out = tmp_path / "ev.json"
+    code = main(["eval-depth", "--predictions", str(npz), "--data", str(world), "--protocol", "generic",
+                 "--scaling", "camera-height", "--scale-per", "frame", "--json", str(out)])
+    assert code == 0
+    report = json.loads(out.read_text())
+    assert report["scaling"] == "camera-height" and report["n_images"] == 10
+    assert report["frame_scale_error"]["max_abs"] < 0.012
+    assert report["sequence_scale_error"]["max_abs"] < 0.012
+    assert report["abs_rel"] < 0.015
+    assert report["median_scaled_same_images"]["abs_rel"] < 0.015
+    assert "camera height 1.65 m" in capsys.readouterr().out
+
+
+def test_predict_depth_camera_height_writes_metres_and_says_so(world, tmp_path, capsys):
+    """The shipped model on 5 world frames: depth_info.json says metres; each written map is the
+    network's relative depth times the running median of the frames' road-plane scales."""
+    from mgdepth.api import load_model
+    from mgdepth.assets import shipped_checkpoint
+    from mgdepth.data.prepared import load_scene
+    from mgdepth.io import read_image
+
+    scene = load_scene(world / "world_test_000")
+    out = tmp_path / "pred"
+    code = main(["predict-depth", str(world / "world_test_000"), "--out", str(out), "--format", "npy",
+                 "--no-colour", "--camera-height", "1.65", "--intrinsics",
+                 str(world / "world_test_000/cam.txt"), "--no-progress", "--device", "cpu"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "intrinsics from intrinsics file" in printed
+    assert "metric depth from camera height 1.65 m" in printed
+    info = json.loads((out / "depth_info.json").read_text())
+    assert info["units"] == "metres" and info["camera_height"] == 1.65 and info["scale_per"] == "sequence"
+    model = load_model(shipped_checkpoint(), device="cpu")
+    frame_scales = []
+    for frame in scene.frames:
+        rel = model.predict_depth(read_image(frame))
+        est = estimate_scale(rel, scene.intrinsics, 1.65)
+        frame_scales.append(est.scale)
+        record = info["frames"][f"world_test_000/{frame.stem}"]
+        assert record["frame_scale"] == pytest.approx(est.scale, rel=1e-6)
+        assert record["scale"] == pytest.approx(np.median(frame_scales), rel=1e-6)
+        written = np.load(out / "world_test_000" / f"{frame.stem}_depth.npy")
+        np.testing.assert_allclose(written, rel * record["scale"], rtol=1e-5)
+    # API: the same per-frame scale and plane, and the metric depth itself.
+    result = model.predict_metric_depth(read_image(scene.frames[0]), scene.intrinsics, 1.65)
+    assert result.ok and result.scale == pytest.approx(frame_scales[0], rel=1e-6)
+    assert result.plane.height * result.scale == pytest.approx(1.65, rel=1e-9)
+    metric = model.predict_depth(read_image(scene.frames[0]), camera_height=1.65, intrinsics=scene.intrinsics)
+    np.testing.assert_allclose(metric, result.depth)
+    # A rerun into the same folder without --camera-height would mix units: refused.
+    code = main(["predict-depth", str(world / "world_test_000"), "--out", str(out), "--format", "npy",
+                 "--no-colour", "--no-progress", "--device", "cpu"])
+    assert code == 2 and "metres" in capsys.readouterr().err
+
+
+def test_predict_depth_refuses_frames_without_road_until_a_scale_exists(tmp_path):
+    """predict-depth's per-frame step: in a sequence, a frame with no road plane before any other
+    frame gave one is refused (not written in an unknown unit); after one, it takes the running
+    scale. Each refusal is recorded with its reason."""
+    import argparse
+
+    from mgdepth.commands.depth_metric import DepthMetric
+    from mgdepth.intrinsics_sources import Camera
+
+    args = argparse.Namespace(
+        out=tmp_path, camera_height=1.3, max_tilt=15.0, pointcloud=None, pointcloud_max_depth=None,
+        scale_per="sequence", overwrite=False, intrinsics=None, hfov=None, calibration=None, colmap=None,
+    )
+    metric = DepthMetric(args, single_image=False)
+    camera = Camera(intrinsics(), "test", (H, W))
+    wall, road = np.full((H, W), 5.0), ground_depth(1.3) / 4.0
+    seq = tmp_path / "clip"
+    assert metric.finish(seq / "000000", wall, camera) is None
+    np.testing.assert_allclose(metric.finish(seq / "000001", road, camera), road * 4.0, rtol=1e-6)
+    np.testing.assert_allclose(metric.finish(seq / "000002", wall, camera), wall * 4.0, rtol=1e-6)
+    assert metric.refused == 1
+    metric.write_info()
+    info = json.loads((tmp_path / "depth_info.json").read_text())
+    assert "vertical" in info["frames"]["clip/000000"]["refused"]
+    assert "vertical" in info["frames"]["clip/000002"]["no_plane"]
+    assert info["frames"]["clip/000002"]["scale"] == pytest.approx(4.0)
+    assert info["sequences"]["clip"]["frames_refused"] == 2
+    # Scaled per frame, the second wall is refused too.
+    args.scale_per = "frame"
+    per_frame = DepthMetric(args, single_image=False)
+    assert per_frame.finish(seq / "000001", road, camera) is not None
+    assert per_frame.finish(seq / "000002", wall, camera) is None
+
+
+def test_predict_depth_camera_height_needs_intrinsics(world, tmp_path, capsys):
+    code = main(["predict-depth", str(world / "world_test_000" / "000000.png"), "--out", str(tmp_path / "p"),
+                 "--camera-height", "1.65", "--no-progress", "--device", "cpu"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--intrinsics" in err and "--camera-height" in err
+
+
+def test_predict_trajectory_camera_height_scales_the_translations(world, tmp_path, capsys):
+    from mgdepth.evaluation.poses_io import read_kitti_poses
+
+    scene = world / "world_test_001"
+    plain, metric = tmp_path / "plain.txt", tmp_path / "metric.txt"
+    common = ["--no-progress", "--device", "cpu"]
+    assert main(["predict-trajectory", str(scene), "--out", str(plain), *common]) == 0
+    assert main(["predict-trajectory", str(scene), "--out", str(metric), "--camera-height", "1.65",
+                 "--no-progress", "--device", "cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert "intrinsics from the prepared scene's cam.txt" in printed and "path length" in printed
+    info = json.loads((tmp_path / "metric_metric.json").read_text())
+    assert info["units"] == "metres" and info["frames_with_plane"] + info["frames_refused"] == 5
+    assert info["scale"] == pytest.approx(np.median(info["frame_scales"]))
+    a, b = read_kitti_poses(plain).poses, read_kitti_poses(metric).poses
+    np.testing.assert_allclose(b[:, :3, :3], a[:, :3, :3], atol=1e-6)
+    np.testing.assert_allclose(b[:, :3, 3], a[:, :3, 3] * info["scale"], rtol=1e-4, atol=1e-6)
