@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(name)
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _module=module)
     return parser
 
 
@@ -70,6 +70,19 @@ def _configure_logging(debug: bool) -> None:
     logger.propagate = False
 
 
+def _check_paths(args: argparse.Namespace) -> None:
+    """Outputs never alias inputs: each command declares which path arguments it writes (``OUTPUTS``
+    files, ``FOLDER_OUTPUTS`` folders); every other path argument is an input (mgdepth.safe_paths)."""
+    module = args._module
+    outputs, folders = getattr(module, "OUTPUTS", ()), getattr(module, "FOLDER_OUTPUTS", ())
+    if outputs or folders:
+        from mgdepth.safe_paths import check_command_paths
+
+        check_command_paths(
+            module.NAME, args, outputs, folders, unchecked=getattr(module, "UNCHECKED_PATHS", ())
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
@@ -79,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        _check_paths(args)
         return int(args._run(args) or 0)
     except MgdepthError as err:
         if args.debug:

@@ -11,13 +11,21 @@ import dataclasses
 import difflib
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text, shown
 
 MASK_PROCESSING = ("none", "float", "boolean")
+DEVICE_PATTERN = re.compile(r"auto|cpu|mps|cuda(:[0-9]{1,3})?")
+# The largest value each key may take (docs/reliability.md, "Bounded resources").
+LIMITS = {
+    "height": 4096, "width": 8192, "batch_size": 1024, "disc_base_channels": 256, "num_workers": 64,
+    "epochs": 10**6, "epoch_size": 10**9, "max_steps": 10**12, "val_batches": 10**6, "num_scales": 4,
+}
 
 
 @dataclass
@@ -95,7 +103,7 @@ class Config:
     def validate(self) -> Config:
         def need(cond: bool, key: str, why: str) -> None:
             if not cond:
-                raise MgdepthError(f"config key {key!r} = {getattr(self, key)!r} is invalid: {why}.")
+                raise MgdepthError(f"config key {key!r} = {shown(getattr(self, key))} is invalid: {why}.")
 
         for key in (
             "alpha",
@@ -149,6 +157,11 @@ class Config:
         ):
             need(getattr(self, key) >= 0, key, "must be >= 0")
         need(self.disc_base_channels >= 1, "disc_base_channels", "must be >= 1")
+        # Upper bounds: a user value (or a crafted checkpoint's config) must not allocate terabytes.
+        for key, top in LIMITS.items():
+            need(getattr(self, key) <= top, key, f"must be <= {top} (the limit of this key)")
+        need(0 <= self.seed < 2**63, "seed", "must be in [0, 2**63)")
+        need(DEVICE_PATTERN.fullmatch(self.device) is not None, "device", "choose auto, cpu, cuda[:N] or mps")
         need(self.max_disparity > 0.01, "max_disparity", "must be > 0.01 (the minimum disparity)")
         need(self.init_disparity == 0 or 0.01 < self.init_disparity < self.max_disparity, "init_disparity",
              "must be 0 (default) or lie between 0.01 and max_disparity")
@@ -221,7 +234,7 @@ TABLE1_PRESETS = list(_TABLE1)
 def _coerce(key: str, raw: Any, typ: type) -> Any:
     if isinstance(raw, typ) and not (typ is int and isinstance(raw, bool)):
         if typ is float and not math.isfinite(raw):  # YAML .inf/.nan and JSON Infinity/NaN arrive as floats
-            raise MgdepthError(f"config key {key!r}: {raw!r} is not a finite number.")
+            raise MgdepthError(f"config key {key!r}: {shown(raw)} is not a finite number.")
         return raw
     if isinstance(raw, str):
         text = raw.strip()
@@ -242,13 +255,13 @@ def _coerce(key: str, raw: Any, typ: type) -> Any:
                 return value
             return text
         except ValueError:
-            raise MgdepthError(f"config key {key!r}: cannot read {raw!r} as {typ.__name__}.") from None
+            raise MgdepthError(f"config key {key!r}: cannot read {shown(raw)} as {typ.__name__}.") from None
     if typ is float and isinstance(raw, int) and not isinstance(raw, bool):
         try:
             return float(raw)
         except OverflowError:
-            raise MgdepthError(f"config key {key!r}: {raw!r} is too large for a float.") from None
-    raise MgdepthError(f"config key {key!r}: expected {typ.__name__}, got {type(raw).__name__} {raw!r}.")
+            raise MgdepthError(f"config key {key!r}: {shown(raw)} is too large for a float.") from None
+    raise MgdepthError(f"config key {key!r}: expected {typ.__name__}, got {type(raw).__name__} {shown(raw)}.")
 
 
 _TYPES = {
@@ -260,9 +273,9 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any], source: str = "overr
     values = cfg.to_dict()
     for key, raw in overrides.items():
         if key not in _TYPES:
-            close = difflib.get_close_matches(key, _TYPES, n=3)
+            close = difflib.get_close_matches(key, _TYPES, n=3) if len(key) <= 100 else []
             hint = f" Did you mean {', '.join(close)}?" if close else " See `mgdepth train --list-keys`."
-            raise MgdepthError(f"unknown config key {key!r} in {source}.{hint}")
+            raise MgdepthError(f"unknown config key {shown(key)} in {source}.{hint}")
         values[key] = _coerce(key, raw, _TYPES[key])
     return Config(**values)
 
@@ -271,7 +284,7 @@ def parse_overrides(items: list[str]) -> dict[str, str]:
     out: dict[str, str] = {}
     for item in items:
         if "=" not in item:
-            raise MgdepthError(f"override {item!r} must look like key=value (e.g. batch_size=8).")
+            raise MgdepthError(f"override {shown(item)} must look like key=value (e.g. batch_size=8).")
         key, value = item.split("=", 1)
         out[key.strip()] = value
     return out
@@ -293,7 +306,7 @@ def load_config_file(path: str | Path) -> Config:
 
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path, "config file", MAX_CONFIG_BYTES)  # no FIFO, no /dev/zero
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(f"cannot read config file {path}: {err}") from err
     try:

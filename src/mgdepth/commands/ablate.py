@@ -9,6 +9,7 @@ from pathlib import Path
 
 NAME = "ablate"
 HELP = "train the Table 1 presets for a fixed step budget and print a Table-1-style depth table"
+FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

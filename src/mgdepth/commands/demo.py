@@ -21,6 +21,7 @@ from mgdepth.errors import MgdepthError
 
 NAME = "demo"
 HELP = "the method end to end in minutes: held-out world, fine-tuning, evaluation, HTML report"
+FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 
 def _counts(text: str) -> tuple[int, int, int]:

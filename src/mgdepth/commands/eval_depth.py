@@ -22,6 +22,7 @@ from mgdepth.errors import MgdepthError
 
 NAME = "eval-depth"
 HELP = "evaluate single-image depth (KITTI Eigen, Make3D, prepared folders) from a checkpoint or predictions"
+OUTPUTS = ("json", "save_predictions")  # checked against the inputs (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 NAME = "eval-pose"
 HELP = "evaluate a predicted trajectory against ground truth (KITTI t_err/r_err, ATE, RPE)"
+OUTPUTS = ("json", "plot")  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

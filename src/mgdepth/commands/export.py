@@ -10,6 +10,7 @@ from mgdepth.errors import MgdepthError
 
 NAME = "export"
 HELP = "export the depth and pose networks of a checkpoint to ONNX or TorchScript (+ a JSON description)"
+FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 TOLERANCE = 1e-4  # largest relative difference to PyTorch accepted by the check after export
 

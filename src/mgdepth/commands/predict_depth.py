@@ -20,6 +20,7 @@ from mgdepth.errors import MgdepthError
 
 NAME = "predict-depth"
 HELP = "predict depth maps (16-bit PNG / .npy / colour PNG) for images, folders of images or videos"
+OUTPUTS = ("out",)  # checked against the inputs (mgdepth.cli); per-image outputs in run()
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
@@ -199,6 +200,16 @@ def write_outputs(paths: dict[str, Path], depth: np.ndarray) -> None:
         atomic_save_image(paths["colour"], colourise(depth))
 
 
+def _refuse_overwriting_inputs(plans: list[InputPlan], fmt: str, colour: bool) -> None:
+    """No depth or colour PNG may land on an input image (e.g. --out being the images' own folder)."""
+    from mgdepth.safe_paths import refuse_overwriting
+
+    stills = [p for p in plans if p.kind != "video"]  # frames_of is lazy: nothing is decoded here
+    outputs = [path for base, _ in frames_of(stills) for path in output_paths(base, fmt, colour).values()]
+    inputs = [f for p in stills for f in ([p.path] if p.kind == "image" else p.files or [])]
+    refuse_overwriting(NAME, outputs, inputs)
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -209,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise MgdepthError(f"--out {args.out} exists and is not a folder; give a folder for the depth maps.")
     plans = plan_inputs(list(args.inputs), args.out)
+    _refuse_overwriting_inputs(plans, args.format, args.colour)
     model = load_model(checkpoint_or_shipped(args.checkpoint), device=args.device)
     known = all(p.kind != "video" for p in plans)
     total = sum(1 if p.kind == "image" else len(p.files or []) for p in plans) if known else None

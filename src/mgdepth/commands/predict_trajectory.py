@@ -21,6 +21,7 @@ from mgdepth.errors import MgdepthError
 
 NAME = "predict-trajectory"
 HELP = "predict the camera trajectory of a prepared scene, a folder of frames or a video (KITTI/TUM poses)"
+OUTPUTS = ("out", "plot")  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -40,6 +40,7 @@ RESUME_SAFE_KEYS = {
     "max_bad_steps",
     "compile",
 }
+FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

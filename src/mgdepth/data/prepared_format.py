@@ -26,6 +26,9 @@ from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_save_image, atomic_save_npy, atomic_write_text
 
 COMPLETE_MARKER = ".complete"
+# Written first into every scene folder a preparer creates: only a folder holding it (or an empty one)
+# is ever removed as unfinished, so a preparer never deletes a folder it did not make (an input).
+PARTIAL_MARKER = ".mgdepth-partial"
 SPLIT_FILES = ("train.txt", "val.txt", "test.txt")
 
 
@@ -77,9 +80,9 @@ def write_scene(
     scene_dir = Path(out_dir) / scene
     if scene_is_complete(scene_dir) and not overwrite:
         return False
-    if scene_dir.exists():
-        shutil.rmtree(scene_dir)  # unfinished: start it again rather than trust partial files
+    remove_unfinished_scene(scene_dir)  # unfinished: start it again rather than trust partial files
     scene_dir.mkdir(parents=True)
+    (scene_dir / PARTIAL_MARKER).write_bytes(b"")
     poses: list[np.ndarray] = []
     shape = None
     count = 0
@@ -117,7 +120,29 @@ def write_scene(
     if poses:
         atomic_write_text(scene_dir / "poses.txt", format_kitti_poses(poses))
     atomic_write_text(scene_dir / COMPLETE_MARKER, f"{count}\n")
+    (scene_dir / PARTIAL_MARKER).unlink(missing_ok=True)
     return True
+
+
+def remove_unfinished_scene(scene_dir: str | Path) -> None:
+    """Delete ``scene_dir`` if a preparer made it (it holds :data:`PARTIAL_MARKER` or a complete marker
+    being redone) or it is empty; any other folder is refused, never deleted."""
+    scene_dir = Path(scene_dir)
+    if not scene_dir.exists() and not scene_dir.is_symlink():
+        return
+    if scene_dir.is_symlink() or not scene_dir.is_dir():
+        raise MgdepthError(
+            f"{scene_dir} is in the way of the scene and is not a folder mgdepth made (a file or a link); "
+            "nothing was deleted. Move it or choose another --out."
+        )
+    ours = (scene_dir / PARTIAL_MARKER).is_file() or (scene_dir / COMPLETE_MARKER).is_file()
+    if not ours and any(scene_dir.iterdir()):
+        raise MgdepthError(
+            f"{scene_dir} exists and was not made by an mgdepth preparer (no {PARTIAL_MARKER} or "
+            f"{COMPLETE_MARKER} in it); it is never deleted to make room. Move it, give another --scene "
+            "name, or choose another --out."
+        )
+    shutil.rmtree(scene_dir)
 
 
 def write_split_files(out_dir: str | Path, splits: dict[str, list[str]]) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.data.augment import resize_image
-from mgdepth.data.prepared_format import Frame, scene_is_complete, write_scene, write_split_files
+from mgdepth.data.prepared_format import (
+    PARTIAL_MARKER,
+    Frame,
+    remove_unfinished_scene,
+    scene_is_complete,
+    write_scene,
+    write_split_files,
+)
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image
 
@@ -344,8 +350,8 @@ def run(args: argparse.Namespace) -> int:
             write_scene(out_dir, scene, frames, K, image_ext=args.image_ext, overwrite=True)
         except BaseException:
             # write_scene leaves an unfinished folder (no .complete) behind; nothing in it is reusable.
-            if (out_dir / scene).is_dir() and not scene_is_complete(out_dir / scene):
-                shutil.rmtree(out_dir / scene)
+            if (out_dir / scene / PARTIAL_MARKER).is_file():  # only a folder write_scene made
+                remove_unfinished_scene(out_dir / scene)
             raise
     finally:
         source.close()

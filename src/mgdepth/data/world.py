@@ -29,10 +29,18 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 from scipy.spatial import cKDTree
 
+from mgdepth.config import LIMITS
 from mgdepth.data import classes
-from mgdepth.data.prepared_format import Frame, scene_is_complete, write_scene, write_split_files
+from mgdepth.data.prepared_format import (
+    SPLIT_FILES,
+    Frame,
+    scene_is_complete,
+    write_scene,
+    write_split_files,
+)
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_json
+from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 # --------------------------------------------------------------------------- world constants (metres)
 
@@ -1524,8 +1532,8 @@ def _check_or_write_settings(out: Path, settings: dict) -> None:
     path = out / SETTINGS_FILE
     if path.is_file():
         try:
-            previous = json.loads(path.read_text())
-        except (OSError, ValueError) as err:
+            previous = json.loads(read_regular_text(path, "world settings", MAX_CONFIG_BYTES))
+        except (OSError, ValueError, RecursionError) as err:
             raise MgdepthError(f"{path} is unreadable ({err}); delete it or choose another --out") from err
         if not isinstance(previous, dict):
             raise MgdepthError(f"{path} is not a settings mapping; delete it or choose another --out")
@@ -1537,6 +1545,12 @@ def _check_or_write_settings(out: Path, settings: dict) -> None:
                 "rerun with the same settings to resume, or delete the folder"
             )
     else:
+        others = [name for name in SPLIT_FILES if (out / name).exists()]
+        if others:  # its split lists would be replaced and its scenes dropped from them
+            raise MgdepthError(
+                f"{out} already holds a prepared dataset ({', '.join(others)}) that is not a built-in world "
+                f"(no {SETTINGS_FILE}); nothing was written. Choose an empty or new --out."
+            )
         atomic_write_json(path, settings)
 
 
@@ -1567,6 +1581,10 @@ def render_world_dataset(
     if height < 8 or width < 8:
         raise MgdepthError(
             f"--height/--width {height}x{width} is too small; use at least 8 (default 128x416)"
+        )
+    if height > LIMITS["height"] or width > LIMITS["width"]:
+        raise MgdepthError(
+            f"--height/--width {height}x{width} is above the {LIMITS['height']}x{LIMITS['width']} limit"
         )
     out = Path(out_dir)
     if out.exists() and not out.is_dir():

@@ -260,7 +260,8 @@ def copy_checkpoint(source: str | Path, folder: str | Path) -> Path:
     source = Path(source)
     manifest = read_manifest(source)
     if manifest is None:
-        raise MgdepthError(f"cannot copy checkpoint {source}: it is incomplete.")
+        raise MgdepthError(f"cannot copy checkpoint {source}: {manifest_problem(source)}.")
+    verify_files(source)  # every file it brings is hashed before it is linked or copied
 
     def fill(tmp: Path) -> None:
         tmp.mkdir(parents=True)
@@ -278,18 +279,70 @@ def copy_checkpoint(source: str | Path, folder: str | Path) -> Path:
 # --------------------------------------------------------------------------- finding checkpoints
 
 
+# The only files a checkpoint folder may list: a manifest naming anything else (``../../.bashrc``, a
+# subfolder, an absolute path) is refused, so copying or linking a checkpoint never leaves its folder.
+KNOWN_FILES = (WEIGHTS_FILE, STATE_FILE)
+MAX_MANIFEST_BYTES = 64 * 1024
+MAX_CHECKPOINT_FILE_BYTES = 1 << 40  # 1 TiB: far above any network here, below any overflow
+
+
+def manifest_problem(folder: Path) -> str | None:
+    """Why ``folder`` is not a complete checkpoint (None when it is): the manifest unreadable, not an
+    mgdepth manifest, naming a file outside :data:`KNOWN_FILES`, a size that is not a plain integer, a
+    listed file missing, not a regular file or of another size."""
+    import stat
+
+    from mgdepth.safe_paths import read_regular_bytes
+
+    path = folder / MANIFEST_FILE
+    try:
+        manifest = json.loads(read_regular_bytes(path, "checkpoint manifest", MAX_MANIFEST_BYTES))
+    except (OSError, ValueError, MgdepthError) as err:
+        return f"{path} cannot be read ({type(err).__name__})"
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        return f"{path} is not an mgdepth checkpoint manifest"
+    files = manifest.get("files")
+    if not isinstance(files, dict) or WEIGHTS_FILE not in files:
+        return f"{path} lists no {WEIGHTS_FILE}"
+    step = manifest.get("step", 0)
+    if type(step) is not int or not 0 <= step < 1 << 62:
+        return f"{path}: step is not a plain non-negative integer"
+    for name, info in files.items():
+        if name not in KNOWN_FILES:
+            return f"{path} lists {name[:80]!r}; a checkpoint holds only {', '.join(KNOWN_FILES)}"
+        size = info.get("bytes") if isinstance(info, dict) else None
+        digest = info.get("sha256") if isinstance(info, dict) else None
+        if type(size) is not int or not 0 <= size <= MAX_CHECKPOINT_FILE_BYTES:
+            return f"{path}: the size of {name} is not a plain integer in [0, {MAX_CHECKPOINT_FILE_BYTES}]"
+        if not isinstance(digest, str) or len(digest) != 64:
+            return f"{path}: the SHA-256 of {name} is not 64 hex digits"
+        try:
+            info_stat = os.lstat(folder / name)
+        except OSError:
+            return f"{folder / name} is missing"
+        if not stat.S_ISREG(info_stat.st_mode):
+            return f"{folder / name} is not a regular file (links and devices are refused)"
+        if info_stat.st_size != size:
+            return f"{folder / name} is {info_stat.st_size} bytes, the manifest says {size} (truncated?)"
+    return None
+
+
 def read_manifest(folder: Path) -> dict[str, Any] | None:
     """The manifest of a complete checkpoint folder (listed files present with the right sizes), else None."""
-    try:
-        manifest = json.loads((folder / MANIFEST_FILE).read_text(encoding="utf-8"))
-        if manifest.get("format") != FORMAT or not isinstance(manifest.get("files"), dict):
-            return None
-        for name, info in manifest["files"].items():
-            if (folder / name).stat().st_size != int(info["bytes"]):
-                return None
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    if manifest_problem(folder) is not None:
         return None
-    return manifest
+    return json.loads((folder / MANIFEST_FILE).read_text(encoding="utf-8"))
+
+
+def verify_files(checkpoint: Path) -> None:
+    """Hash every file the manifest of ``checkpoint`` lists; a mismatch -> :class:`MgdepthError`."""
+    manifest = read_manifest(checkpoint)
+    if manifest is None:
+        raise MgdepthError(
+            f"checkpoint {checkpoint} is incomplete or damaged: {manifest_problem(checkpoint)}."
+        )
+    for name in manifest["files"]:
+        _verify(checkpoint, name)
 
 
 def _candidates(parent: Path, name: str) -> list[Path]:
@@ -409,12 +462,14 @@ def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, s
 
 
 def config_from_metadata(metadata: dict[str, str], source: str) -> Config:
+    # Checked before any network is built from it: a crafted config must not allocate or recurse.
     try:
         values = json.loads(metadata["config"])
-    except (KeyError, json.JSONDecodeError) as err:
-        raise MgdepthError(f"checkpoint {source} stores no readable config ({err}).") from err
-    if not isinstance(values, dict):
-        raise MgdepthError(f"checkpoint {source} stores a config that is not a mapping.")
+    except (KeyError, ValueError, RecursionError) as err:
+        reason = "nested too deeply" if isinstance(err, RecursionError) else type(err).__name__
+        raise MgdepthError(f"checkpoint {source} stores no readable config ({reason}).") from None
+    if not isinstance(values, dict) or not all(isinstance(k, str) for k in values):
+        raise MgdepthError(f"checkpoint {source} stores a config that is not a mapping of key: value.")
     return apply_overrides(Config(), values, source=f"the config stored in {source}").validate()
 
 

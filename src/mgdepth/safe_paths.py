@@ -1,0 +1,215 @@
+"""Paths between files and commands: outputs never alias inputs, inputs are regular files of bounded size.
+
+Every command that writes calls :func:`refuse_aliasing` with its inputs and outputs before it writes;
+every reader of a user-named file goes through :func:`read_regular_bytes` (or checks
+:func:`require_regular_file` before handing the path to a library), so a FIFO, a character device or a
+file of absurd size is an :class:`MgdepthError` instead of a hang or an exhausted memory.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import stat
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+from mgdepth.errors import MgdepthError
+
+# Text files read whole (poses, split lists, calibration, cam.txt, JSON run files).
+MAX_TEXT_BYTES = 256 * 1024 * 1024
+# Config files and intrinsics: a few KB in practice.
+MAX_CONFIG_BYTES = 1024 * 1024
+# Shown of a user value inside an error message.
+MAX_SHOWN = 120
+
+PathLike = str | os.PathLike
+
+
+def shown(value: object, limit: int = MAX_SHOWN) -> str:
+    """``repr(value)`` cut to ``limit`` characters: error messages never echo unbounded input. Containers
+    are summarised by type and length (repr of a YAML alias bomb alone takes minutes)."""
+    if isinstance(value, (list, tuple, dict, set)):
+        return f"a {type(value).__name__} of {len(value)} items"
+    if isinstance(value, str) and len(value) > limit:
+        return repr(value[:limit]) + f"... ({len(value)} characters)"
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 256:
+        return f"an integer of {value.bit_length()} bits"
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _kind(mode: int) -> str:
+    for test, name in (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _not_regular(path: Path, what: str, mode: int) -> MgdepthError:
+    return MgdepthError(
+        f"{what} {path} is {_kind(mode)}, not a regular file; mgdepth reads only regular files "
+        "(a pipe or device could block forever or never end). Give a file."
+    )
+
+
+def require_regular_file(path: PathLike, what: str = "input") -> Path:
+    """``path`` if it is (or links to) a regular file; a missing path, a folder, FIFO, device or socket
+    -> :class:`MgdepthError`. ``stat`` never blocks, so this is safe before a library opens the file."""
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as err:
+        raise MgdepthError(f"{what} {path} cannot be read: {_os_reason(err)}.") from None
+    if not stat.S_ISREG(mode):
+        raise _not_regular(path, what, mode)
+    return path
+
+
+def _os_reason(err: OSError) -> str:
+    if err.errno == errno.ELOOP:
+        return "a symlink loop"
+    if err.errno == errno.ENOENT:
+        return "it does not exist"
+    return err.strerror or str(err)
+
+
+def read_regular_bytes(path: PathLike, what: str = "file", max_bytes: int = MAX_TEXT_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``. The file is opened non-blocking (a FIFO
+    does not hang the open) and checked with ``fstat`` on the open descriptor (no race with a swap).
+    Missing files raise ``FileNotFoundError`` as ``read_bytes`` does, so callers keep their messages."""
+    path = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise MgdepthError(f"{what} {path} cannot be read: a symlink loop.") from None
+        raise
+    with os.fdopen(fd, "rb") as f:
+        info = os.fstat(f.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise _not_regular(path, what, info.st_mode)
+        if info.st_size > max_bytes:
+            raise MgdepthError(
+                f"{what} {path} is {info.st_size} bytes, above the {max_bytes} byte limit for this kind "
+                "of file; is it the right file?"
+            )
+        data = f.read(max_bytes + 1)  # a file growing while read stops at the limit too
+    if len(data) > max_bytes:
+        raise MgdepthError(f"{what} {path} grew past the {max_bytes} byte limit while being read.")
+    return data
+
+
+def read_regular_text(path: PathLike, what: str = "file", max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """:func:`read_regular_bytes` decoded as UTF-8 (``UnicodeDecodeError`` as ``read_text`` raises it)."""
+    return read_regular_bytes(path, what, max_bytes).decode("utf-8")
+
+
+# --------------------------------------------------------------------------- outputs vs inputs
+
+
+def _resolved(path: PathLike) -> Path | None:
+    try:
+        return Path(path).resolve()
+    except (OSError, RuntimeError):  # a symlink loop: the reader of that input reports it
+        return None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)  # hard links and bind mounts too
+    except OSError:
+        return False
+
+
+def _inside(child: Path, parent: Path) -> bool:
+    return child == parent or parent in child.parents
+
+
+def refuse_aliasing(
+    command: str,
+    inputs: Mapping[str, PathLike | None],
+    outputs: Mapping[str, PathLike | None],
+    folder_outputs: tuple[str, ...] = (),
+) -> None:
+    """Refuse outputs that are, or would write into, one of the inputs (resolved through symlinks).
+
+    ``inputs`` maps a label (``--gt``, ``SCENE``) to a path read by the command: a file, or a folder whose
+    whole content is read. ``outputs`` maps labels to paths written; those named in ``folder_outputs``
+    are folders the command fills. A file output may not be an input file nor lie inside an input
+    folder; a folder output may not be, contain or lie inside an input."""
+    ins = [(label, Path(p), _resolved(p)) for label, p in inputs.items() if p is not None]
+    for out_label, out_path in outputs.items():
+        if out_path is None:
+            continue
+        out = _resolved(out_path)
+        if out is None:
+            raise MgdepthError(f"{command}: {out_label} {out_path} cannot be resolved (a symlink loop).")
+        for in_label, in_path, source in ins:
+            if source is None:
+                continue
+            clash = _inside(out, source) or _same_file(out, source)
+            if out_label in folder_outputs:
+                clash = clash or _inside(source, out)
+            if clash:
+                relation = "is" if out == source or _same_file(out, source) else (
+                    "lies inside" if _inside(out, source) else "contains"
+                )
+                raise MgdepthError(
+                    f"{command}: {out_label} {out_path} {relation} the input {in_label} {in_path} "
+                    f"(resolved: {out} / {source}); writing there could overwrite or delete the input. "
+                    f"Choose an {out_label} outside the inputs."
+                )
+
+
+def _label(dest: str) -> str:
+    return dest.upper() if dest in ("input", "inputs", "run_dir") else f"--{dest.replace('_', '-')}"
+
+
+def _as_input(dest: str, path: Path, checkpoint_args: tuple[str, ...]) -> Path:
+    # A run folder given as a checkpoint is read through its checkpoints/ only (its other files are outputs).
+    if dest in checkpoint_args and (path / "checkpoints").is_dir():
+        return path / "checkpoints"
+    return path
+
+
+def check_command_paths(
+    command: str,
+    args: object,
+    outputs: tuple[str, ...] = (),
+    folder_outputs: tuple[str, ...] = (),
+    unchecked: tuple[str, ...] = (),
+    checkpoint_args: tuple[str, ...] = ("checkpoint", "init_from", "resume", "run_dir"),
+) -> None:
+    """:func:`refuse_aliasing` for a parsed command line: the arguments named in ``outputs`` (files) and
+    ``folder_outputs`` are written, every other path argument (or list of paths) is an input."""
+    values = vars(args)
+    written = {_label(d): values.get(d) for d in (*outputs, *folder_outputs)}
+    inputs: dict[str, Path] = {}
+    for dest, value in values.items():
+        if dest in outputs or dest in folder_outputs or dest in unchecked or dest.startswith("_"):
+            continue
+        items = value if isinstance(value, list) else [value]
+        for i, item in enumerate(items):
+            if isinstance(item, Path):
+                key = _label(dest) + (f" #{i + 1}" if len(items) > 1 else "")
+                inputs[key] = _as_input(dest, item, checkpoint_args)
+    refuse_aliasing(command, inputs, written, tuple(_label(d) for d in folder_outputs))
+
+
+def refuse_overwriting(command: str, outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
+    """Per-item outputs (one file per input image): none may be one of the input files."""
+    sources = {r for r in map(_resolved, inputs) if r is not None}
+    for out in outputs:
+        if _resolved(out) in sources:
+            raise MgdepthError(
+                f"{command}: the output {out} would overwrite an input file of the same name; choose an "
+                "--out folder that does not hold the inputs."
+            )
