@@ -99,6 +99,13 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"mgdepth {args.command}: error: {user_message(err)}", file=sys.stderr)
         return 2
+    except OSError as err:  # the file system said no (read-only, immutable, full, a file in the way)
+        if args.debug:
+            raise
+        from mgdepth.safe_paths import os_error_message
+
+        print(f"mgdepth {args.command}: error: {os_error_message(err)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"mgdepth {args.command}: interrupted", file=sys.stderr)
         return 130

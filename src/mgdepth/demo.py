@@ -419,7 +419,17 @@ def _copy_weights(source: Path, dest: Path) -> None:
 
 
 def run_demo(opts: DemoOptions) -> DemoResult:
-    """Render, fine-tune (or train), evaluate and report; see the module docstring."""
+    """Render, fine-tune (or train), evaluate and report; see the module docstring. The run folder is
+    locked meanwhile (a second demo or train on it is refused, mgdepth.run_lock)."""
+    from mgdepth.run_lock import run_folder_lock
+
+    opts.check()
+    _check_out(Path(opts.out))
+    with run_folder_lock(Path(opts.out), "demo"):
+        return _run_demo(opts)
+
+
+def _run_demo(opts: DemoOptions) -> DemoResult:
     from mgdepth.report import evaluate_run, report_paths, write_outputs
     from mgdepth.train.checkpoint import CHECKPOINTS_DIR, LAST
 

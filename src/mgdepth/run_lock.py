@@ -60,30 +60,47 @@ def _busy(run_dir: Path, lock: Path, command: str) -> MgdepthError:
     )
 
 
+def _acquire(run_dir: Path, lock: Path, command: str) -> int:
+    """An open descriptor of ``lock`` holding its flock. The file is removed on release, so after taking
+    the flock the path must still name the same file (else another process removed or replaced it
+    meanwhile, and the lock taken is on a dead file: try again)."""
+    import fcntl
+
+    for _ in range(100):
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES) or not _stale_by_pid(lock):
+                os.close(fd)
+                raise _busy(run_dir, lock, command) from None
+            # no flock on this filesystem and the recorded holder is gone: take it over
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except OSError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+    raise _busy(run_dir, lock, command)
+
+
 @contextlib.contextmanager
 def run_folder_lock(run_dir: str | os.PathLike, command: str) -> Iterator[Path]:
     """Hold the lock of ``run_dir`` (created if needed) for the ``with`` block, or raise
-    :class:`MgdepthError` naming the holder."""
-    import fcntl
-
+    :class:`MgdepthError` naming the holder. The lock file is removed when the block ends."""
     run_dir = Path(run_dir)
+    lock = run_dir / LOCK_FILE
+    created = not run_dir.exists()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
-        lock = run_dir / LOCK_FILE
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        fd = _acquire(run_dir, lock, command)
     except OSError as err:
         raise MgdepthError(
             f"{command}: cannot create the run folder {run_dir} or its lock: {err.strerror or err}. "
             "Check that the folder is writable and the disk not full."
         ) from None
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as err:
-            if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise _busy(run_dir, lock, command) from None
-            if not _stale_by_pid(lock) and os.fstat(fd).st_size:
-                raise _busy(run_dir, lock, command) from None
         record = f"pid={os.getpid()}\nhost={socket.gethostname()}\ncommand={' '.join(sys.argv)[:300]}\n"
         with contextlib.suppress(OSError):
             os.ftruncate(fd, 0)
@@ -91,5 +108,8 @@ def run_folder_lock(run_dir: str | os.PathLike, command: str) -> Iterator[Path]:
         yield lock
     finally:
         with contextlib.suppress(OSError):
-            os.ftruncate(fd, 0)  # an empty lock file reads as free, also to the pid fallback
-        os.close(fd)  # releases the flock
+            lock.unlink()  # while still holding the flock: a waiter re-checks the path (see _acquire)
+        os.close(fd)
+        if created:
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()  # only if the command left it empty (it failed before writing)

@@ -80,6 +80,15 @@ def _os_reason(err: OSError) -> str:
     return err.strerror or str(err)
 
 
+def os_error_message(err: OSError) -> str:
+    """One paragraph for an ``OSError`` that reached the command line: the path and the system's reason."""
+    where = " -> ".join(str(f) for f in (err.filename, err.filename2) if f is not None) or "a file"
+    return (
+        f"{where}: {_os_reason(err)} (errno {err.errno}). Check that the path exists and is writable, that "
+        "the file system is not read-only or full and that no file is in the way, then rerun."
+    )
+
+
 def read_regular_bytes(path: PathLike, what: str = "file", max_bytes: int = MAX_TEXT_BYTES) -> bytes:
     """The bytes of a regular file of at most ``max_bytes``. The file is opened non-blocking (a FIFO
     does not hang the open) and checked with ``fstat`` on the open descriptor (no race with a swap).

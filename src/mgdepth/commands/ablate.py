@@ -30,11 +30,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mgdepth.config import resolve_config
     from mgdepth.errors import MgdepthError
-    from mgdepth.train.ablation import run_ablation, write_outputs
+    from mgdepth.run_lock import run_folder_lock
 
     if args.steps < 1:
         raise MgdepthError(f"--steps must be at least 1, got {args.steps}")
     base = resolve_config(None, args.overrides)
+    if args.data is not None and not args.data.is_dir():
+        raise MgdepthError(
+            f"--data {args.data} is not a folder; prepare a dataset first (mgdepth prepare ...)."
+        )
+    with run_folder_lock(args.out, "ablate"):  # a second ablate on this folder is refused
+        return _ablate(args, base)
+
+
+def _ablate(args: argparse.Namespace, base) -> int:
+    from mgdepth.train.ablation import run_ablation, write_outputs
+
     data = args.data
     if data is None:
         from mgdepth.data.world import render_world_dataset
@@ -49,8 +60,6 @@ def run(args: argparse.Namespace) -> int:
             frames_per_scene=args.world_frames,
             seed=0,
         )
-    elif not data.is_dir():
-        raise MgdepthError(f"--data {data} is not a folder; prepare a dataset first (mgdepth prepare ...).")
     rows = run_ablation(data, args.out, args.presets, args.steps, args.overrides, args.device)
     command = "mgdepth " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     table = write_outputs(rows, args.out, f"{base.width}x{base.height}", command)

@@ -161,6 +161,7 @@ def make3d_samples(root: Path) -> list[DepthSample]:
 def _generic_scenes(root: Path, split: Path | None) -> list[str]:
     from mgdepth.data.prepared import read_split
     from mgdepth.io import resolve_under
+    from mgdepth.safe_paths import read_regular_text
 
     if split is None:
         name = "test" if (root / "test.txt").is_file() else "val"
@@ -168,7 +169,7 @@ def _generic_scenes(root: Path, split: Path | None) -> list[str]:
     if not split.is_file():
         raise MgdepthError(f"scene list {split} does not exist; pass a file of scene names, one a line.")
     try:
-        text = split.read_text(encoding="utf-8")
+        text = read_regular_text(split, "scene list")
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(
             f"cannot read scene list {split} ({err}); pass UTF-8 text, one scene a line."

@@ -176,15 +176,16 @@ def _resume_config(run_dir: Path, overrides: list[str]):
         CHECKPOINTS_DIR,
         LAST,
         read_config,
-        read_manifest,
         recover_checkpoints,
+        resume_point,
     )
 
     if not run_dir.is_dir():
         raise MgdepthError(f"--resume {run_dir}: no such run folder.")
     recover_checkpoints(run_dir / CHECKPOINTS_DIR)
-    if read_manifest(run_dir / CHECKPOINTS_DIR / LAST) is not None:
-        cfg = read_config(run_dir / CHECKPOINTS_DIR / LAST)
+    start = resume_point(run_dir / CHECKPOINTS_DIR)  # refuses a damaged last
+    if start is not None:
+        cfg = read_config(start)
     elif (run_dir / CONFIG_FILE).is_file():
         cfg = load_config_file(run_dir / CONFIG_FILE)
     else:
@@ -302,9 +303,12 @@ def run(args: argparse.Namespace) -> int:
     init_modules = _parse_modules(args.init_modules)
     if init_modules is not None and not args.init_from:
         raise MgdepthError("--init-modules needs --init-from CKPT.")
+    from mgdepth.run_lock import run_folder_lock
+
     if args.resume:
         run_dir = Path(args.resume)
-        cfg = _resume_config(run_dir, args.overrides)
+        if not run_dir.is_dir():
+            raise MgdepthError(f"--resume {run_dir}: no such run folder.")
     else:
         if not args.out:
             raise MgdepthError(
@@ -312,13 +316,22 @@ def run(args: argparse.Namespace) -> int:
             )
         cfg = resolve_config(args.config, args.overrides)
         run_dir = Path(args.out)
-        if _run_exists(run_dir):
-            raise MgdepthError(
-                f"{run_dir} already holds a run (checkpoints/ or metrics.jsonl); continue it with "
-                f"--resume {run_dir}, or choose another --out."
-            )
-    source = _data_source(args, run_dir)
-    return _train(args, cfg, run_dir, source, init_modules)
+        _refuse_existing_run(run_dir)
+    with run_folder_lock(run_dir, "train"):  # a second train/demo on this folder is refused
+        if args.resume:
+            cfg = _resume_config(run_dir, args.overrides)
+        else:
+            _refuse_existing_run(run_dir)  # again: another process may have started it meanwhile
+        source = _data_source(args, run_dir)
+        return _train(args, cfg, run_dir, source, init_modules)
+
+
+def _refuse_existing_run(run_dir: Path) -> None:
+    if _run_exists(run_dir):
+        raise MgdepthError(
+            f"{run_dir} already holds a run (checkpoints/ or metrics.jsonl); continue it with "
+            f"--resume {run_dir}, or choose another --out."
+        )
 
 
 def _train(args, cfg, run_dir: Path, source: DataSource, init_modules) -> int:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import read_regular_text
 
 
 def read_calib_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -24,7 +25,7 @@ def read_calib_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise MgdepthError(f"calibration file {path} does not exist; check the dataset root and its layout.")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path, "calibration file")
     except UnicodeDecodeError as err:
         raise MgdepthError(
             f"calibration file {path} is not text ({err}); re-extract it from the KITTI archive."

@@ -34,6 +34,7 @@ from mgdepth.data.kitti import (
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image
+from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 KEEP_TOP_FRACTION = 0.75  # rows kept from the top; the rest is the car bonnet
 FRAME_RE = re.compile(r"(?P<city>.+)_(?P<seq>\d{6})_(?P<frame>\d{6})_leftImg8bit")
@@ -97,7 +98,7 @@ def _contiguous_runs(numbered: list[tuple[int, Path]]) -> list[tuple[int, list[P
 def read_camera_json(path: Path) -> np.ndarray:
     """3x3 intrinsics from a Cityscapes ``*_camera.json`` (``intrinsic``: fx, fy, u0, v0)."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(read_regular_text(path, "camera file", MAX_CONFIG_BYTES))
         intr = data["intrinsic"]
         fx, fy, u0, v0 = (float(intr[k]) for k in ("fx", "fy", "u0", "v0"))
     except FileNotFoundError:

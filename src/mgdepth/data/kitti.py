@@ -40,6 +40,7 @@ from mgdepth.data.prepared_format import (
 )
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_path, read_image, resolve_under
+from mgdepth.safe_paths import read_regular_bytes, read_regular_text, require_regular_file
 
 DATE_RE = re.compile(r"\d{4}_\d{2}_\d{2}")
 DRIVE_RE = re.compile(r"(\d{4}_\d{2}_\d{2})_drive_\d{4}_sync")
@@ -69,7 +70,7 @@ def read_split_list(path: str | os.PathLike, root: str | os.PathLike | None = No
     given, lexically otherwise); a malformed line raises :class:`MgdepthError` with its number."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path, "split list")
     except FileNotFoundError:
         raise MgdepthError(f"split list {path} does not exist; pass the path of a split file.") from None
     except (OSError, UnicodeDecodeError) as err:
@@ -133,7 +134,7 @@ def load_velodyne_points(path: str | os.PathLike) -> np.ndarray:
     """Read a KITTI velodyne scan (float32 x, y, z, reflectance) as an (N, 4) array."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = read_regular_bytes(path, "velodyne file")
     except FileNotFoundError:
         raise MgdepthError(
             f"velodyne file {path} does not exist; extract velodyne_points for this drive."
@@ -252,6 +253,7 @@ def load_gt_depths_npz(path: str | os.PathLike, allow_pickle: bool = False) -> l
         raise MgdepthError(
             f"ground-truth file {path} does not exist; create it with `mgdepth prepare kitti-gt-depth`."
         )
+    require_regular_file(path, "ground-truth file")
     try:
         npz = np.load(path, allow_pickle=allow_pickle)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
@@ -514,7 +516,7 @@ def read_test_scenes(path: str | os.PathLike) -> set[str]:
 
 def _text_lines(path: str | os.PathLike, what: str) -> Iterator[tuple[int, list[str]]]:
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = read_regular_text(path, what)
     except FileNotFoundError:
         raise MgdepthError(f"{what} {path} does not exist.") from None
     except (OSError, UnicodeDecodeError) as err:

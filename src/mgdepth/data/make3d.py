@@ -20,6 +20,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image
+from mgdepth.safe_paths import require_regular_file
 
 IMAGE_DIR = "Test134"
 DEPTH_DIR = "Gridlaserdata"
@@ -78,7 +79,7 @@ def read_make3d_depth(path: str | os.PathLike) -> np.ndarray:
     """Depth channel of ``Position3DGrid`` in a Make3D ``.mat`` file, float32 metres, non-finite -> 0."""
     from scipy.io import loadmat
 
-    path = Path(path)
+    path = require_regular_file(path, "Make3D depth file")
     try:
         mat = loadmat(path, variable_names=[DEPTH_KEY])
     except Exception as err:  # scipy's decoder raises many types (IndexError, ...) on damaged files

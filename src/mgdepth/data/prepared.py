@@ -20,11 +20,13 @@ from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared_format import COMPLETE_MARKER, scene_is_complete
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image, resolve_under
+from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 SPLITS = ("train", "val", "test")
+MIN_FOCAL = 1e-3  # pixels: below it (0, denormal) K is singular for any purpose
 
 
 # --------------------------------------------------------------------------- small text files
@@ -40,7 +42,7 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     is returned."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path, "intrinsics", MAX_CONFIG_BYTES)  # no FIFO, no /dev/zero
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(f"cannot read intrinsics {path}: {err}. Rerun the preparer.") from err
     # Drop "P2:"-style labels so calibration lines can be pasted as they are.
@@ -59,8 +61,11 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
         )
     if not np.isfinite(K).all():
         raise MgdepthError(f"intrinsics {path} contains NaN or Inf; rerun the preparer or fix the file.")
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise MgdepthError(f"intrinsics {path}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be > 0.")
+    if not (K[0, 0] >= MIN_FOCAL and K[1, 1] >= MIN_FOCAL):  # 0, negative, denormal: K is (near) singular
+        raise MgdepthError(
+            f"intrinsics {path}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be >= {MIN_FOCAL:g} pixels "
+            "(a zero or tiny focal length makes K singular); fix the file."
+        )
     if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
         raise MgdepthError(
             f"intrinsics {path} is not an upper-triangular camera matrix with last row 0 0 1: {K.tolist()}"
@@ -73,7 +78,7 @@ def read_poses(path: str | Path, expected: int | None = None) -> np.ndarray:
     (N, 4, 4). ``expected`` is the frame count the poses must match."""
     path = Path(path)
     try:
-        lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        lines = [ln for ln in read_regular_text(path, "poses").splitlines() if ln.strip()]
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(f"cannot read poses {path}: {err}. Rerun the preparer for this scene.") from err
     poses = np.zeros((len(lines), 4, 4), dtype=np.float64)
@@ -115,7 +120,7 @@ def read_split(root: str | Path, name: str) -> list[str]:
             "(mgdepth prepare ...) or pick an existing split (train, val, test)."
         )
     try:
-        text = list_path.read_text(encoding="utf-8")
+        text = read_regular_text(list_path, "split list")
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(
             f"cannot read split list {list_path} ({err}); it must be UTF-8 text, one scene name a line. "

@@ -28,6 +28,7 @@ from mgdepth.data.prepared_format import (
 )
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image
+from mgdepth.safe_paths import require_regular_file
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
 FOLDER_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -93,6 +94,7 @@ def open_folder(folder: Path) -> FrameSource:
 
 def open_video(path: Path) -> FrameSource:
     """Frames decoded one at a time by ffmpeg (imageio-ffmpeg), never the whole video in memory."""
+    require_regular_file(path, "video")  # ffmpeg would wait forever on a FIFO
     import imageio.v2 as imageio
 
     try:

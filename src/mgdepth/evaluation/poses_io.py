@@ -22,6 +22,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_text
+from mgdepth.safe_paths import read_regular_text
 
 # Files store rotations with 6-9 significant digits; 1e-3 accepts any honest rounding and refuses
 # matrices that are not rotations (scaled, sheared, or transposed translation columns).
@@ -138,7 +139,7 @@ def _read_rows(path: Path, what: str) -> list[tuple[int, list[str]]]:
     if not path.is_file():
         raise MgdepthError(f"{what} file {path} does not exist (or is not a file); check the path.")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path, f"{what} file")  # no FIFO or device; size-capped
     except UnicodeDecodeError as err:
         raise MgdepthError(f"{what} file {path} is not a text file ({err}); pass a .txt trajectory.") from err
     except OSError as err:

@@ -381,6 +381,36 @@ def recover_checkpoints(checkpoints_dir: str | Path, names: tuple[str, ...] = (L
                 shutil.rmtree(path, ignore_errors=True)
 
 
+def resume_point(checkpoints_dir: str | Path) -> Path | None:
+    """The checkpoint a resume continues from: ``last``, complete and with intact hashes; None when the
+    run has no checkpoint at all (it died before its first save). A damaged or missing ``last`` beside
+    other checkpoints -> :class:`MgdepthError` naming the file and offering the intact one: a resume
+    resumes or refuses, it never silently starts again from step 0 (which would overwrite ``best``)."""
+    parent = Path(checkpoints_dir)
+    last, best = parent / LAST, parent / BEST
+    if not last.exists() and not best.exists():
+        return None
+    try:
+        if not last.exists():
+            raise MgdepthError(f"{last} is missing")
+        verify_files(last)
+        return last
+    except MgdepthError as err:
+        problem = str(err).rstrip(".")
+    offer = f" No other complete checkpoint is in {parent}; start a new run with --out."
+    if best.exists() and read_manifest(best) is not None:
+        step = read_manifest(best).get("step")
+        offer = (
+            f" {best} (step {step}) is complete: to go on from it, replace {LAST} by a copy of it "
+            f"(rm -r {last} && cp -r {best} {last}) and resume again, or start a new run with "
+            f"--init-from {best}."
+        )
+    raise MgdepthError(
+        f"cannot resume from {last}: {problem}. Nothing was changed: the run is not restarted from "
+        f"step 0, which would overwrite its logs and checkpoints.{offer}"
+    )
+
+
 def resolve_checkpoint(path: str | Path) -> Path:
     """A run folder -> its best checkpoint, else its last; a checkpoint folder or a ``.safetensors`` file as
     is (a file inside a checkpoint folder gives the folder). Nothing usable -> :class:`MgdepthError`."""

@@ -389,8 +389,9 @@ def run_training(
             if ctx.is_main:
                 ckpt.recover_checkpoints(checkpoints)
             ddp.barrier(ctx)
-            if ckpt.read_manifest(checkpoints / ckpt.LAST) is not None:
-                progress, rng_states = _restore(checkpoints / ckpt.LAST, nets, opts, precision, cfg)
+            start = ckpt.resume_point(checkpoints)  # a damaged last is refused, never restarted from 0
+            if start is not None:
+                progress, rng_states = _restore(start, nets, opts, precision, cfg)
         spe = steps_per_epoch(len(train_set), cfg, ctx.world_size)
         total = cfg.epochs * spe if not cfg.max_steps else min(cfg.epochs * spe, cfg.max_steps)
         logger = RunLogger(
