@@ -26,6 +26,7 @@ from typing import Any
 
 from mgdepth.errors import MgdepthError
 from mgdepth.report import REFINE_STEPS
+from mgdepth.safe_paths import read_json
 
 # World seeds: render_world_dataset(seed=s) draws scene seeds s * SEEDS_PER_BASE + split offset + index,
 # so any base other than the training run's seed gives worlds it never saw. 9000 + --seed is far from
@@ -96,8 +97,8 @@ def render_held_out_world(
     settings_file = out / "world.json"
     if settings_file.is_file():
         try:
-            stored = json.loads(settings_file.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            stored = read_json(settings_file, "world settings")
+        except (OSError, MgdepthError) as err:
             raise MgdepthError(
                 f"{settings_file} is unreadable ({err}); delete it or choose another --out"
             ) from err

@@ -162,7 +162,12 @@ def resolve_under(root: str | os.PathLike, relative: str) -> Path:
         raise MgdepthError(
             f"path {relative!r} must be relative to {root_path} (absolute or empty paths are refused)."
         )
-    candidate = (root_path / rel).resolve()
+    try:
+        candidate = (root_path / rel).resolve()
+    except (RuntimeError, OSError) as err:  # Python raises RuntimeError on a symlink loop
+        raise MgdepthError(
+            f"path {relative!r} under {root_path} cannot be resolved ({err}); remove the symlink loop."
+        ) from None
     if candidate != root_path and root_path not in candidate.parents:
         raise MgdepthError(
             f"path {relative!r} escapes the dataset root {root_path}; '..' out of the root is refused."

@@ -108,11 +108,12 @@ def eval_data_in(root: Path, description: str) -> EvalData | None:
 def run_data(run_dir: Path) -> EvalData | None:
     """The data a run was trained on (its ``run.json``), if it can be evaluated on."""
     from mgdepth.commands.train import RUN_FILE
+    from mgdepth.safe_paths import read_json
 
     try:
-        info = json.loads((run_dir / RUN_FILE).read_text(encoding="utf-8"))
+        info = read_json(run_dir / RUN_FILE, "run file")
         data = Path(info["data"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, MgdepthError):
         return None
     root = data if data.is_absolute() else run_dir / data
     return eval_data_in(root, "the run's own held-out data")

@@ -222,3 +222,33 @@ def refuse_overwriting(command: str, outputs: Iterable[Path], inputs: Iterable[P
                 f"{command}: the output {out} would overwrite an input file of the same name; choose an "
                 "--out folder that does not hold the inputs."
             )
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if value != value or value in (float("inf"), float("-inf")):
+        raise ValueError(f"{text[:40]} is not a finite number")
+    return value
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def parse_json(text: str | bytes, what: str) -> object:
+    """``json.loads`` that refuses what Python's json accepts but JSON does not (``NaN``, ``Infinity``),
+    numbers that overflow to infinity (``1e999``) and nesting deep enough to exhaust the stack."""
+    import json
+
+    try:
+        return json.loads(text, parse_float=_finite_float, parse_constant=_no_constant)
+    except RecursionError:
+        reason = "it is nested too deeply to be a real file"
+    except ValueError as err:  # JSONDecodeError, a non-finite number, bad UTF-8
+        reason = shown(str(err))
+    raise MgdepthError(f"{what} is not valid JSON ({reason}); delete or regenerate it.")
+
+
+def read_json(path: PathLike, what: str = "JSON file", max_bytes: int = MAX_CONFIG_BYTES) -> object:
+    """A JSON file (regular, at most ``max_bytes``) parsed by :func:`parse_json`; problems name ``path``."""
+    return parse_json(read_regular_bytes(path, what, max_bytes), f"{what} {path}")

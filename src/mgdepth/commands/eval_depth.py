@@ -176,9 +176,16 @@ def _generic_scenes(root: Path, split: Path | None) -> list[str]:
         ) from None
     scenes = [line.split("#", 1)[0].strip() for line in text.splitlines()]
     scenes = [s for s in scenes if s]
+    seen: dict[Path, str] = {}
     for scene in scenes:
-        if not resolve_under(root, scene).is_dir():
+        folder = resolve_under(root, scene)
+        if not folder.is_dir():
             raise MgdepthError(f"{split} names scene {scene!r}, but it is not a folder in {root}.")
+        if folder in seen:  # 'x', './x' and 'x/' are one scene: evaluating it twice would weight it twice
+            raise MgdepthError(
+                f"{split} lists scene {folder} twice ({seen[folder]!r} and {scene!r}); remove one."
+            )
+        seen[folder] = scene
     return scenes
 
 

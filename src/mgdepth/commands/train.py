@@ -13,7 +13,6 @@ Exit status: 0 done, 2 bad input (config, data, checkpoint), 130 stopped by SIGI
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import shlex
 import sys
@@ -240,8 +239,10 @@ class DataSource:
 
 def _stored_source(run_dir: Path) -> DataSource | None:
     """The data of an earlier session of this run (run.json), so a resume sees the same snippets."""
+    from mgdepth.safe_paths import read_json
+
     try:
-        info = json.loads((run_dir / RUN_FILE).read_text(encoding="utf-8"))
+        info = read_json(run_dir / RUN_FILE, "run file")
         if info.get("world"):
             return DataSource(
                 run_dir / WORLD_DIR,
@@ -250,7 +251,7 @@ def _stored_source(run_dir: Path) -> DataSource | None:
                 int(info["world_frames"]),
             )
         return DataSource(Path(info["data"]), False)
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError, MgdepthError):
         return None
 
 

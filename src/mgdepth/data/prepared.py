@@ -101,6 +101,9 @@ def read_poses(path: str | Path, expected: int | None = None) -> np.ndarray:
         if wrong.any():
             bad = int(np.argmax(wrong))
             raise MgdepthError(f"poses {path} line {bad + 1}: the 3x3 part is not a rotation (R R^T != I).")
+    if len(lines) and np.abs(poses[:, :3, 3]).max() > 1e8:
+        bad = int(np.argmax(np.abs(poses[:, :3, 3]).max(axis=1) > 1e8))
+        raise MgdepthError(f"poses {path} line {bad + 1}: a translation above 1e8 (overflow?); fix the file.")
     if expected is not None and len(lines) != expected:
         raise MgdepthError(
             f"poses {path} has {len(lines)} poses for {expected} frames; there must be one a frame. "
@@ -127,7 +130,7 @@ def read_split(root: str | Path, name: str) -> list[str]:
             "Rerun the preparer or fix the file."
         ) from None
     scenes: list[str] = []
-    first_line: dict[str, int] = {}
+    first_line: dict[Path, int] = {}  # by resolved folder: 'x', './x' and 'x/' are one scene
     for lineno, raw in enumerate(text.splitlines(), start=1):
         scene = raw.split("#", 1)[0].strip()
         if not scene:
@@ -141,12 +144,12 @@ def read_split(root: str | Path, name: str) -> list[str]:
                 f"{list_path} line {lineno} names scene {scene!r}, but {scene_dir} is not a folder; "
                 "rerun the preparer or remove the line."
             )
-        if scene in first_line:
+        if scene_dir in first_line:
             raise MgdepthError(
-                f"{list_path} lists scene {scene!r} twice (lines {first_line[scene]} and {lineno}); "
-                "remove one."
+                f"{list_path} lists scene {scene!r} twice (lines {first_line[scene_dir]} and {lineno}, "
+                f"both {scene_dir}); remove one."
             )
-        first_line[scene] = lineno
+        first_line[scene_dir] = lineno
         scenes.append(scene)
     return scenes
 

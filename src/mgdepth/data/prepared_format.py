@@ -6,6 +6,7 @@
     DIR/<scene>/depth/<frame>.npy      optional, float32 metres, 0 = invalid
     DIR/<scene>/classes/<frame>.png    optional, uint8 class ids (mgdepth.data.classes; built-in world)
     DIR/<scene>/.complete              written last: a scene without it is unfinished and redone
+    DIR/<scene>/.mgdepth-scene         written first: the folder was made by a preparer (may be redone)
     DIR/train.txt, DIR/val.txt         scene names, one a line (DIR/test.txt optional)
 
 Every file is written atomically, and a scene is marked complete only after all its files exist, so
@@ -26,9 +27,10 @@ from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_save_image, atomic_save_npy, atomic_write_text
 
 COMPLETE_MARKER = ".complete"
-# Written first into every scene folder a preparer creates: only a folder holding it (or an empty one)
-# is ever removed as unfinished, so a preparer never deletes a folder it did not make (an input).
-PARTIAL_MARKER = ".mgdepth-partial"
+# Written first into every scene folder a preparer creates and kept: only a folder holding it (or a
+# .complete marker, or nothing) is ever removed as unfinished, so a preparer never deletes a folder it
+# did not make (an input).
+OWNER_MARKER = ".mgdepth-scene"
 SPLIT_FILES = ("train.txt", "val.txt", "test.txt")
 
 
@@ -82,7 +84,7 @@ def write_scene(
         return False
     remove_unfinished_scene(scene_dir)  # unfinished: start it again rather than trust partial files
     scene_dir.mkdir(parents=True)
-    (scene_dir / PARTIAL_MARKER).write_bytes(b"")
+    (scene_dir / OWNER_MARKER).write_bytes(b"")
     poses: list[np.ndarray] = []
     shape = None
     count = 0
@@ -120,12 +122,11 @@ def write_scene(
     if poses:
         atomic_write_text(scene_dir / "poses.txt", format_kitti_poses(poses))
     atomic_write_text(scene_dir / COMPLETE_MARKER, f"{count}\n")
-    (scene_dir / PARTIAL_MARKER).unlink(missing_ok=True)
     return True
 
 
 def remove_unfinished_scene(scene_dir: str | Path) -> None:
-    """Delete ``scene_dir`` if a preparer made it (it holds :data:`PARTIAL_MARKER` or a complete marker
+    """Delete ``scene_dir`` if a preparer made it (it holds :data:`OWNER_MARKER` or a complete marker
     being redone) or it is empty; any other folder is refused, never deleted."""
     scene_dir = Path(scene_dir)
     if not scene_dir.exists() and not scene_dir.is_symlink():
@@ -135,10 +136,10 @@ def remove_unfinished_scene(scene_dir: str | Path) -> None:
             f"{scene_dir} is in the way of the scene and is not a folder mgdepth made (a file or a link); "
             "nothing was deleted. Move it or choose another --out."
         )
-    ours = (scene_dir / PARTIAL_MARKER).is_file() or (scene_dir / COMPLETE_MARKER).is_file()
+    ours = (scene_dir / OWNER_MARKER).is_file() or (scene_dir / COMPLETE_MARKER).is_file()
     if not ours and any(scene_dir.iterdir()):
         raise MgdepthError(
-            f"{scene_dir} exists and was not made by an mgdepth preparer (no {PARTIAL_MARKER} or "
+            f"{scene_dir} exists and was not made by an mgdepth preparer (no {OWNER_MARKER} or "
             f"{COMPLETE_MARKER} in it); it is never deleted to make room. Move it, give another --scene "
             "name, or choose another --out."
         )

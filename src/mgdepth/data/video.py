@@ -19,7 +19,7 @@ import numpy as np
 
 from mgdepth.data.augment import resize_image
 from mgdepth.data.prepared_format import (
-    PARTIAL_MARKER,
+    OWNER_MARKER,
     Frame,
     remove_unfinished_scene,
     scene_is_complete,
@@ -352,7 +352,7 @@ def run(args: argparse.Namespace) -> int:
             write_scene(out_dir, scene, frames, K, image_ext=args.image_ext, overwrite=True)
         except BaseException:
             # write_scene leaves an unfinished folder (no .complete) behind; nothing in it is reusable.
-            if (out_dir / scene / PARTIAL_MARKER).is_file():  # only a folder write_scene made
+            if (out_dir / scene / OWNER_MARKER).is_file():  # only a folder write_scene made
                 remove_unfinished_scene(out_dir / scene)
             raise
     finally:

@@ -27,6 +27,8 @@ from mgdepth.safe_paths import read_regular_text
 # Files store rotations with 6-9 significant digits; 1e-3 accepts any honest rounding and refuses
 # matrices that are not rotations (scaled, sheared, or transposed translation columns).
 ROTATION_TOLERANCE = 1e-3
+# Translations beyond this (metres or network units) are no trajectory: 1e308 would give inf figures.
+MAX_TRANSLATION = 1e8
 QUATERNION_NORM_TOLERANCE = 1e-2
 
 
@@ -216,6 +218,17 @@ def check_rotations(
         )
 
 
+def check_translations(t: np.ndarray, path: str | os.PathLike, line_numbers: list[int]) -> None:
+    """Refuse translations above :data:`MAX_TRANSLATION` in magnitude, naming the line."""
+    big = np.abs(t).max(axis=1) > MAX_TRANSLATION
+    if big.any():
+        row = int(np.argmax(big))
+        raise MgdepthError(
+            f"pose file {path} line {line_numbers[row]}: translation {np.abs(t[row]).max():.3g} is above "
+            f"{MAX_TRANSLATION:g}; no trajectory is that long (an overflow or a unit mix-up). Fix the file."
+        )
+
+
 # --------------------------------------------------------------------------- KITTI
 
 
@@ -246,6 +259,7 @@ def read_kitti_poses(path: str | os.PathLike, rotation_tolerance: float = ROTATI
     poses = np.tile(np.eye(4), (values.shape[0], 1, 1))
     poses[:, :3, :4] = values.reshape(-1, 3, 4)
     check_rotations(poses[:, :3, :3], path, numbers, rotation_tolerance)
+    check_translations(poses[:, :3, 3], path, numbers)
     return Trajectory(poses=poses, frame_indices=indices)
 
 
@@ -313,6 +327,7 @@ def read_tum_trajectory(
             f"{np.linalg.norm(q[worst]):.6g}, not 1 (tolerance {quaternion_tolerance:g}); columns must be "
             "t tx ty tz qx qy qz qw."
         )
+    check_translations(values[:, 1:4], path, numbers)
     poses = np.tile(np.eye(4), (values.shape[0], 1, 1))
     poses[:, :3, :3] = quaternion_to_matrix(q)
     poses[:, :3, 3] = values[:, 1:4]

@@ -8,14 +8,14 @@ Reruns skip presets whose result exists and resume interrupted ones.
 
 from __future__ import annotations
 
-import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 from mgdepth.config import TABLE1_PRESETS, resolve_config
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_json, atomic_write_text
+from mgdepth.safe_paths import read_json
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 RESULT_FILE = "ablation_result.json"
@@ -104,7 +104,13 @@ def run_ablation(
         run_dir = out / run_dir_name(preset)
         result_path = run_dir / RESULT_FILE
         if result_path.is_file():
-            stored = json.loads(result_path.read_text(encoding="utf-8"))
+            stored = read_json(result_path, "ablation result")
+            known = {f.name for f in fields(AblationRow)}
+            if not isinstance(stored, dict) or set(stored) != known:
+                raise MgdepthError(
+                    f"ablation result {result_path} is not one written by mgdepth ablate (keys "
+                    f"{', '.join(sorted(known))}); delete it to train this preset again."
+                )
             if stored.get("steps") == steps:
                 rows.append(AblationRow(**stored))
                 continue

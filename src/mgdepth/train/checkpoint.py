@@ -292,13 +292,15 @@ def manifest_problem(folder: Path) -> str | None:
     listed file missing, not a regular file or of another size."""
     import stat
 
-    from mgdepth.safe_paths import read_regular_bytes
+    from mgdepth.safe_paths import parse_json, read_regular_bytes
 
     path = folder / MANIFEST_FILE
     try:
-        manifest = json.loads(read_regular_bytes(path, "checkpoint manifest", MAX_MANIFEST_BYTES))
-    except (OSError, ValueError, MgdepthError) as err:
-        return f"{path} cannot be read ({type(err).__name__})"
+        manifest = parse_json(read_regular_bytes(path, "checkpoint manifest", MAX_MANIFEST_BYTES), str(path))
+    except OSError as err:
+        return f"{path} cannot be read ({err.strerror or type(err).__name__})"
+    except MgdepthError as err:
+        return str(err).rstrip(".")
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         return f"{path} is not an mgdepth checkpoint manifest"
     files = manifest.get("files")
@@ -487,6 +489,12 @@ def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, s
     if metadata.get("format") != FORMAT:
         raise MgdepthError(
             f"{weights} is a safetensors file but not an mgdepth checkpoint (no '{FORMAT}' metadata)."
+        )
+    broken = [k for k, t in tensors.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if broken:  # NaN/Inf weights would write NaN depth and report success
+        raise MgdepthError(
+            f"{weights} holds NaN or Inf weights in {_listing('tensors', sorted(broken))}; the training "
+            "diverged or the file is damaged. Use another checkpoint (e.g. the run's best)."
         )
     return tensors, metadata
 

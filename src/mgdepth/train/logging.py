@@ -50,7 +50,8 @@ def truncate_metrics(path: Path, last_step: int) -> None:
             record = json.loads(line)
         except json.JSONDecodeError:
             continue
-        if isinstance(record, dict) and int(record.get("step", 0)) <= last_step:
+        step = record.get("step", 0) if isinstance(record, dict) else None
+        if type(step) is int and step <= last_step:  # 1e999 or "x" as a step: a broken line, dropped
             kept.append(line)
     atomic_write_text(path, "".join(f"{line}\n" for line in kept))
 
