@@ -540,3 +540,206 @@ def test_gt_depth_npz_round_trip(scratch, maps):
     assert save_gt_depths_npz(scratch / "gt_rt.npz", depths) == len(depths)
     back = load_gt_depths_npz(scratch / "gt_rt.npz")
     assert len(back) == len(depths) and all(np.array_equal(a, b) for a, b in zip(back, depths, strict=True))
+
+
+# --------------------------------------------------------------------------- path-level cases
+#
+# Outputs aliasing inputs, non-regular files, run-folder locks and damaged resumes, each checked against
+# a re-derivation written here (os.path.realpath and string prefixes, hashlib), not the project's code.
+
+# Paths inside a small tree, spelt with '.', '..', trailing slashes and symlinks (l_dir -> a, l_file ->
+# a/f, l_up -> ..).
+TREE_PATHS = [
+    ".", "a", "a/", "./a", "a/b", "a/b/..", "a/f", "a/b/g", "a/./f", "l_dir", "l_dir/b", "l_dir/f", "l_file",
+    "a/new", "a/b/new.json", "new", "l_dir/new", "l_up/a", "a/b/../../a/f", "c", "c/x",
+]
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("tree")
+    (root / "a" / "b").mkdir(parents=True)
+    (root / "c").mkdir()
+    for name in ("a/f", "a/b/g", "c/x"):
+        (root / name).write_text("x")
+    (root / "l_dir").symlink_to(root / "a")
+    (root / "l_file").symlink_to(root / "a" / "f")
+    (root / "a" / "l_up").symlink_to(root)
+    (root / "l_up").symlink_to(root / "a" / "l_up")
+    return root
+
+
+def _expected_clash(out: str, source: str, folder_output: bool) -> bool:
+    real_out, real_in = os.path.realpath(out), os.path.realpath(source)
+    inside = real_out == real_in or real_out.startswith(real_in.rstrip(os.sep) + os.sep)
+    contains = real_in.startswith(real_out.rstrip(os.sep) + os.sep)
+    same = os.path.exists(out) and os.path.exists(source) and os.path.samefile(out, source)
+    return inside or same or (folder_output and contains)
+
+
+@FUZZ
+@given(
+    out=st.sampled_from(TREE_PATHS), sources=st.lists(st.sampled_from(TREE_PATHS), min_size=1, max_size=3),
+    folder_output=st.booleans(),
+)
+def test_outputs_aliasing_inputs_are_refused_exactly(tree, out, sources, folder_output):
+    from mgdepth.safe_paths import refuse_aliasing
+
+    inputs = {f"IN{i}": tree / s for i, s in enumerate(sources)}
+    expected = any(_expected_clash(str(tree / out), str(tree / s), folder_output) for s in sources)
+    try:
+        refuse_aliasing("cmd", inputs, {"--out": tree / out}, ("--out",) if folder_output else ())
+        refused = False
+    except MgdepthError as err:
+        assert "--out" in str(err) and "input" in str(err)
+        refused = True
+    assert refused == expected, (out, sources, folder_output)
+
+
+def _alarm(signum, frame):
+    raise TimeoutError("blocked on a non-regular file")
+
+
+@FUZZ
+@given(
+    kind=st.sampled_from(["regular", "fifo", "folder", "link-regular", "link-fifo", "dev-null", "dev-zero",
+                          "missing", "dangling", "loop"]),
+    data=st.binary(max_size=64), cap=st.integers(0, 80),
+)
+def test_only_regular_files_are_read_and_never_block(scratch, kind, data, cap):
+    import shutil
+    import signal
+
+    from mgdepth.safe_paths import read_regular_bytes
+
+    base = scratch / "kinds"
+    shutil.rmtree(base, ignore_errors=True)
+    base.mkdir()
+    path = base / "f"
+    if kind in ("regular", "link-regular"):
+        (base / "real").write_bytes(data)
+    if kind == "regular":
+        path = base / "real"
+    elif kind == "link-regular":
+        path.symlink_to(base / "real")
+    elif kind in ("fifo", "link-fifo"):
+        os.mkfifo(base / "pipe")
+        path = base / "pipe" if kind == "fifo" else path
+        if kind == "link-fifo":
+            path.symlink_to(base / "pipe")
+    elif kind == "folder":
+        path.mkdir()
+    elif kind in ("dev-null", "dev-zero"):
+        path.symlink_to("/dev/" + kind.split("-")[1])
+    elif kind == "dangling":
+        path.symlink_to(base / "nothing")
+    elif kind == "loop":
+        path.symlink_to(path)
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(20)
+    try:
+        got = read_regular_bytes(path, "file", max_bytes=cap)
+        outcome = "bytes"
+    except MgdepthError:
+        got, outcome = None, "refused"
+    except FileNotFoundError:
+        got, outcome = None, "missing"
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    if kind in ("regular", "link-regular"):
+        assert (outcome, got) == (("bytes", data) if len(data) <= cap else ("refused", None))
+    elif kind in ("missing", "dangling"):
+        assert outcome == "missing"
+    else:
+        assert outcome == "refused", kind
+
+
+@FUZZ
+@given(ops=st.lists(st.tuples(st.integers(0, 2), st.booleans()), max_size=12))
+def test_run_folder_lock_has_at_most_one_holder(scratch, ops):
+    import contextlib
+    import shutil
+
+    from mgdepth.run_lock import run_folder_lock
+
+    run = scratch / "locked-run"
+    shutil.rmtree(run, ignore_errors=True)
+    run.mkdir()
+    holders: dict[int, contextlib.ExitStack] = {}
+    for who, acquire in ops:
+        if acquire:
+            stack = contextlib.ExitStack()
+            try:
+                stack.enter_context(run_folder_lock(run, f"holder {who}"))
+                got = True
+            except MgdepthError as err:
+                assert "in use" in str(err)
+                got = False
+            assert got == (not holders), (who, sorted(holders))  # free -> taken; held (by anyone) -> refused
+            if got:
+                holders[who] = stack
+        elif who in holders:
+            holders.pop(who).close()
+        assert (run / ".lock").exists() == bool(holders)
+    for stack in holders.values():
+        stack.close()
+    assert not (run / ".lock").exists() and run.is_dir()
+
+
+@FUZZ
+@given(
+    damage=st.sampled_from(["none", "truncate", "flip", "delete", "extra-byte", "manifest-junk",
+                            "manifest-1e999", "manifest-escape", "manifest-deleted", "link"]),
+    target=st.sampled_from(["model.safetensors", "training_state.pt"]),
+    position=st.integers(0, 10**6), payload=st.binary(min_size=1, max_size=300),
+)
+def test_a_damaged_last_is_resumed_only_when_intact(scratch, damage, target, position, payload):
+    import hashlib
+    import json
+    import shutil
+
+    from mgdepth.train.checkpoint import resume_point
+
+    parent = scratch / "resume" / "checkpoints"
+    shutil.rmtree(parent.parent, ignore_errors=True)
+    last = parent / "last"
+    last.mkdir(parents=True)
+    files = {"model.safetensors": payload, "training_state.pt": payload[::-1] + b"state"}
+    for name, content in files.items():
+        (last / name).write_bytes(content)
+    manifest = {"format": "mgdepth-checkpoint", "version": 1, "step": 3, "epoch": 0, "files": {
+        n: {"bytes": len(c), "sha256": hashlib.sha256(c).hexdigest()} for n, c in files.items()}}
+    text = json.dumps(manifest)
+    victim = last / target
+    if damage == "truncate":
+        victim.write_bytes(files[target][: position % len(files[target])])
+    elif damage == "flip":
+        content = bytearray(files[target])
+        content[position % len(content)] ^= 1 + position % 255
+        victim.write_bytes(bytes(content))
+    elif damage == "delete":
+        victim.unlink()
+    elif damage == "extra-byte":
+        victim.write_bytes(files[target] + b"\0")
+    elif damage == "manifest-junk":
+        text = text[: position % len(text)]
+    elif damage == "manifest-1e999":
+        text = text.replace(f'"bytes": {len(files[target])}', '"bytes": 1e999')
+    elif damage == "manifest-escape":
+        text = text.replace(f'"{target}"', '"../../escape"')
+    elif damage == "link":
+        (scratch / "resume" / "elsewhere").write_bytes(files[target])
+        victim.unlink()
+        victim.symlink_to(scratch / "resume" / "elsewhere")
+    if damage != "manifest-deleted":
+        (last / "manifest.json").write_text(text)
+    before = {p: p.read_bytes() for p in last.iterdir() if p.is_file()}
+    intact = damage == "none"
+    try:
+        got = resume_point(parent)
+    except MgdepthError as err:
+        assert str(last) in str(err) and "not restarted" in str(err)
+        got = None
+    assert (got == last) == intact, damage
+    assert {p: p.read_bytes() for p in last.iterdir() if p.is_file()} == before  # nothing changed

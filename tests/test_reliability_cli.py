@@ -59,6 +59,8 @@ class Scenario:
     protected: list[Path] = field(default_factory=list)  # must be byte-identical afterwards
     absent: list[Path] = field(default_factory=list)  # must not exist afterwards
     check: Callable[[str, str], None] | None = None  # (stdout, stderr) of a row that must work
+    hold: Callable[[], object] | None = None  # a context manager held around the command (a lock)
+    alarm: int = 0  # seconds after which a hang fails the row instead of blocking the suite
 
 
 @dataclass
@@ -69,15 +71,30 @@ class Row:
     outcome: str
     build: Callable[[Path, dict], Scenario]
     slow: bool = False
+    klass: str = ""  # the class of docs/reliability.md's path-level tables; "" = the bad-input table
 
 
 ROWS: list[Row] = []
 
 
-def row(command: str, bad_input: str, outcome: str = "exit 2, names the file", slow: bool = False):
+def row(
+    command: str,
+    bad_input: str,
+    outcome: str = "exit 2, names the file",
+    slow: bool = False,
+    klass: str = "",
+):
     def register(fn: Callable[[Path, dict], Scenario]) -> Callable[[Path, dict], Scenario]:
         ROWS.append(
-            Row(fn.__name__.removeprefix("row_").replace("_", "-"), command, bad_input, outcome, fn, slow)
+            Row(
+                fn.__name__.removeprefix("row_").replace("_", "-"),
+                command,
+                bad_input,
+                outcome,
+                fn,
+                slow,
+                klass,
+            )
         )
         return fn
 
@@ -2009,6 +2026,1329 @@ def row_ablate_missing_data(tmp, shared):
     )
 
 
+# =========================================================================== path-level classes
+#
+# Each class below is one guarantee of docs/reliability.md ("Paths between files and commands") and one
+# table-driven test (test_<class>); its rows drive every command that has the exposure.
+
+CHECKPOINT_COMMANDS = {
+    # command -> argv with CKPT in place of the checkpoint (outputs under TMP)
+    "demo": ["demo", "--checkpoint", "CKPT", "--out", "TMP/demo", "--minutes", "0", "--no-progress"],
+    "eval-depth": [
+        "eval-depth",
+        "--checkpoint",
+        "CKPT",
+        "--data",
+        "DATA",
+        "--protocol",
+        "generic",
+        "--json",
+        "TMP/e.json",
+    ],
+    "predict-depth": [
+        "predict-depth",
+        "IMAGES",
+        "--checkpoint",
+        "CKPT",
+        "--out",
+        "TMP/pred",
+        "--no-progress",
+    ],
+    "predict-trajectory": [
+        "predict-trajectory",
+        "DATA/tr0",
+        "--checkpoint",
+        "CKPT",
+        "--out",
+        "TMP/traj.txt",
+        "--no-progress",
+    ],
+    "export": ["export", "--checkpoint", "CKPT", "--format", "onnx", "--out", "TMP/exported"],
+    "report": ["report", "RUN", "--checkpoint", "CKPT", "--out", "TMP/r.html", "--no-progress"],
+    "train": [
+        "train",
+        "--config",
+        "cpu-small",
+        "--data",
+        "DATA",
+        "--out",
+        "TMP/run2",
+        "--init-from",
+        "CKPT",
+        "--no-progress",
+        *TINY_TRAIN,
+        "max_steps=1",
+    ],
+}
+
+
+def _argv(template: list[str], tmp: Path, shared: dict, ckpt: Path) -> list[str]:
+    images = _image_inputs(tmp) if "IMAGES" in template else None
+    subs = {"CKPT": str(ckpt), "DATA": str(shared["data"]), "RUN": str(shared["run"]), "IMAGES": str(images)}
+    out = []
+    for arg in template:
+        for key, value in subs.items():
+            if arg == key or arg.startswith(key + "/"):
+                arg = value + arg[len(key) :]
+        out.append(arg.replace("TMP", str(tmp)) if arg.startswith("TMP") else arg)
+    return out
+
+
+def _copy_checkpoint(shared: dict, dest: Path) -> Path:
+    return Path(shutil.copytree(shared["checkpoint"], dest))
+
+
+def _write_manifest(folder: Path, edit: Callable[[dict], None]) -> None:
+    path = folder / "manifest.json"
+    manifest = json.loads(path.read_text())
+    edit(manifest)
+    path.write_text(json.dumps(manifest))
+
+
+def _escaping_checkpoint(tmp: Path, shared: dict) -> tuple[Path, Path, Path]:
+    """The report's attack: a manifest naming '../../../victim'. A copy or hard link of the checkpoint
+    (demo puts it into RUN/checkpoints/.last.tmp-X/) would land on TMP/victim, outside the run."""
+    victim = sentinel(tmp / "victim", "the user's shell start-up file\n")
+    evil = _copy_checkpoint(shared, tmp / "a" / "b" / "c" / "d" / "evil")
+    payload = sentinel(tmp / "a" / "b" / "victim", "echo pwned\n")
+    name = "../../../victim"
+    assert (evil / name).resolve() == payload.resolve()
+
+    def edit(manifest: dict) -> None:
+        from mgdepth.train.checkpoint import _sha256
+
+        manifest["files"][name] = {"bytes": payload.stat().st_size, "sha256": _sha256(payload)}
+
+    _write_manifest(evil, edit)
+    return evil, victim, payload
+
+
+def _register_checkpoint_rows() -> None:
+    for command, template in CHECKPOINT_COMMANDS.items():
+
+        def escape(tmp, shared, template=template):
+            evil, victim, payload = _escaping_checkpoint(tmp, shared)
+            return Scenario(
+                _argv(template, tmp, shared, evil),
+                mentions=[str(evil), "../../../victim"],
+                protected=[victim, payload],
+                absent=[tmp / "demo" / "victim", tmp / "exported", tmp / "pred"],
+            )
+
+        ROWS.append(
+            Row(
+                f"ckpt-manifest-escape-{command}",
+                command,
+                "a checkpoint whose manifest.json names '../../../victim' (size and hash of a payload)",
+                "exit 2, names the manifest entry; the victim file outside is untouched",
+                escape,
+                klass="checkpoint",
+            )
+        )
+
+
+_register_checkpoint_rows()
+
+
+def _checkpoint_with_config(tmp: Path, shared: dict, config_text: str) -> Path:
+    """A weights-only checkpoint folder whose stored config is ``config_text`` (manifest consistent)."""
+    from safetensors.torch import load_file, save_file
+
+    from mgdepth.train.checkpoint import _sha256, read_weights
+
+    folder = _copy_checkpoint(shared, tmp / "crafted")
+    (folder / "training_state.pt").unlink()
+    _, metadata = read_weights(shared["checkpoint"])
+    weights = folder / "model.safetensors"
+    save_file(load_file(str(weights)), str(weights), metadata={**metadata, "config": config_text})
+
+    def edit(manifest: dict) -> None:
+        manifest["files"] = {
+            "model.safetensors": {"bytes": weights.stat().st_size, "sha256": _sha256(weights)}
+        }
+
+    _write_manifest(folder, edit)
+    return folder
+
+
+@row(
+    "predict-depth",
+    "a checkpoint whose stored config asks for disc_base_channels=10**9",
+    "exit 2 before any network is built, names the key and the limit",
+    klass="checkpoint",
+)
+def row_ckpt_config_huge_width(tmp, shared):
+    config = dict(shared["cfg"].to_dict(), disc_base_channels=10**9)
+    crafted = _checkpoint_with_config(tmp, shared, json.dumps(config))
+    return Scenario(
+        _argv(CHECKPOINT_COMMANDS["predict-depth"], tmp, shared, crafted),
+        mentions=["disc_base_channels", "256"],
+        absent=[tmp / "pred"],
+        alarm=60,
+    )
+
+
+@row(
+    "export",
+    "a checkpoint whose stored config is nested 100000 levels deep",
+    "exit 2, 'nested too deeply'; no recursion crash",
+    klass="checkpoint",
+)
+def row_ckpt_config_deep_nesting(tmp, shared):
+    crafted = _checkpoint_with_config(tmp, shared, "[" * 100_000 + "]" * 100_000)
+    return Scenario(
+        _argv(CHECKPOINT_COMMANDS["export"], tmp, shared, crafted),
+        mentions=[str(crafted), "nested"],
+        absent=[tmp / "exported"],
+    )
+
+
+@row("eval-depth", "a manifest whose file size is 1e999", "exit 2, names the manifest", klass="checkpoint")
+def row_ckpt_manifest_size_1e999(tmp, shared):
+    folder = _copy_checkpoint(shared, tmp / "ckpt")
+    path = folder / "manifest.json"
+    text = re.sub(r'"bytes": \d+', '"bytes": 1e999', path.read_text(), count=1)
+    path.write_text(text)
+    return Scenario(
+        _argv(CHECKPOINT_COMMANDS["eval-depth"], tmp, shared, folder),
+        mentions=[str(folder), "1e999"],
+        absent=[tmp / "e.json"],
+    )
+
+
+@row(
+    "predict-depth",
+    "a checkpoint whose manifest lists the weights as a symlink to a file elsewhere",
+    "exit 2, 'not a regular file'",
+    klass="checkpoint",
+)
+def row_ckpt_weights_symlink(tmp, shared):
+    folder = _copy_checkpoint(shared, tmp / "ckpt")
+    real = tmp / "elsewhere.safetensors"
+    (folder / "model.safetensors").rename(real)
+    (folder / "model.safetensors").symlink_to(real)
+    return Scenario(
+        _argv(CHECKPOINT_COMMANDS["predict-depth"], tmp, shared, folder),
+        mentions=[str(folder), "regular file"],
+        absent=[tmp / "pred"],
+    )
+
+
+# --------------------------------------------------------------------------- outputs never alias inputs
+
+
+def _alias_pose_files(tmp: Path) -> tuple[Path, Path]:
+    return pose_file(tmp / "gt.txt"), pose_file(tmp / "pred.txt")
+
+
+def _alias_row(argv: list[str], protected: list[Path], *mentions: str, absent=()) -> Scenario:
+    return Scenario(argv, mentions=["input", *mentions], protected=protected, absent=list(absent))
+
+
+@row("eval-pose", "--json equal to --gt", "exit 2, names both; --gt untouched", klass="alias")
+def row_alias_eval_pose_json_is_gt(tmp, shared):
+    gt, pred = _alias_pose_files(tmp)
+    return _alias_row(
+        ["eval-pose", "--pred", str(pred), "--gt", str(gt), "--json", str(gt)], [gt, pred], "--json"
+    )
+
+
+@row(
+    "eval-pose",
+    "--plot a symlink to --pred",
+    "exit 2, resolved through the link; --pred untouched",
+    klass="alias",
+)
+def row_alias_eval_pose_plot_links_to_pred(tmp, shared):
+    gt, pred = _alias_pose_files(tmp)
+    link = tmp / "plot.png"
+    link.symlink_to(pred)
+    return _alias_row(
+        ["eval-pose", "--pred", str(pred), "--gt", str(gt), "--plot", str(link)], [gt, pred], "--plot"
+    )
+
+
+@row("eval-pose", "--json a hard link of --gt", "exit 2 (same file); --gt untouched", klass="alias")
+def row_alias_eval_pose_json_hard_link(tmp, shared):
+    gt, pred = _alias_pose_files(tmp)
+    link = tmp / "out.json"
+    link.hardlink_to(gt)
+    return _alias_row(["eval-pose", "--pred", str(pred), "--gt", str(gt), "--json", str(link)], [gt, pred])
+
+
+@row(
+    "eval-depth", "--save-predictions equal to --predictions", "exit 2; predictions untouched", klass="alias"
+)
+def row_alias_eval_depth_save_predictions(tmp, shared):
+    pred = tmp / "p.npz"
+    np.savez(pred, depth=np.ones((1, 4, 4), np.float32), names=np.array(["a"]))
+    argv = [
+        "eval-depth",
+        "--predictions",
+        str(pred),
+        "--data",
+        str(shared["data"]),
+        "--protocol",
+        "generic",
+        "--save-predictions",
+        str(pred),
+    ]
+    return _alias_row(argv, [pred], "--save-predictions")
+
+
+@row("eval-depth", "--json inside --data", "exit 2; the dataset untouched", klass="alias")
+def row_alias_eval_depth_json_in_data(tmp, shared):
+    data = copy_data(shared, tmp)
+    pred = tmp / "p.npz"
+    np.savez(pred, depth=np.ones((1, 4, 4), np.float32), names=np.array(["a"]))
+    argv = [
+        "eval-depth",
+        "--predictions",
+        str(pred),
+        "--data",
+        str(data),
+        "--protocol",
+        "generic",
+        "--json",
+        str(data / "va0" / "cam.txt"),
+    ]
+    return _alias_row(argv, [data], "--json")
+
+
+@row("predict-trajectory", "SCENE --out SCENE/poses.txt", "exit 2; poses.txt untouched", klass="alias")
+def row_alias_predict_trajectory_out_in_scene(tmp, shared):
+    data = copy_data(shared, tmp)
+    scene = data / "tr0"
+    (scene / "poses.txt").write_text(good_pose_lines(6))
+    return _alias_row(
+        [
+            "predict-trajectory",
+            str(scene),
+            "--checkpoint",
+            str(shared["run"]),
+            "--out",
+            str(scene / "poses.txt"),
+            "--no-progress",
+        ],
+        [scene],
+        "--out",
+    )
+
+
+@row("predict-trajectory", "--plot equal to --gt", "exit 2; --gt untouched", klass="alias")
+def row_alias_predict_trajectory_plot_is_gt(tmp, shared):
+    gt = pose_file(tmp / "gt.txt")
+    return _alias_row(
+        [
+            "predict-trajectory",
+            str(shared["data"] / "tr0"),
+            "--checkpoint",
+            str(shared["run"]),
+            "--gt",
+            str(gt),
+            "--plot",
+            str(gt),
+            "--out",
+            str(tmp / "t.txt"),
+        ],
+        [gt],
+        "--plot",
+        absent=[tmp / "t.txt"],
+    )
+
+
+@row(
+    "predict-depth",
+    "an image x_depth.png whose depth PNG would be x_depth.png (--out = its folder)",
+    "exit 2; no input overwritten",
+    klass="alias",
+)
+def row_alias_predict_depth_overwrites_an_input(tmp, shared):
+    folder = tmp / "shots"
+    write_png(folder / "a.png", gradient_image((40, 80), seed=1))
+    write_png(folder / "a_depth.png", gradient_image((40, 80), seed=2))
+    argv = [
+        "predict-depth",
+        str(folder / "a.png"),
+        str(folder / "a_depth.png"),
+        "--checkpoint",
+        str(shared["run"]),
+        "--out",
+        str(folder),
+        "--no-progress",
+    ]
+    return Scenario(argv, mentions=[str(folder / "a_depth.png"), "overwrite"], protected=[folder])
+
+
+@row("predict-depth", "--out inside the input folder", "exit 2; the images untouched", klass="alias")
+def row_alias_predict_depth_out_inside_input(tmp, shared):
+    folder = _image_inputs(tmp)
+    argv = [
+        "predict-depth",
+        str(folder),
+        "--checkpoint",
+        str(shared["run"]),
+        "--out",
+        str(folder / "depth"),
+        "--no-progress",
+    ]
+    return _alias_row(argv, [folder], "--out", absent=[folder / "depth"])
+
+
+@row("export", "--out the checkpoint folder itself", "exit 2; the checkpoint untouched", klass="alias")
+def row_alias_export_into_checkpoint(tmp, shared):
+    run = copy_run(shared, tmp)
+    last = run / "checkpoints" / "last"
+    return _alias_row(
+        ["export", "--checkpoint", str(last), "--format", "onnx", "--out", str(last)], [run], "--out"
+    )
+
+
+@row("report", "--out inside RUN_DIR/checkpoints", "exit 2; the run untouched", klass="alias")
+def row_alias_report_into_checkpoints(tmp, shared):
+    run = copy_run(shared, tmp)
+    out = run / "checkpoints" / "last" / "r.html"
+    return _alias_row(["report", str(run), "--out", str(out), "--no-progress"], [run], "--out", absent=[out])
+
+
+@row("demo", "--out a folder holding --checkpoint", "exit 2; the checkpoint untouched", klass="alias")
+def row_alias_demo_out_holds_checkpoint(tmp, shared):
+    run = copy_run(shared, tmp)
+    return _alias_row(
+        [
+            "demo",
+            "--checkpoint",
+            str(run / "checkpoints" / "last"),
+            "--out",
+            str(run),
+            "--minutes",
+            "0",
+            "--no-progress",
+        ],
+        [run],
+        "--out",
+    )
+
+
+@row("train", "--out inside --data", "exit 2; the dataset untouched", klass="alias")
+def row_alias_train_out_inside_data(tmp, shared):
+    data = copy_data(shared, tmp)
+    return _alias_row(train_args(data, data / "run", "max_steps=1"), [data], "--out", absent=[data / "run"])
+
+
+@row("ablate", "--out equal to --data", "exit 2; the dataset untouched", klass="alias")
+def row_alias_ablate_out_is_data(tmp, shared):
+    data = copy_data(shared, tmp)
+    return _alias_row(["ablate", "--data", str(data), "--out", str(data), "--steps", "1"], [data], "--out")
+
+
+@row(
+    "prepare video",
+    "FRAMES_DIR --out PARENT_OF_FRAMES_DIR (the report's reproduction)",
+    "exit 2; the frames are not deleted",
+    klass="alias",
+)
+def row_alias_video_out_is_parent_of_frames(tmp, shared):
+    frames = frames_folder(tmp)
+    argv = [
+        "prepare",
+        "video",
+        "--hfov",
+        "60",
+        str(frames),
+        "--out",
+        str(tmp),
+        "--height",
+        "32",
+        "--width",
+        "64",
+        "--no-progress",
+    ]
+    return _alias_row(argv, [frames], "--out")
+
+
+@row(
+    "prepare kitti-odom",
+    "--out inside the odometry root (the report's reproduction)",
+    "exit 2; the sequence is not deleted",
+    klass="alias",
+)
+def row_alias_kitti_odom_out_inside_root(tmp, shared):
+    root = odom_tree(tmp)
+    argv = odom_args(root, tmp)
+    argv[argv.index("--out") + 1] = str(root / "sequences")
+    return _alias_row(argv, [root], "--out")
+
+
+@row("prepare kitti-raw", "--out equal to the raw root", "exit 2; the drives untouched", klass="alias")
+def row_alias_kitti_raw_out_is_root(tmp, shared):
+    root = raw_tree(tmp)
+    return _alias_row(raw_args(root, root), [root], "--out")
+
+
+@row(
+    "prepare cityscapes",
+    "--out a symlink into the Cityscapes root",
+    "exit 2; the root untouched",
+    klass="alias",
+)
+def row_alias_cityscapes_out_links_into_root(tmp, shared):
+    root = cs_tree(tmp)
+    (tmp / "out").symlink_to(root / "leftImg8bit_sequence")
+    return _alias_row(cs_args(tmp, root), [root], "--out")
+
+
+@row("prepare kitti-gt-depth", "--out equal to --split", "exit 2; the split list untouched", klass="alias")
+def row_alias_gt_depth_out_is_split(tmp, shared):
+    scenario = gt_args(tmp, "2011_09_26/2011_09_26_drive_0001_sync 0 l\n")
+    split = Path(scenario.argv[scenario.argv.index("--split") + 1])
+    scenario.argv[scenario.argv.index("--out") + 1] = str(split)
+    return _alias_row(scenario.argv, [split], "--out")
+
+
+# ------------------------------------------------------------------- preparers keep folders they did not make
+
+
+@row(
+    "prepare video",
+    "--scene naming a folder of the user's in --out",
+    "exit 2; the folder is not deleted",
+    klass="foreign-folder",
+)
+def row_foreign_video_scene_folder(tmp, shared):
+    frames = frames_folder(tmp)
+    mine = sentinel(tmp / "out" / "mine" / "notes.txt", "my notes\n")
+    argv = [
+        "prepare",
+        "video",
+        "--hfov",
+        "60",
+        str(frames),
+        "--out",
+        str(tmp / "out"),
+        "--scene",
+        "mine",
+        "--height",
+        "32",
+        "--width",
+        "64",
+        "--no-progress",
+    ]
+    return Scenario(
+        argv, mentions=[str(mine.parent), "not made by an mgdepth preparer"], protected=[mine.parent]
+    )
+
+
+@row(
+    "prepare kitti-odom",
+    "a folder of the user's named like a sequence (00) in --out",
+    "exit 2; the folder is not deleted",
+    klass="foreign-folder",
+)
+def row_foreign_kitti_odom_scene_folder(tmp, shared):
+    root = odom_tree(tmp)
+    mine = sentinel(tmp / "out" / "00" / "notes.txt", "my notes\n")
+    return Scenario(odom_args(root, tmp), mentions=[str(mine.parent), "not made"], protected=[mine.parent])
+
+
+@row(
+    "prepare world",
+    "--out an existing prepared dataset that is not a world",
+    "exit 2; its split lists and scenes untouched",
+    klass="foreign-folder",
+)
+def row_foreign_world_onto_a_dataset(tmp, shared):
+    data = copy_data(shared, tmp)
+    argv = [
+        "prepare",
+        "world",
+        "--out",
+        str(data),
+        "--height",
+        "32",
+        "--width",
+        "64",
+        "--train-scenes",
+        "1",
+        "--val-scenes",
+        "0",
+        "--test-scenes",
+        "0",
+        "--frames-per-scene",
+        "3",
+        "--no-progress",
+    ]
+    return Scenario(argv, mentions=[str(data), "train.txt"], protected=[data], absent=[data / "world.json"])
+
+
+@row(
+    "prepare video",
+    "a rerun after an interrupted write (the preparer's own unfinished scene)",
+    "exit 0: its own folder is redone",
+    klass="foreign-folder",
+)
+def row_foreign_video_redoes_its_own_unfinished_scene(tmp, shared):
+    frames = frames_folder(tmp)
+    out = tmp / "out"
+    (out / "frames").mkdir(parents=True)
+    (out / "frames" / ".mgdepth-scene").write_bytes(b"")
+    (out / "frames" / "000000.png").write_bytes(b"half a frame")
+
+    def check(stdout, stderr):
+        assert (out / "frames" / ".complete").is_file() and (out / "frames" / "cam.txt").is_file()
+
+    argv = [
+        "prepare",
+        "video",
+        "--hfov",
+        "60",
+        str(frames),
+        "--out",
+        str(out),
+        "--height",
+        "32",
+        "--width",
+        "64",
+        "--no-progress",
+    ]
+    return Scenario(argv, code=0, check=check)
+
+
+# --------------------------------------------------------------------------- only regular files are read
+
+
+def _fifo(path: Path) -> Path:
+    import os
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    os.mkfifo(path)
+    return path
+
+
+def _dev_zero_link(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.symlink_to("/dev/zero")
+    return path
+
+
+@row("train", "--config a FIFO named .yaml", "exit 2 at once, 'FIFO'", klass="non-regular")
+def row_special_train_config_fifo(tmp, shared):
+    fifo = _fifo(tmp / "cfg.yaml")
+    argv = train_args(shared["data"], tmp / "run")
+    argv[argv.index("--config") + 1] = str(fifo)
+    return Scenario(argv, mentions=[str(fifo), "FIFO"], alarm=60, absent=[tmp / "run"])
+
+
+@row(
+    "train",
+    "--config a symlink to /dev/zero named .yaml",
+    "exit 2 at once, 'character device'",
+    klass="non-regular",
+)
+def row_special_train_config_dev_zero(tmp, shared):
+    link = _dev_zero_link(tmp / "cfg.yaml")
+    argv = train_args(shared["data"], tmp / "run")
+    argv[argv.index("--config") + 1] = str(link)
+    return Scenario(argv, mentions=[str(link), "character device"], alarm=60, absent=[tmp / "run"])
+
+
+@row("prepare video", "a FIFO named .mp4 as the video", "exit 2 at once, 'FIFO'", klass="non-regular")
+def row_special_video_fifo(tmp, shared):
+    fifo = _fifo(tmp / "clip.mp4")
+    argv = ["prepare", "video", str(fifo), "--hfov", "60", "--out", str(tmp / "out"), "--no-progress"]
+    return Scenario(argv, mentions=[str(fifo)], alarm=60, absent=[tmp / "out"])
+
+
+@row("predict-depth", "a FIFO named .mp4 among the inputs", "exit 2 at once", klass="non-regular")
+def row_special_predict_depth_fifo(tmp, shared):
+    fifo = _fifo(tmp / "clip.mp4")
+    argv = [
+        "predict-depth",
+        str(fifo),
+        "--checkpoint",
+        str(shared["run"]),
+        "--out",
+        str(tmp / "pred"),
+        "--no-progress",
+    ]
+    return Scenario(argv, mentions=[str(fifo)], alarm=60)
+
+
+@row("predict-trajectory", "--intrinsics a FIFO", "exit 2 at once", klass="non-regular")
+def row_special_predict_trajectory_intrinsics_fifo(tmp, shared):
+    fifo = _fifo(tmp / "cam.txt")
+    argv = [
+        "predict-trajectory",
+        str(frames_folder(tmp)),
+        "--checkpoint",
+        str(shared["run"]),
+        "--refine-steps",
+        "1",
+        "--intrinsics",
+        str(fifo),
+        "--out",
+        str(tmp / "t.txt"),
+        "--no-progress",
+    ]
+    return Scenario(argv, mentions=[str(fifo)], alarm=60, absent=[tmp / "t.txt"])
+
+
+@row("eval-pose", "--gt a symlink to /dev/zero", "exit 2 at once, 'character device'", klass="non-regular")
+def row_special_eval_pose_gt_dev_zero(tmp, shared):
+    link = _dev_zero_link(tmp / "gt.txt")
+    argv = ["eval-pose", "--pred", str(pose_file(tmp / "pred.txt")), "--gt", str(link)]
+    return Scenario(argv, mentions=[str(link)], alarm=60)
+
+
+@row("eval-depth", "--split a FIFO", "exit 2 at once", klass="non-regular")
+def row_special_eval_depth_split_fifo(tmp, shared):
+    fifo = _fifo(tmp / "scenes.txt")
+    pred = tmp / "p.npz"
+    np.savez(pred, depth=np.ones((1, 4, 4), np.float32), names=np.array(["a"]))
+    argv = [
+        "eval-depth",
+        "--predictions",
+        str(pred),
+        "--data",
+        str(shared["data"]),
+        "--protocol",
+        "generic",
+        "--split",
+        str(fifo),
+    ]
+    return Scenario(argv, mentions=[str(fifo)], alarm=60)
+
+
+@row("train", "a scene's cam.txt that is a FIFO", "exit 2 at once", klass="non-regular")
+def row_special_train_cam_fifo(tmp, shared):
+    def edit(data: Path) -> Path:
+        (data / "tr0" / "cam.txt").unlink()
+        _fifo(data / "tr0" / "cam.txt")
+        return data / "tr0"
+
+    scenario = _data_row(tmp, shared, edit)
+    scenario.alarm = 60
+    return scenario
+
+
+# --------------------------------------------------------------------------- bounded values
+
+
+@row(
+    "train",
+    "height=100032 (a multiple of 32 above the limit)",
+    "exit 2, names the key and the limit",
+    klass="bounded",
+)
+def row_bounded_train_height(tmp, shared):
+    return Scenario(
+        train_args(shared["data"], tmp / "run", "height=100032"),
+        mentions=["height", "4096"],
+        absent=[tmp / "run"],
+    )
+
+
+@row("train", "batch_size=100000", "exit 2, names the key and the limit", klass="bounded")
+def row_bounded_train_batch_size(tmp, shared):
+    return Scenario(
+        train_args(shared["data"], tmp / "run", "batch_size=100000"),
+        mentions=["batch_size", "1024"],
+        absent=[tmp / "run"],
+    )
+
+
+@row("predict-depth", "--batch-size 1000000000", "exit 2, names the option and the limit", klass="bounded")
+def row_bounded_predict_depth_batch_size(tmp, shared):
+    argv = [
+        "predict-depth",
+        str(_image_inputs(tmp)),
+        "--checkpoint",
+        str(shared["run"]),
+        "--out",
+        str(tmp / "pred"),
+        "--batch-size",
+        "1000000000",
+    ]
+    return Scenario(argv, mentions=["--batch-size", "1024"], absent=[tmp / "pred"])
+
+
+@row(
+    "export", "--height 1000000 (a multiple of 32)", "exit 2, names the option and the limit", klass="bounded"
+)
+def row_bounded_export_height(tmp, shared):
+    argv = [
+        "export",
+        "--checkpoint",
+        str(shared["run"]),
+        "--format",
+        "onnx",
+        "--height",
+        "1000000",
+        "--out",
+        str(tmp / "exported"),
+    ]
+    return Scenario(argv, mentions=["--height", "4096"], absent=[tmp / "exported"])
+
+
+@row("prepare world", "--height 100000", "exit 2, names the option and the limit", klass="bounded")
+def row_bounded_world_height(tmp, shared):
+    argv = ["prepare", "world", "--out", str(tmp / "w"), "--height", "100000", "--no-progress"]
+    return Scenario(argv, mentions=["--height", "4096"], absent=[tmp / "w"])
+
+
+@row(
+    "train",
+    "a YAML alias bomb as a config value",
+    "exit 2 within seconds; the message stays short",
+    klass="bounded",
+)
+def row_bounded_train_config_alias_bomb(tmp, shared):
+    # 10**9 leaves through 9 levels of anchors: its repr alone took 27 s before values were cut short.
+    levels = ["&a0 [" + ", ".join(["x"] * 10) + "]"]
+    levels += [f"&a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 9)]
+    bomb = tmp / "bomb.yaml"
+    bomb.write_text("lr: [" + ", ".join(levels) + "]\n")
+    argv = train_args(shared["data"], tmp / "run")
+    argv[argv.index("--config") + 1] = str(bomb)
+
+    def check(stdout, stderr):
+        assert len(stderr) < 2000, f"the message echoes the bomb: {len(stderr)} characters"
+
+    return Scenario(argv, mentions=[str(bomb)], alarm=30, check=check, absent=[tmp / "run"])
+
+
+def _npy_header_claiming(path: Path, shape: tuple[int, ...], dtype: str = "<f4") -> Path:
+    """A .npy file whose header claims ``shape`` but holds 16 bytes of data."""
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": dtype, "fortran_order": False, "shape": shape})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(buf.getvalue() + b"\0" * 16)
+    return path
+
+
+@row(
+    "eval-depth",
+    "a depth .npy whose header claims 100000x100000 floats",
+    "exit 2, names the file",
+    klass="bounded",
+)
+def row_bounded_eval_depth_npy_header(tmp, shared):
+    data = copy_data(shared, tmp)
+    bad = _npy_header_claiming(data / "va0" / "depth" / "000000.npy", (100_000, 100_000))
+    pred = tmp / "p.npz"
+    np.savez(pred, depth=np.ones((6, 40, 80), np.float32), names=np.array([f"va0/{i:06d}" for i in range(6)]))
+    argv = ["eval-depth", "--predictions", str(pred), "--data", str(data), "--protocol", "generic"]
+    return Scenario(argv, mentions=[str(bad), "claims"], alarm=60)
+
+
+@row(
+    "eval-depth",
+    "--predictions whose depth member claims 10**6 x 10**6 floats",
+    "exit 2, names the file",
+    klass="bounded",
+)
+def row_bounded_eval_depth_predictions_header(tmp, shared):
+    import zipfile
+
+    pred = tmp / "p.npz"
+    fake = _npy_header_claiming(tmp / "depth.npy", (1_000_000, 1000, 1000))
+    with zipfile.ZipFile(pred, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.write(fake, "depth.npy")
+    argv = ["eval-depth", "--predictions", str(pred), "--data", str(shared["data"]), "--protocol", "generic"]
+    return Scenario(argv, mentions=[str(pred)], alarm=60)
+
+
+# --------------------------------------------------------------------------- an unwritable --out is exit 2
+
+
+def _blocked(tmp: Path) -> Path:
+    """A path below a regular file: every write there fails with ENOTDIR, also for root."""
+    return sentinel(tmp / "a-file") / "out"
+
+
+@row("prepare video", "--out below a regular file (ENOTDIR)", "exit 2, names the path", klass="unwritable")
+def row_unwritable_prepare_video(tmp, shared):
+    out = _blocked(tmp)
+    return Scenario(
+        [
+            "prepare",
+            "video",
+            "--hfov",
+            "60",
+        "--hfov",
+        "60",
+            str(frames_folder(tmp)),
+            "--out",
+            str(out),
+            "--height",
+            "32",
+            "--width",
+            "64",
+            "--no-progress",
+        ],
+        mentions=[str(out.parent)],
+        protected=[out.parent],
+    )
+
+
+@row("prepare world", "--out below a regular file (ENOTDIR)", "exit 2, names the path", klass="unwritable")
+def row_unwritable_prepare_world(tmp, shared):
+    out = _blocked(tmp)
+    return Scenario(
+        ["prepare", "world", "--out", str(out), "--height", "32", "--width", "64", "--no-progress"],
+        mentions=[str(out)],
+        protected=[out.parent],
+    )
+
+
+@row(
+    "prepare kitti-odom", "--out below a regular file (ENOTDIR)", "exit 2, names the path", klass="unwritable"
+)
+def row_unwritable_prepare_kitti_odom(tmp, shared):
+    root = odom_tree(tmp)
+    argv = odom_args(root, tmp)
+    out = _blocked(tmp)
+    argv[argv.index("--out") + 1] = str(out)
+    return Scenario(argv, mentions=[str(out)], protected=[out.parent])
+
+
+@row("train", "--out below a regular file (ENOTDIR)", "exit 2, names the path", klass="unwritable")
+def row_unwritable_train(tmp, shared):
+    out = _blocked(tmp)
+    return Scenario(
+        train_args(shared["data"], out, "max_steps=1"), mentions=[str(out)], protected=[out.parent]
+    )
+
+
+@row("demo", "--out below a regular file (ENOTDIR)", "exit 2, names the path", klass="unwritable")
+def row_unwritable_demo(tmp, shared):
+    out = _blocked(tmp)
+    return Scenario(
+        ["demo", "--out", str(out), "--checkpoint", str(shared["run"]), "--minutes", "0", "--no-progress"],
+        mentions=[str(out)],
+        protected=[out.parent],
+    )
+
+
+@row("ablate", "--out below a regular file (ENOTDIR)", "exit 2, names the path", klass="unwritable")
+def row_unwritable_ablate(tmp, shared):
+    out = _blocked(tmp)
+    return Scenario(
+        ["ablate", "--data", str(shared["data"]), "--out", str(out), "--steps", "1"],
+        mentions=[str(out)],
+        protected=[out.parent],
+    )
+
+
+@row(
+    "prepare world",
+    "--out on a read-only file system (/sys, where it is one)",
+    "exit 2, names the path",
+    klass="unwritable",
+)
+def row_unwritable_read_only_fs(tmp, shared):
+    import os
+
+    out = Path("/sys/mgdepth-test-out")
+    try:
+        os.mkdir(out)
+        os.rmdir(out)
+        pytest.skip("/sys is writable here")
+    except OSError:
+        pass
+    return Scenario(
+        ["prepare", "world", "--out", str(out), "--height", "32", "--width", "64", "--no-progress"],
+        mentions=[str(out)],
+    )
+
+
+# --------------------------------------------------------------------------- clear errors, not crashes
+
+
+@row(
+    "train",
+    "a train.txt naming a scene that is a symlink loop",
+    "exit 2, names the list and the loop",
+    klass="clear-errors",
+)
+def row_clear_train_symlink_loop(tmp, shared):
+    def edit(data: Path) -> Path:
+        (data / "loop").symlink_to(data / "loop")
+        (data / "train.txt").write_text("tr0\nloop\n")
+        return data / "train.txt"
+
+    return _data_row(tmp, shared, edit, "loop")
+
+
+@row("eval-depth", "a depth .npy of strings", "exit 2, names the file and the dtype", klass="clear-errors")
+def row_clear_eval_depth_npy_strings(tmp, shared):
+    data = copy_data(shared, tmp)
+    bad = data / "va0" / "depth" / "000000.npy"
+    np.save(bad, np.full((40, 80), "ten", dtype="<U3"))
+    pred = tmp / "p.npz"
+    np.savez(pred, depth=np.ones((6, 40, 80), np.float32), names=np.array([f"va0/{i:06d}" for i in range(6)]))
+    argv = ["eval-depth", "--predictions", str(pred), "--data", str(data), "--protocol", "generic"]
+    return Scenario(argv, mentions=[str(bad), "dtype"])
+
+
+@row(
+    "train", "a cam.txt with a denormal focal length (1e-320)", "exit 2, names cam.txt", klass="clear-errors"
+)
+def row_clear_train_denormal_focal(tmp, shared):
+    def edit(data: Path) -> Path:
+        (data / "tr0" / "cam.txt").write_text("1e-320 0 40\n0 1e-320 20\n0 0 1\n")
+        return data / "tr0" / "cam.txt"
+
+    return _data_row(tmp, shared, edit, "focal")
+
+
+@row("prepare video", "--intrinsics with fx = 0", "exit 2, names --intrinsics", klass="clear-errors")
+def row_clear_video_zero_focal(tmp, shared):
+    argv = [
+        "prepare",
+        "video",
+        str(frames_folder(tmp)),
+        "--out",
+        str(tmp / "out"),
+        "--intrinsics",
+        "0",
+        "50",
+        "40",
+        "20",
+        "--no-progress",
+    ]
+    return Scenario(argv, mentions=["--intrinsics"], absent=[tmp / "out" / "frames"])
+
+
+@row("train", "device=banana", "exit 2, names the key and the choices", klass="clear-errors")
+def row_clear_train_device_banana(tmp, shared):
+    return Scenario(
+        train_args(shared["data"], tmp / "run", "device=banana"),
+        mentions=["device", "banana"],
+        absent=[tmp / "run"],
+    )
+
+
+@row("train", "seed=10**23", "exit 2, names the key", klass="clear-errors")
+def row_clear_train_huge_seed(tmp, shared):
+    return Scenario(
+        train_args(shared["data"], tmp / "run", f"seed={10**23}"), mentions=["seed"], absent=[tmp / "run"]
+    )
+
+
+@row("ablate", "an ablation_result.json holding 1e999", "exit 2, names the file", klass="clear-errors")
+def row_clear_ablate_result_1e999(tmp, shared):
+    result = sentinel(tmp / "abl" / "basic" / "ablation_result.json", '{"steps": 1e999}\n')
+    argv = [
+        "ablate",
+        "--data",
+        str(shared["data"]),
+        "--out",
+        str(tmp / "abl"),
+        "--presets",
+        "basic",
+        "--steps",
+        "1",
+    ]
+    return Scenario(argv, mentions=[str(result)], protected=[result])
+
+
+# --------------------------------------------------------------------------- no silent wrong results
+
+
+def _tiff(path: Path, array: np.ndarray) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(array).save(path)
+    return path
+
+
+def _tiff_row(tmp: Path, shared: dict, array: np.ndarray) -> Scenario:
+    from mgdepth.io import read_image
+
+    tif = _tiff(tmp / "shots" / "x.tif", array)
+    out = tmp / "pred"
+
+    def check(stdout, stderr):
+        grey = read_image(tif)[..., 0].astype(np.float64)
+        assert grey.std() > 20, "read as a flat (black or white) image"
+        assert (out / "x_depth.png").is_file()
+
+    return Scenario(
+        ["predict-depth", str(tif), "--checkpoint", str(shared["run"]), "--out", str(out), "--no-progress"],
+        code=0,
+        check=check,
+    )
+
+
+@row(
+    "predict-depth",
+    "a 32-bit float TIFF (values 0..1)",
+    "exit 0, read as the image, not black",
+    klass="silent",
+)
+def row_silent_float_tiff(tmp, shared):
+    return _tiff_row(tmp, shared, gradient_image((40, 80), seed=1)[..., 0].astype(np.float32) / 255.0)
+
+
+@row(
+    "predict-depth",
+    "a 32-bit integer TIFF (values up to 2**20)",
+    "exit 0, read as the image, not white",
+    klass="silent",
+)
+def row_silent_int32_tiff(tmp, shared):
+    return _tiff_row(tmp, shared, gradient_image((40, 80), seed=1)[..., 0].astype(np.int32) * 4096)
+
+
+@row(
+    "predict-depth",
+    "a checkpoint with NaN weights (manifest consistent)",
+    "exit 2, 'NaN'; no depth written",
+    klass="silent",
+)
+def row_silent_nan_weights(tmp, shared):
+    from safetensors.torch import load_file, save_file
+
+    from mgdepth.train.checkpoint import _sha256, read_weights
+
+    folder = _copy_checkpoint(shared, tmp / "ckpt")
+    weights = folder / "model.safetensors"
+    tensors, metadata = load_file(str(weights)), read_weights(folder)[1]
+    key = next(k for k, t in tensors.items() if k.startswith("depth.") and t.is_floating_point())
+    tensors[key] = torch.full_like(tensors[key], float("nan"))
+    save_file(tensors, str(weights), metadata=metadata)
+    _write_manifest(
+        folder,
+        lambda m: m["files"].update(
+            {"model.safetensors": {"bytes": weights.stat().st_size, "sha256": _sha256(weights)}}
+        ),
+    )
+    return Scenario(
+        _argv(CHECKPOINT_COMMANDS["predict-depth"], tmp, shared, folder),
+        mentions=["NaN", key],
+        absent=[tmp / "pred"],
+    )
+
+
+@row("eval-pose", "a pose with a 1e308 translation", "exit 2, names file and line", klass="silent")
+def row_silent_eval_pose_huge_translation(tmp, shared):
+    text = good_pose_lines(5) + POSE12.format(z="1e308")
+    scenario = eval_pose_row(tmp, text)
+    scenario.mentions.append("line 6")
+    return scenario
+
+
+@row(
+    "train",
+    "train.txt listing one scene as x, ./x and x/",
+    "exit 2, names the list and both lines",
+    klass="silent",
+)
+def row_silent_train_scene_listed_three_ways(tmp, shared):
+    def edit(data: Path) -> Path:
+        (data / "train.txt").write_text("tr0\n./tr0\ntr0/\ntr1\n")
+        return data / "train.txt"
+
+    return _data_row(tmp, shared, edit, "twice")
+
+
+@row("eval-depth", "a generic --split listing va0 and ./va0", "exit 2, names the list", klass="silent")
+def row_silent_eval_depth_scene_listed_twice(tmp, shared):
+    split = tmp / "scenes.txt"
+    split.write_text("va0\n./va0\n")
+    pred = tmp / "p.npz"
+    np.savez(
+        pred, depth=np.ones((12, 40, 80), np.float32), names=np.array([f"va0/{i:06d}" for i in range(12)])
+    )
+    argv = [
+        "eval-depth",
+        "--predictions",
+        str(pred),
+        "--data",
+        str(shared["data"]),
+        "--protocol",
+        "generic",
+        "--split",
+        str(split),
+    ]
+    return Scenario(argv, mentions=[str(split), "twice"])
+
+
+# --------------------------------------------------------------------------- a resume resumes or refuses
+
+
+def _run_with_best(tmp: Path, shared: dict) -> Path:
+    run = copy_run(shared, tmp)
+    shutil.copytree(run / "checkpoints" / "last", run / "checkpoints" / "best")
+    (run / "metrics.jsonl").write_text('{"step": 1, "split": "train", "losses": {"total": 0.5}}\n')
+    return run
+
+
+@row(
+    "train",
+    "--resume whose last model.safetensors is truncated (best intact)",
+    "exit 2, names the file, offers best; metrics.jsonl and best untouched",
+    klass="resume",
+)
+def row_resume_truncated_last(tmp, shared):
+    run = _run_with_best(tmp, shared)
+    weights = truncate(run / "checkpoints" / "last" / "model.safetensors")
+    return Scenario(
+        ["train", "--resume", str(run), "--no-progress"],
+        mentions=[str(weights), str(run / "checkpoints" / "best"), "--init-from"],
+        protected=[run],
+    )
+
+
+@row(
+    "train",
+    "--resume whose last is gone but best is there",
+    "exit 2, offers best; nothing changed",
+    klass="resume",
+)
+def row_resume_last_missing(tmp, shared):
+    run = _run_with_best(tmp, shared)
+    shutil.rmtree(run / "checkpoints" / "last")
+    return Scenario(
+        ["train", "--resume", str(run), "--no-progress"],
+        mentions=[str(run / "checkpoints" / "last"), "best"],
+        protected=[run],
+    )
+
+
+@row(
+    "train",
+    "--resume whose last lost its manifest.json",
+    "exit 2, names last; nothing changed",
+    klass="resume",
+)
+def row_resume_last_without_manifest(tmp, shared):
+    run = _run_with_best(tmp, shared)
+    (run / "checkpoints" / "last" / "manifest.json").unlink()
+    return Scenario(
+        ["train", "--resume", str(run), "--no-progress"],
+        mentions=[str(run / "checkpoints" / "last")],
+        protected=[run],
+    )
+
+
+# --------------------------------------------------------------------------- one writer per run folder
+
+
+def _held_by_another_process(folder: Path):
+    """A context manager: a second Python process holding the lock of ``folder`` meanwhile."""
+    import contextlib
+    import subprocess
+    import sys
+
+    @contextlib.contextmanager
+    def hold():
+        code = (
+            "import sys, time; from mgdepth.run_lock import run_folder_lock\n"
+            f"with run_folder_lock({str(folder)!r}, 'train'):\n"
+            "    print('held', flush=True); sys.stdin.readline()\n"
+        )
+        env = {**__import__("os").environ, "PYTHONPATH": str(REPO / "src")}
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env
+        )
+        try:
+            assert proc.stdout.readline().strip() == "held"
+            yield
+        finally:
+            proc.communicate("\n", timeout=60)
+
+    return hold
+
+
+def _held_here(folder: Path):
+    from mgdepth.run_lock import run_folder_lock
+
+    return lambda: run_folder_lock(folder, "test")
+
+
+@row(
+    "train",
+    "--resume RUN while another process trains RUN",
+    "exit 2, 'in use', names the holder's pid",
+    klass="lock",
+)
+def row_lock_train_resume_in_use(tmp, shared):
+    run = copy_run(shared, tmp)
+    return Scenario(
+        ["train", "--resume", str(run), "--no-progress"],
+        mentions=[str(run), "in use", "pid="],
+        protected=[run / "checkpoints", run / "run.json"],
+        hold=_held_by_another_process(run),
+    )
+
+
+@row("train", "--out RUN while RUN is locked", "exit 2, 'in use'", klass="lock")
+def row_lock_train_out_in_use(tmp, shared):
+    run = tmp / "run"
+    return Scenario(
+        train_args(shared["data"], run, "max_steps=1"),
+        mentions=[str(run), "in use"],
+        hold=_held_here(run),
+        absent=[run / "checkpoints"],
+    )
+
+
+@row("demo", "--out RUN while RUN is locked", "exit 2, 'in use'", klass="lock")
+def row_lock_demo_in_use(tmp, shared):
+    run = tmp / "demo"
+    return Scenario(
+        ["demo", "--out", str(run), "--checkpoint", str(shared["run"]), "--minutes", "0", "--no-progress"],
+        mentions=[str(run), "in use"],
+        hold=_held_here(run),
+        absent=[run / "report.html"],
+    )
+
+
+@row("ablate", "--out while it is locked", "exit 2, 'in use'", klass="lock")
+def row_lock_ablate_in_use(tmp, shared):
+    out = tmp / "abl"
+    return Scenario(
+        ["ablate", "--data", str(shared["data"]), "--out", str(out), "--steps", "1"],
+        mentions=[str(out), "in use"],
+        hold=_held_here(out),
+        absent=[out / "ablation.md"],
+    )
+
+
+@row(
+    "train",
+    "--out RUN holding a stale .lock of a killed process",
+    "exit 0: the stale lock is taken over",
+    klass="lock",
+)
+def row_lock_stale_lock_is_taken_over(tmp, shared):
+    run = tmp / "run"
+    sentinel(run / ".lock", "pid=999999999\nhost=elsewhere\ncommand=mgdepth train (killed)\n")
+
+    def check(stdout, stderr):
+        assert (run / "checkpoints" / "last" / "manifest.json").is_file()
+        assert not (run / ".lock").exists(), "the lock file outlived the run"
+
+    return Scenario(train_args(shared["data"], run, "max_steps=1"), code=0, check=check)
+
+
+PATH_CLASSES = {
+    "checkpoint": "a checkpoint brings only its own files, hashed, with a validated config",
+    "alias": "outputs never alias inputs",
+    "foreign-folder": "a preparer never deletes a folder it did not make",
+    "non-regular": "only regular files are read (no hang on a FIFO or device)",
+    "bounded": "user values cannot allocate without bound",
+    "unwritable": "an unwritable --out is exit 2",
+    "clear-errors": "bad paths and values are one-paragraph errors",
+    "silent": "no silent wrong results",
+    "resume": "a resume resumes or refuses",
+    "lock": "one writer per run folder",
+}
+
+
 # =========================================================================== the runner
 
 
@@ -2040,13 +3380,39 @@ def error_message(command: str, err: str) -> str:
     return err[start:].strip()
 
 
-@pytest.mark.parametrize(
-    "spec", [pytest.param(r, id=r.id, marks=[pytest.mark.slow] if r.slow else []) for r in ROWS]
-)
-def test_bad_input(spec: Row, tmp_path, shared, capsys, monkeypatch, one_thread):
+def rows_of(klass: str) -> list:
+    return [
+        pytest.param(r, id=r.id, marks=[pytest.mark.slow] if r.slow else [])
+        for r in ROWS
+        if r.klass == klass
+    ]
+
+
+@pytest.mark.parametrize("spec", rows_of(""))
+def test_bad_input(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+def _alarm(signum, frame):
+    raise TimeoutError("the command blocked (a FIFO or device read?)")
+
+
+def run_row(spec: Row, tmp_path: Path, shared: dict, capsys) -> None:
+    import contextlib
+    import signal
+
     scenario = spec.build(tmp_path, shared)
     before = snapshot(scenario.protected)
-    code, out, err = run_cli(scenario.argv, capsys)
+    held = scenario.hold() if scenario.hold is not None else contextlib.nullcontext()
+    previous = signal.signal(signal.SIGALRM, _alarm) if scenario.alarm else None
+    try:
+        with held:
+            signal.alarm(scenario.alarm)
+            code, out, err = run_cli(scenario.argv, capsys)
+    finally:
+        if scenario.alarm:
+            signal.alarm(0)
+            signal.signal(signal.SIGALRM, previous)
     assert "Traceback" not in err and "Traceback" not in out, err
     assert code == scenario.code, f"exit {code}, expected {scenario.code}\nstdout:\n{out}\nstderr:\n{err}"
     if scenario.code == 2 and scenario.argv:
@@ -2061,6 +3427,63 @@ def test_bad_input(spec: Row, tmp_path, shared, capsys, monkeypatch, one_thread)
     assert snapshot(scenario.protected) == before, "a protected file or folder was changed"
     for path in scenario.absent:
         assert not path.exists(), f"{path} was created"
+
+
+@pytest.mark.parametrize("spec", rows_of("checkpoint"))
+def test_checkpoint_brings_only_its_own_files(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("alias"))
+def test_outputs_never_alias_inputs(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("foreign-folder"))
+def test_preparers_never_delete_a_folder_they_did_not_make(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("non-regular"))
+def test_only_regular_files_are_read(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("bounded"))
+def test_user_values_are_bounded(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("unwritable"))
+def test_an_unwritable_out_is_exit_2(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("clear-errors"))
+def test_bad_paths_and_values_are_clear_errors(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("silent"))
+def test_no_silent_wrong_results(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("resume"))
+def test_a_resume_resumes_or_refuses(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+@pytest.mark.parametrize("spec", rows_of("lock"))
+def test_one_writer_per_run_folder(spec: Row, tmp_path, shared, capsys, one_thread):
+    run_row(spec, tmp_path, shared, capsys)
+
+
+def test_every_path_class_has_a_test_and_rows():
+    classes = {r.klass for r in ROWS} - {""}
+    assert classes == set(PATH_CLASSES), classes ^ set(PATH_CLASSES)
+    names = {name for name in globals() if name.startswith("test_")}
+    assert len(names) >= len(PATH_CLASSES) + 1
 
 
 def test_the_payload_is_live(tmp_path):

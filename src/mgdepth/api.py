@@ -221,7 +221,7 @@ class DepthPoseModel:
         if not (image.flags.writeable and image.flags.c_contiguous):
             image = np.array(image)  # torch wants a writable, contiguous buffer (PIL's arrays are read-only)
         x = torch.from_numpy(image).to(self.device).permute(2, 0, 1)[None].float()
-        return self._resize(x / 255.0, (self.height, self.width))
+        return self._resize(x.div_(255.0), (self.height, self.width))  # in place: 1.2 GB at 100 Mpx
 
     def _inputs(self, images) -> tuple[list, bool]:
         """(list of per-image items, single) where an item is a uint8 array or a (3,H,W) float tensor."""
@@ -277,8 +277,8 @@ class DepthPoseModel:
                 prepared = [self._network_input(item) for item in items[start : start + batch_size]]
                 disp = self._disparity(torch.cat([x for x, _ in prepared]))
                 for k, (_, hw) in enumerate(prepared):
-                    d = self._resize(disp[k : k + 1], hw)
-                    out.append((1.0 / d)[0, 0].cpu().numpy().astype(np.float32))
+                    d = self._resize(disp[k : k + 1], hw)  # in place below: one full-size map, not three
+                    out.append(torch.reciprocal_(d)[0, 0].cpu().numpy().astype(np.float32, copy=False))
         return out[0] if single else out
 
     # ------------------------------------------------------------------ poses

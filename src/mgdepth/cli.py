@@ -70,16 +70,26 @@ def _configure_logging(debug: bool) -> None:
     logger.propagate = False
 
 
-def _check_paths(args: argparse.Namespace) -> None:
-    """Outputs never alias inputs: each command declares which path arguments it writes (``OUTPUTS``
-    files, ``FOLDER_OUTPUTS`` folders); every other path argument is an input (mgdepth.safe_paths)."""
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Checks shared by every command before it runs: size options within mgdepth.limits, and outputs
+    never aliasing inputs. Each command declares which path arguments it writes (``OUTPUTS`` files,
+    ``FOLDER_OUTPUTS`` folders); every other path argument is an input (mgdepth.safe_paths)."""
+    from mgdepth.limits import check_options
+
+    check_options(f"{args.command}", args)  # --height, --batch-size, ... against their bounds
     module = args._module
     outputs, folders = getattr(module, "OUTPUTS", ()), getattr(module, "FOLDER_OUTPUTS", ())
     if outputs or folders:
         from mgdepth.safe_paths import check_command_paths
 
         check_command_paths(
-            module.NAME, args, outputs, folders, unchecked=getattr(module, "UNCHECKED_PATHS", ())
+            module.NAME,
+            args,
+            outputs,
+            folders,
+            unchecked=getattr(module, "UNCHECKED_PATHS", ()),
+            path_args=getattr(module, "PATH_ARGS", ()),
+            roots=getattr(module, "ROOT_INPUTS", ()),
         )
 
 
@@ -92,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        _check_paths(args)
+        _check_arguments(args)
         return int(args._run(args) or 0)
     except MgdepthError as err:
         if args.debug:

@@ -17,15 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from mgdepth.errors import MgdepthError
+from mgdepth.limits import LIMITS
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text, shown
 
 MASK_PROCESSING = ("none", "float", "boolean")
 DEVICE_PATTERN = re.compile(r"auto|cpu|mps|cuda(:[0-9]{1,3})?")
-# The largest value each key may take (docs/reliability.md, "Bounded resources").
-LIMITS = {
-    "height": 4096, "width": 8192, "batch_size": 1024, "disc_base_channels": 256, "num_workers": 64,
-    "epochs": 10**6, "epoch_size": 10**9, "max_steps": 10**12, "val_batches": 10**6, "num_scales": 4,
-}
 
 
 @dataclass
@@ -159,7 +155,8 @@ class Config:
         need(self.disc_base_channels >= 1, "disc_base_channels", "must be >= 1")
         # Upper bounds: a user value (or a crafted checkpoint's config) must not allocate terabytes.
         for key, top in LIMITS.items():
-            need(getattr(self, key) <= top, key, f"must be <= {top} (the limit of this key)")
+            if hasattr(self, key):
+                need(getattr(self, key) <= top, key, f"must be <= {top} (the limit of this key)")
         need(0 <= self.seed < 2**63, "seed", "must be in [0, 2**63)")
         need(DEVICE_PATTERN.fullmatch(self.device) is not None, "device", "choose auto, cpu, cuda[:N] or mps")
         need(self.max_disparity > 0.01, "max_disparity", "must be > 0.01 (the minimum disparity)")

@@ -121,6 +121,23 @@ def atomic_save_image(path: str | os.PathLike, array: np.ndarray) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _grey_to_uint8(raw: np.ndarray, path: Path) -> np.ndarray:
+    """16-bit, 32-bit integer and 32-bit float greyscale -> uint8 (PIL's own conversion clips them to
+    black or white). Floats in [0, 1] span 0..255; otherwise the range the values fit decides: 8 bit,
+    16 bit, else the image's own maximum. Negative values are clipped to 0."""
+    is_float = raw.dtype.kind == "f"
+    arr = raw.astype(np.float32)  # float32, not float64: a 100 Mpixel frame stays at 400 MB
+    if not np.isfinite(arr).all():
+        raise MgdepthError(f"image {path} has NaN or Inf pixels; convert it to an 8- or 16-bit image first.")
+    top = float(arr.max()) if arr.size else 0.0
+    if is_float and top <= 1.0:
+        scale = 1.0
+    else:
+        scale = 255.0 if top <= 255 else 65535.0 if top <= 65535 else top
+    np.multiply(arr, 255.0 / scale, out=arr)
+    return np.clip(arr, 0, 255, out=arr).astype(np.uint8)
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image as uint8 RGB (H,W,3). Greyscale, RGBA, palette and 16-bit images are converted;
     corrupt, truncated or huge files raise :class:`MgdepthError` naming the file."""
@@ -137,11 +154,9 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
                     "resize it first."
                 )
             img.load()
-            if img.mode in ("I;16", "I;16B", "I;16L", "I"):
-                arr = np.asarray(img, dtype=np.float64)
-                top = max(arr.max(), 1.0)
-                arr = (arr / (65535.0 if top > 255 else 255.0) * 255.0).clip(0, 255).astype(np.uint8)
-                return np.repeat(arr[..., None], 3, axis=2)
+            if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
+                grey = _grey_to_uint8(np.asarray(img), path)
+                return np.repeat(grey[..., None], 3, axis=2)
             return np.asarray(img.convert("RGB"), dtype=np.uint8)
     except MgdepthError:
         raise
@@ -173,3 +188,75 @@ def resolve_under(root: str | os.PathLike, relative: str) -> Path:
             f"path {relative!r} escapes the dataset root {root_path}; '..' out of the root is refused."
         )
     return candidate
+
+
+# --------------------------------------------------------------------------- arrays read from files
+
+# A single array read from a user's file: far above any depth map or prediction set here.
+MAX_ARRAY_BYTES = 16 << 30
+NUMERIC_KINDS = "biuf"  # bool, signed, unsigned, float
+
+
+def read_array_header(f) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """(shape, fortran order, dtype) of the ``.npy`` stream ``f`` (positioned at its start); only the
+    header is read."""
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        return np.lib.format.read_array_header_1_0(f)
+    if version == (2, 0):
+        return np.lib.format.read_array_header_2_0(f)
+    return np.lib.format._read_array_header(f, version)  # noqa: SLF001 - 3.0 has no public reader
+
+
+def check_array_header(
+    shape: tuple[int, ...], dtype: np.dtype, available: int, what: str, kinds: str = NUMERIC_KINDS
+) -> None:
+    """Refuse an array header before anything is allocated: Python objects (unless ``kinds`` has 'O'),
+    a dtype of another kind (strings, dates, complex), or a shape needing more bytes than the file holds
+    (a damaged or crafted header claiming terabytes) or than :data:`MAX_ARRAY_BYTES`."""
+    if dtype.hasobject:
+        if "O" in kinds:
+            return
+        raise MgdepthError(f"{what} holds Python objects; only plain numeric arrays are accepted (no pickle)")
+    if dtype.kind not in kinds:
+        raise MgdepthError(
+            f"{what} has dtype {dtype} ({dtype.kind!r}); expected numbers (bool, integer or float). "
+            "Regenerate the file."
+        )
+    nbytes = dtype.itemsize
+    for n in shape:
+        nbytes *= int(n)
+    if nbytes > available or nbytes > MAX_ARRAY_BYTES:
+        raise MgdepthError(
+            f"{what} claims shape {tuple(shape)[:8]} ({nbytes} bytes) but holds {available} bytes of data "
+            f"(limit {MAX_ARRAY_BYTES}); the file is damaged or not what it claims. Regenerate it."
+        )
+
+
+def read_npy(path: str | os.PathLike, what: str = "array", kinds: str = NUMERIC_KINDS) -> np.ndarray:
+    """A ``.npy`` file, its header checked by :func:`check_array_header` before the data is read."""
+    from mgdepth.safe_paths import require_regular_file
+
+    path = require_regular_file(path, what)
+    label = f"{what} {path}"
+    try:
+        with open(path, "rb") as f:
+            shape, _, dtype = read_array_header(f)
+            check_array_header(shape, dtype, os.fstat(f.fileno()).st_size - f.tell(), label, kinds)
+            f.seek(0)
+            return np.lib.format.read_array(f, allow_pickle=False)
+    except (ValueError, EOFError, OSError) as err:
+        raise MgdepthError(f"{label} is not a readable .npy file ({err}); regenerate it.") from None
+
+
+def check_npz_members(path: str | os.PathLike, what: str = "archive", kinds: str = NUMERIC_KINDS) -> None:
+    """:func:`check_array_header` for every ``.npy`` member of an ``.npz`` (headers only)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            if not info.filename.endswith(".npy"):
+                continue
+            with zf.open(info) as f:
+                shape, _, dtype = read_array_header(f)
+            check_array_header(shape, dtype, info.file_size, f"{what} {path} member {info.filename}", kinds)

@@ -24,6 +24,9 @@ MAX_CONFIG_BYTES = 1024 * 1024
 MAX_SHOWN = 120
 
 PathLike = str | os.PathLike
+# Files at the top of a dataset root that commands read (the prepared format's split lists and
+# settings, the ground truth prepare kitti-gt-depth writes there by default).
+ROOT_INPUT_FILES = ("train.txt", "val.txt", "test.txt", "world.json", "gt_depths.npz")
 
 
 def shown(value: object, limit: int = MAX_SHOWN) -> str:
@@ -147,13 +150,18 @@ def refuse_aliasing(
     inputs: Mapping[str, PathLike | None],
     outputs: Mapping[str, PathLike | None],
     folder_outputs: tuple[str, ...] = (),
+    roots: tuple[str, ...] = (),
 ) -> None:
     """Refuse outputs that are, or would write into, one of the inputs (resolved through symlinks).
 
     ``inputs`` maps a label (``--gt``, ``SCENE``) to a path read by the command: a file, or a folder whose
     whole content is read. ``outputs`` maps labels to paths written; those named in ``folder_outputs``
     are folders the command fills. A file output may not be an input file nor lie inside an input
-    folder; a folder output may not be, contain or lie inside an input."""
+    folder; a folder output may not be, contain or lie inside an input.
+
+    Inputs named in ``roots`` are dataset roots read through their split lists and subfolders (scenes,
+    drives): a file output may sit directly in such a root (``--json DATA/results.json``), never in one
+    of its subfolders nor onto a split list."""
     ins = [(label, Path(p), _resolved(p)) for label, p in inputs.items() if p is not None]
     for out_label, out_path in outputs.items():
         if out_path is None:
@@ -165,6 +173,8 @@ def refuse_aliasing(
             if source is None:
                 continue
             clash = _inside(out, source) or _same_file(out, source)
+            if clash and in_label in roots and out_label not in folder_outputs and out.parent == source:
+                clash = out.name in ROOT_INPUT_FILES  # beside the scenes: only the split lists are read
             if out_label in folder_outputs:
                 clash = clash or _inside(source, out)
             if clash:
@@ -196,10 +206,16 @@ def check_command_paths(
     folder_outputs: tuple[str, ...] = (),
     unchecked: tuple[str, ...] = (),
     checkpoint_args: tuple[str, ...] = ("checkpoint", "init_from", "resume", "run_dir"),
+    path_args: tuple[str, ...] = (),
+    roots: tuple[str, ...] = (),
 ) -> None:
     """:func:`refuse_aliasing` for a parsed command line: the arguments named in ``outputs`` (files) and
-    ``folder_outputs`` are written, every other path argument (or list of paths) is an input."""
-    values = vars(args)
+    ``folder_outputs`` are written, every other path argument (or list of paths) is an input.
+    ``path_args`` names options parsed as plain strings that are paths all the same."""
+    values = {
+        dest: Path(value) if dest in path_args and isinstance(value, str) else value
+        for dest, value in vars(args).items()
+    }
     written = {_label(d): values.get(d) for d in (*outputs, *folder_outputs)}
     inputs: dict[str, Path] = {}
     for dest, value in values.items():
@@ -210,7 +226,9 @@ def check_command_paths(
             if isinstance(item, Path):
                 key = _label(dest) + (f" #{i + 1}" if len(items) > 1 else "")
                 inputs[key] = _as_input(dest, item, checkpoint_args)
-    refuse_aliasing(command, inputs, written, tuple(_label(d) for d in folder_outputs))
+    refuse_aliasing(
+        command, inputs, written, tuple(_label(d) for d in folder_outputs), tuple(_label(d) for d in roots)
+    )
 
 
 def refuse_overwriting(command: str, outputs: Iterable[Path], inputs: Iterable[Path]) -> None:

@@ -23,6 +23,7 @@ from mgdepth.errors import MgdepthError
 NAME = "eval-depth"
 HELP = "evaluate single-image depth (KITTI Eigen, Make3D, prepared folders) from a checkpoint or predictions"
 OUTPUTS = ("json", "save_predictions")  # checked against the inputs (mgdepth.cli)
+ROOT_INPUTS = ("data",)  # outputs may sit at its top level, never in its scene/drive folders
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -235,12 +236,17 @@ def save_predictions(path: Path, names: Sequence[str], depths: Sequence[np.ndarr
 def _npz_member(path: Path, member: str) -> np.ndarray:
     """Array ``member`` of an npz; memory-mapped when stored uncompressed (np.savez), so a large
     prediction file is read one image at a time."""
+    from mgdepth.io import check_array_header, read_array_header
+
     try:
         with zipfile.ZipFile(path) as zf:
             try:
                 info = zf.getinfo(f"{member}.npy")
             except KeyError as err:
                 raise MgdepthError(f"{path} has no '{member}' array; keys are {zf.namelist()}") from err
+            with zf.open(info) as f:  # the header first: no object, string or absurdly large array
+                shape, _, dtype = read_array_header(f)
+            check_array_header(shape, dtype, info.file_size, f"predictions file {path} '{member}'", "biufUO")
             if info.compress_type != zipfile.ZIP_STORED:
                 with zf.open(info) as f:
                     return np.lib.format.read_array(f, allow_pickle=False)

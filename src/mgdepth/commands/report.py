@@ -19,6 +19,7 @@ from mgdepth.commands import add_refine_steps_argument
 NAME = "report"
 HELP = "write a self-contained HTML report (metrics vs baselines, depth, masks, trajectory, losses) of a run"
 OUTPUTS = ("out",)  # checked against the inputs (mgdepth.cli); RUN_DIR is read via checkpoints/
+ROOT_INPUTS = ("data",)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -13,9 +13,11 @@ Exit status: 0 done, 2 bad input (config, data, checkpoint), 130 stopped by SIGI
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shlex
 import sys
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +42,7 @@ RESUME_SAFE_KEYS = {
     "compile",
 }
 FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
+PATH_ARGS = ("data", "out", "resume", "init_from")  # parsed as strings
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -318,7 +321,9 @@ def run(args: argparse.Namespace) -> int:
         cfg = resolve_config(args.config, args.overrides)
         run_dir = Path(args.out)
         _refuse_existing_run(run_dir)
-    with run_folder_lock(run_dir, "train"):  # a second train/demo on this folder is refused
+    # A second train/demo on this folder is refused; under torchrun only rank 0 holds the lock.
+    lock = run_folder_lock(run_dir, "train") if os.environ.get("RANK", "0") == "0" else nullcontext()
+    with lock:
         if args.resume:
             cfg = _resume_config(run_dir, args.overrides)
         else:

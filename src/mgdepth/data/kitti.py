@@ -39,7 +39,7 @@ from mgdepth.data.prepared_format import (
     write_split_files,
 )
 from mgdepth.errors import MgdepthError
-from mgdepth.io import atomic_path, read_image, resolve_under
+from mgdepth.io import atomic_path, check_npz_members, read_image, resolve_under
 from mgdepth.safe_paths import read_regular_bytes, read_regular_text, require_regular_file
 
 DATE_RE = re.compile(r"\d{4}_\d{2}_\d{2}")
@@ -255,6 +255,7 @@ def load_gt_depths_npz(path: str | os.PathLike, allow_pickle: bool = False) -> l
         )
     require_regular_file(path, "ground-truth file")
     try:
+        check_npz_members(path, "ground-truth file", "biufO")  # objects: refused below, with the reason
         npz = np.load(path, allow_pickle=allow_pickle)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise MgdepthError(

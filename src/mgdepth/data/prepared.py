@@ -19,7 +19,7 @@ from mgdepth.data.augment import augment_snippet, sample_params
 from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared_format import COMPLETE_MARKER, scene_is_complete
 from mgdepth.errors import MgdepthError
-from mgdepth.io import read_image, resolve_under
+from mgdepth.io import read_image, read_npy, resolve_under
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 log = logging.getLogger(__name__)
@@ -63,8 +63,8 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
         raise MgdepthError(f"intrinsics {path} contains NaN or Inf; rerun the preparer or fix the file.")
     if not (K[0, 0] >= MIN_FOCAL and K[1, 1] >= MIN_FOCAL):  # 0, negative, denormal: K is (near) singular
         raise MgdepthError(
-            f"intrinsics {path}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be >= {MIN_FOCAL:g} pixels "
-            "(a zero or tiny focal length makes K singular); fix the file."
+            f"intrinsics {path}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be > 0, at least "
+            f"{MIN_FOCAL:g} pixels (a zero or tiny focal length makes K singular); fix the file."
         )
     if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
         raise MgdepthError(
@@ -229,9 +229,9 @@ def image_size(path: Path) -> tuple[int, int]:
 def read_depth(path: Path, hw: tuple[int, int]) -> np.ndarray:
     """A depth map (metres, 0 invalid) that must match the frame size ``hw``."""
     try:
-        depth = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as err:
-        raise MgdepthError(f"depth {path} is corrupt ({err}); rerun the preparer.") from err
+        depth = read_npy(path, "depth", kinds="iuf")  # header checked first: no huge shape, no strings
+    except MgdepthError as err:
+        raise MgdepthError(f"{err} (rerun the preparer)") from None
     if depth.ndim == 3 and depth.shape[0] == 1:
         depth = depth[0]
     if depth.shape != tuple(hw):

@@ -134,8 +134,9 @@ def open_video(path: Path) -> FrameSource:
 def open_input(path: Path) -> FrameSource:
     if path.is_dir():
         return open_folder(path)
-    if not path.is_file():
+    if not path.exists():
         raise MgdepthError(f"input {path} does not exist; give a video file or a folder of frames.")
+    require_regular_file(path, "input")  # a FIFO or device named .mp4 would block ffmpeg
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise MgdepthError(
             f"input {path} is not a video ({', '.join(VIDEO_SUFFIXES)}) or a folder of frames."
@@ -231,8 +232,11 @@ def input_intrinsics(args: argparse.Namespace, in_hw: tuple[int, int]) -> np.nda
     """Intrinsics at the input resolution, from ``--intrinsics fx fy cx cy`` or ``--hfov``."""
     if args.intrinsics is not None:
         fx, fy, cx, cy = args.intrinsics
-        if not all(np.isfinite(v) for v in args.intrinsics) or fx <= 0 or fy <= 0:
-            raise MgdepthError(f"--intrinsics {args.intrinsics}: fx, fy must be positive, all values finite.")
+        if not all(np.isfinite(v) for v in args.intrinsics) or not (fx >= 1e-3 and fy >= 1e-3):
+            raise MgdepthError(
+                f"--intrinsics {args.intrinsics}: fx, fy must be >= 1e-3 pixels (0 or a denormal makes K "
+                "singular), all values finite."
+            )
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
     if not 0.0 < args.hfov < 180.0:
         raise MgdepthError(f"--hfov {args.hfov} must be a horizontal field of view in (0, 180) degrees.")

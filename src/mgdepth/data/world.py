@@ -29,7 +29,6 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 from scipy.spatial import cKDTree
 
-from mgdepth.config import LIMITS
 from mgdepth.data import classes
 from mgdepth.data.prepared_format import (
     SPLIT_FILES,
@@ -40,6 +39,7 @@ from mgdepth.data.prepared_format import (
 )
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_json
+from mgdepth.limits import LIMITS
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 # --------------------------------------------------------------------------- world constants (metres)

@@ -433,7 +433,7 @@ def resolve_checkpoint(path: str | Path) -> Path:
         return path
     if (path / MANIFEST_FILE).exists() or (path / WEIGHTS_FILE).exists():
         raise MgdepthError(
-            f"checkpoint {path} is incomplete or damaged (manifest missing or file sizes differ); "
+            f"checkpoint {path} is incomplete or damaged ({manifest_problem(path)}); "
             "use another checkpoint, e.g. the run's other one (best/last)."
         )
     for parent in (path / CHECKPOINTS_DIR, path):
@@ -505,9 +505,15 @@ def config_from_metadata(metadata: dict[str, str], source: str) -> Config:
         values = json.loads(metadata["config"])
     except (KeyError, ValueError, RecursionError) as err:
         reason = "nested too deeply" if isinstance(err, RecursionError) else type(err).__name__
-        raise MgdepthError(f"checkpoint {source} stores no readable config ({reason}).") from None
+        raise MgdepthError(
+            f"checkpoint {source} stores no readable config ({reason}); nothing was built from it. Use a "
+            "checkpoint written by mgdepth train."
+        ) from None
     if not isinstance(values, dict) or not all(isinstance(k, str) for k in values):
-        raise MgdepthError(f"checkpoint {source} stores a config that is not a mapping of key: value.")
+        raise MgdepthError(
+            f"checkpoint {source} stores a config that is not a mapping of key: value; use a checkpoint "
+            "written by mgdepth train."
+        )
     return apply_overrides(Config(), values, source=f"the config stored in {source}").validate()
 
 
