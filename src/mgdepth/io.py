@@ -255,8 +255,20 @@ def check_npz_members(path: str | os.PathLike, what: str = "archive", kinds: str
 
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():
-            if not info.filename.endswith(".npy"):
-                continue
-            with zf.open(info) as f:
-                shape, _, dtype = read_array_header(f)
-            check_array_header(shape, dtype, info.file_size, f"{what} {path} member {info.filename}", kinds)
+            if info.filename.endswith(".npy"):
+                check_npz_member(zf, info, f"{what} {path} member {info.filename}", kinds)
+
+
+def check_npz_member(zf, info, what: str, kinds: str = NUMERIC_KINDS) -> None:
+    """:func:`check_array_header` for one member of an open ``zipfile.ZipFile``; a member that cannot be
+    decompressed or whose header is unreadable -> :class:`MgdepthError`."""
+    import zipfile
+    import zlib
+
+    damaged = (zipfile.BadZipFile, zlib.error, OSError, ValueError, EOFError, NotImplementedError)
+    try:
+        with zf.open(info) as f:
+            shape, _, dtype = read_array_header(f)
+    except (*damaged, RuntimeError) as err:  # RuntimeError: an encrypted member
+        raise MgdepthError(f"{what} is damaged ({type(err).__name__}: {err}); regenerate the file.") from None
+    check_array_header(shape, dtype, info.file_size, what, kinds)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from mgdepth.errors import MgdepthError
 
+MIN_FOCAL = 1e-3  # pixels: a zero, negative or denormal focal length makes K singular
+
 LIMITS = {
     "height": 4096,
     "width": 8192,

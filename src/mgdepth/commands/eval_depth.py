@@ -236,7 +236,7 @@ def save_predictions(path: Path, names: Sequence[str], depths: Sequence[np.ndarr
 def _npz_member(path: Path, member: str) -> np.ndarray:
     """Array ``member`` of an npz; memory-mapped when stored uncompressed (np.savez), so a large
     prediction file is read one image at a time."""
-    from mgdepth.io import check_array_header, read_array_header
+    from mgdepth.io import check_npz_member
 
     try:
         with zipfile.ZipFile(path) as zf:
@@ -244,9 +244,8 @@ def _npz_member(path: Path, member: str) -> np.ndarray:
                 info = zf.getinfo(f"{member}.npy")
             except KeyError as err:
                 raise MgdepthError(f"{path} has no '{member}' array; keys are {zf.namelist()}") from err
-            with zf.open(info) as f:  # the header first: no object, string or absurdly large array
-                shape, _, dtype = read_array_header(f)
-            check_array_header(shape, dtype, info.file_size, f"predictions file {path} '{member}'", "biufUO")
+            # The header first: no object, string or absurdly large array, no undecodable member.
+            check_npz_member(zf, info, f"predictions file {path} '{member}'", "biufUO")
             if info.compress_type != zipfile.ZIP_STORED:
                 with zf.open(info) as f:
                     return np.lib.format.read_array(f, allow_pickle=False)

@@ -41,7 +41,10 @@ def _check_paths(args: argparse.Namespace) -> None:
 
     file_out = args.kind in FILE_OUTPUT_KINDS
     outputs, folders = (("out",), ()) if file_out else ((), ("out",))
-    check_command_paths(f"prepare {args.kind}", args, outputs=outputs, folder_outputs=folders)
+    # Dataset roots may hold a file output at their top level (prepare kitti-gt-depth --out RAW/gt.npz).
+    check_command_paths(
+        f"prepare {args.kind}", args, outputs=outputs, folder_outputs=folders, roots=("raw", "odom", "root")
+    )
 
 
 def run(args: argparse.Namespace) -> int:

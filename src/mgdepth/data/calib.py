@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.limits import MIN_FOCAL
 from mgdepth.safe_paths import read_regular_text
 
 
@@ -154,9 +155,9 @@ def odometry_intrinsics(calib_path: str | os.PathLike, key: str = "P2") -> np.nd
 
 def intrinsics_from_projection(P: np.ndarray, path: str | os.PathLike, key: str) -> np.ndarray:
     K = np.array(P, dtype=np.float64)[:, :3].copy()
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+    if not (K[0, 0] >= MIN_FOCAL and K[1, 1] >= MIN_FOCAL) or not np.allclose(K[2], [0, 0, 1]):
         raise MgdepthError(
             f"calibration file {path} key {key!r} is not a rectified projection matrix "
-            "(focal lengths must be positive and the last row 0 0 1 ...)."
+            f"(focal lengths must be positive, at least {MIN_FOCAL:g} px, and the last row 0 0 1 ...)."
         )
     return K

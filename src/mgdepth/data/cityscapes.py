@@ -34,6 +34,7 @@ from mgdepth.data.kitti import (
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image
+from mgdepth.limits import MIN_FOCAL
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 KEEP_TOP_FRACTION = 0.75  # rows kept from the top; the rest is the car bonnet
@@ -107,7 +108,7 @@ def read_camera_json(path: Path) -> np.ndarray:
         raise MgdepthError(f"camera file {path} is not readable JSON ({err}); re-extract it.") from err
     except (KeyError, TypeError, ValueError, OverflowError) as err:
         raise MgdepthError(f"camera file {path} lacks numeric intrinsic fx, fy, u0, v0 ({err}).") from err
-    if not all(np.isfinite([fx, fy, u0, v0])) or fx <= 0 or fy <= 0:
+    if not all(np.isfinite([fx, fy, u0, v0])) or not (fx >= MIN_FOCAL and fy >= MIN_FOCAL):
         raise MgdepthError(f"camera file {path} has invalid intrinsics fx={fx} fy={fy} u0={u0} v0={v0}.")
     return np.array([[fx, 0.0, u0], [0.0, fy, v0], [0.0, 0.0, 1.0]])
 

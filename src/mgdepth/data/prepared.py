@@ -20,13 +20,13 @@ from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared_format import COMPLETE_MARKER, scene_is_complete
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image, read_npy, resolve_under
+from mgdepth.limits import MIN_FOCAL
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 SPLITS = ("train", "val", "test")
-MIN_FOCAL = 1e-3  # pixels: below it (0, denormal) K is singular for any purpose
 
 
 # --------------------------------------------------------------------------- small text files

@@ -28,6 +28,7 @@ from mgdepth.data.prepared_format import (
 )
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image
+from mgdepth.limits import MIN_FOCAL
 from mgdepth.safe_paths import require_regular_file
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
@@ -232,7 +233,7 @@ def input_intrinsics(args: argparse.Namespace, in_hw: tuple[int, int]) -> np.nda
     """Intrinsics at the input resolution, from ``--intrinsics fx fy cx cy`` or ``--hfov``."""
     if args.intrinsics is not None:
         fx, fy, cx, cy = args.intrinsics
-        if not all(np.isfinite(v) for v in args.intrinsics) or not (fx >= 1e-3 and fy >= 1e-3):
+        if not all(np.isfinite(v) for v in args.intrinsics) or not (fx >= MIN_FOCAL and fy >= MIN_FOCAL):
             raise MgdepthError(
                 f"--intrinsics {args.intrinsics}: fx, fy must be >= 1e-3 pixels (0 or a denormal makes K "
                 "singular), all values finite."
