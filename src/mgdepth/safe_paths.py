@@ -104,10 +104,11 @@ def read_regular_bytes(path: PathLike, what: str = "file", max_bytes: int = MAX_
         if err.errno == errno.ELOOP:
             raise MgdepthError(f"{what} {path} cannot be read: a symlink loop.") from None
         raise
+    info = os.fstat(fd)  # before fdopen, which refuses folders with its own IsADirectoryError
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        raise _not_regular(path, what, info.st_mode)
     with os.fdopen(fd, "rb") as f:
-        info = os.fstat(f.fileno())
-        if not stat.S_ISREG(info.st_mode):
-            raise _not_regular(path, what, info.st_mode)
         if info.st_size > max_bytes:
             raise MgdepthError(
                 f"{what} {path} is {info.st_size} bytes, above the {max_bytes} byte limit for this kind "
