@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(name)
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _module=module)
     return parser
 
 
@@ -87,6 +87,29 @@ def parse_command_line(parser: argparse.ArgumentParser, argv: list[str]) -> argp
     return args
 
 
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Checks shared by every command before it runs: size options within mgdepth.limits, and outputs
+    never aliasing inputs. Each command declares which path arguments it writes (``OUTPUTS`` files,
+    ``FOLDER_OUTPUTS`` folders); every other path argument is an input (mgdepth.safe_paths)."""
+    from mgdepth.limits import check_options
+
+    check_options(f"{args.command}", args)  # --height, --batch-size, ... against their bounds
+    module = args._module
+    outputs, folders = getattr(module, "OUTPUTS", ()), getattr(module, "FOLDER_OUTPUTS", ())
+    if outputs or folders:
+        from mgdepth.safe_paths import check_command_paths
+
+        check_command_paths(
+            module.NAME,
+            args,
+            outputs,
+            folders,
+            unchecked=getattr(module, "UNCHECKED_PATHS", ()),
+            path_args=getattr(module, "PATH_ARGS", ()),
+            roots=getattr(module, "ROOT_INPUTS", ()),
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
@@ -96,11 +119,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        _check_arguments(args)
         return int(args._run(args) or 0)
     except MgdepthError as err:
         if args.debug:
             raise
         print(f"mgdepth {args.command}: error: {user_message(err)}", file=sys.stderr)
+        return 2
+    except OSError as err:  # the file system said no (read-only, immutable, full, a file in the way)
+        if args.debug:
+            raise
+        from mgdepth.safe_paths import os_error_message
+
+        print(f"mgdepth {args.command}: error: {os_error_message(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"mgdepth {args.command}: interrupted", file=sys.stderr)

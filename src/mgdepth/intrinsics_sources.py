@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.limits import MIN_FOCAL
 
 DIAGONAL_35MM = math.hypot(36.0, 24.0)  # 43.27 mm
 EXIF_IFD = 0x8769
@@ -101,8 +102,10 @@ def checked_K(K, where: str) -> np.ndarray:
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or not np.isfinite(K).all():
         raise MgdepthError(f"{where}: the camera matrix must be 3x3 and finite, got {K.tolist()}")
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise MgdepthError(f"{where}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be > 0.")
+    if K[0, 0] < MIN_FOCAL or K[1, 1] < MIN_FOCAL:  # 0 or a denormal makes K singular
+        raise MgdepthError(
+            f"{where}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be >= {MIN_FOCAL:g} px."
+        )
     if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
         raise MgdepthError(f"{where}: not a camera matrix (last row 0 0 1, upper triangular): {K.tolist()}")
     return K
@@ -130,9 +133,10 @@ def _distortion(values, model: str, where: str) -> np.ndarray:
 def explicit_camera(values) -> Camera:
     """``fx fy cx cy`` as four numbers."""
     fx, fy, cx, cy = (float(v) for v in values)
-    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)) or fx <= 0 or fy <= 0:
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)) or fx < MIN_FOCAL or fy < MIN_FOCAL:
         raise MgdepthError(
-            f"--intrinsics {fx:g} {fy:g} {cx:g} {cy:g}: fx, fy must be positive and all values finite."
+            f"--intrinsics {fx:g} {fy:g} {cx:g} {cy:g}: fx, fy must be >= {MIN_FOCAL:g} pixels (0 or a "
+            "denormal makes K singular) and all values finite."
         )
     return Camera(_matrix(fx, fy, cx, cy), f"--intrinsics {fx:g} {fy:g} {cx:g} {cy:g}")
 

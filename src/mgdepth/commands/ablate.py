@@ -7,8 +7,11 @@ import shlex
 import sys
 from pathlib import Path
 
+from mgdepth.errors import MgdepthError
+
 NAME = "ablate"
 HELP = "train the Table 1 presets for a fixed step budget and print a Table-1-style depth table"
+FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,11 +35,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mgdepth.config import resolve_config
     from mgdepth.errors import MgdepthError
-    from mgdepth.train.ablation import run_ablation, write_outputs
+    from mgdepth.run_lock import run_folder_lock
 
     if args.steps < 1:
         raise MgdepthError(f"--steps must be at least 1, got {args.steps}")
     base = resolve_config(None, args.overrides)
+    if args.data is not None and not args.data.is_dir():
+        raise MgdepthError(
+            f"--data {args.data} is not a folder; prepare a dataset first (mgdepth prepare ...)."
+        )
+    with run_folder_lock(args.out, "ablate"):  # a second ablate on this folder is refused
+        return _ablate(args, base)
+
+
+def _ablate(args: argparse.Namespace, base) -> int:
+    from mgdepth.train.ablation import run_ablation, write_outputs
+
     data = args.data
     if data is None:
         from mgdepth.data.world import render_world_dataset

@@ -26,6 +26,8 @@ from mgdepth.errors import MgdepthError
 NAME = "eval-depth"
 RESIZE_MODES = ("disparity", "depth", "sc-sfmlearner")
 HELP = "evaluate single-image depth (KITTI Eigen, Make3D, prepared folders) from a checkpoint or predictions"
+OUTPUTS = ("json", "save_predictions")  # checked against the inputs (mgdepth.cli)
+ROOT_INPUTS = ("data",)  # outputs may sit at its top level, never in its scene/drive folders
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -233,6 +235,7 @@ def make3d_samples(root: Path) -> list[DepthSample]:
 def _generic_scenes(root: Path, split: Path | None) -> list[str]:
     from mgdepth.data.prepared import read_split
     from mgdepth.io import resolve_under
+    from mgdepth.safe_paths import read_regular_text
 
     if split is None:
         name = "test" if (root / "test.txt").is_file() else "val"
@@ -240,16 +243,23 @@ def _generic_scenes(root: Path, split: Path | None) -> list[str]:
     if not split.is_file():
         raise MgdepthError(f"scene list {split} does not exist; pass a file of scene names, one a line.")
     try:
-        text = split.read_text(encoding="utf-8")
+        text = read_regular_text(split, "scene list")
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(
             f"cannot read scene list {split} ({err}); pass UTF-8 text, one scene a line."
         ) from None
     scenes = [line.split("#", 1)[0].strip() for line in text.splitlines()]
     scenes = [s for s in scenes if s]
+    seen: dict[Path, str] = {}
     for scene in scenes:
-        if not resolve_under(root, scene).is_dir():
+        folder = resolve_under(root, scene)
+        if not folder.is_dir():
             raise MgdepthError(f"{split} names scene {scene!r}, but it is not a folder in {root}.")
+        if folder in seen:  # 'x', './x' and 'x/' are one scene: evaluating it twice would weight it twice
+            raise MgdepthError(
+                f"{split} lists scene {folder} twice ({seen[folder]!r} and {scene!r}); remove one."
+            )
+        seen[folder] = scene
     return scenes
 
 
@@ -306,12 +316,16 @@ def save_predictions(path: Path, names: Sequence[str], depths: Sequence[np.ndarr
 def _npz_member(path: Path, member: str) -> np.ndarray:
     """Array ``member`` of an npz; memory-mapped when stored uncompressed (np.savez), so a large
     prediction file is read one image at a time."""
+    from mgdepth.io import check_npz_member
+
     try:
         with zipfile.ZipFile(path) as zf:
             try:
                 info = zf.getinfo(f"{member}.npy")
             except KeyError as err:
                 raise MgdepthError(f"{path} has no '{member}' array; keys are {zf.namelist()}") from err
+            # The header first: no object, string or absurdly large array, no undecodable member.
+            check_npz_member(zf, info, f"predictions file {path} '{member}'", "biufUO")
             if info.compress_type != zipfile.ZIP_STORED:
                 with zf.open(info) as f:
                     return np.lib.format.read_array(f, allow_pickle=False)

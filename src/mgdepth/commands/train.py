@@ -13,10 +13,11 @@ Exit status: 0 done, 2 bad input (config, data, checkpoint), 130 stopped by SIGI
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import re
 import shlex
 import sys
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +41,8 @@ RESUME_SAFE_KEYS = {
     "max_bad_steps",
     "compile",
 }
+FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
+PATH_ARGS = ("data", "out", "resume", "init_from")  # parsed as strings
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -175,15 +178,16 @@ def _resume_config(run_dir: Path, overrides: list[str]):
         CHECKPOINTS_DIR,
         LAST,
         read_config,
-        read_manifest,
         recover_checkpoints,
+        resume_point,
     )
 
     if not run_dir.is_dir():
         raise MgdepthError(f"--resume {run_dir}: no such run folder.")
     recover_checkpoints(run_dir / CHECKPOINTS_DIR)
-    if read_manifest(run_dir / CHECKPOINTS_DIR / LAST) is not None:
-        cfg = read_config(run_dir / CHECKPOINTS_DIR / LAST)
+    start = resume_point(run_dir / CHECKPOINTS_DIR)  # refuses a damaged last
+    if start is not None:
+        cfg = read_config(start)
     elif (run_dir / CONFIG_FILE).is_file():
         cfg = load_config_file(run_dir / CONFIG_FILE)
     else:
@@ -238,8 +242,10 @@ class DataSource:
 
 def _stored_source(run_dir: Path) -> DataSource | None:
     """The data of an earlier session of this run (run.json), so a resume sees the same snippets."""
+    from mgdepth.safe_paths import read_json
+
     try:
-        info = json.loads((run_dir / RUN_FILE).read_text(encoding="utf-8"))
+        info = read_json(run_dir / RUN_FILE, "run file")
         if info.get("world"):
             return DataSource(
                 run_dir / WORLD_DIR,
@@ -248,7 +254,7 @@ def _stored_source(run_dir: Path) -> DataSource | None:
                 int(info["world_frames"]),
             )
         return DataSource(Path(info["data"]), False)
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError, MgdepthError):
         return None
 
 
@@ -301,9 +307,12 @@ def run(args: argparse.Namespace) -> int:
     init_modules = _parse_modules(args.init_modules)
     if init_modules is not None and not args.init_from:
         raise MgdepthError("--init-modules needs --init-from CKPT.")
+    from mgdepth.run_lock import run_folder_lock
+
     if args.resume:
         run_dir = Path(args.resume)
-        cfg = _resume_config(run_dir, args.overrides)
+        if not run_dir.is_dir():
+            raise MgdepthError(f"--resume {run_dir}: no such run folder.")
     else:
         if not args.out:
             raise MgdepthError(
@@ -311,13 +320,24 @@ def run(args: argparse.Namespace) -> int:
             )
         cfg = resolve_config(args.config, args.overrides)
         run_dir = Path(args.out)
-        if _run_exists(run_dir):
-            raise MgdepthError(
-                f"{run_dir} already holds a run (checkpoints/ or metrics.jsonl); continue it with "
-                f"--resume {run_dir}, or choose another --out."
-            )
-    source = _data_source(args, run_dir)
-    return _train(args, cfg, run_dir, source, init_modules)
+        _refuse_existing_run(run_dir)
+    # A second train/demo on this folder is refused; under torchrun only rank 0 holds the lock.
+    lock = run_folder_lock(run_dir, "train") if os.environ.get("RANK", "0") == "0" else nullcontext()
+    with lock:
+        if args.resume:
+            cfg = _resume_config(run_dir, args.overrides)
+        else:
+            _refuse_existing_run(run_dir)  # again: another process may have started it meanwhile
+        source = _data_source(args, run_dir)
+        return _train(args, cfg, run_dir, source, init_modules)
+
+
+def _refuse_existing_run(run_dir: Path) -> None:
+    if _run_exists(run_dir):
+        raise MgdepthError(
+            f"{run_dir} already holds a run (checkpoints/ or metrics.jsonl); continue it with "
+            f"--resume {run_dir}, or choose another --out."
+        )
 
 
 def _train(args, cfg, run_dir: Path, source: DataSource, init_modules) -> int:

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.limits import MIN_FOCAL
+from mgdepth.safe_paths import read_regular_text
 
 
 def read_calib_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -24,7 +26,7 @@ def read_calib_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise MgdepthError(f"calibration file {path} does not exist; check the dataset root and its layout.")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path, "calibration file")
     except UnicodeDecodeError as err:
         raise MgdepthError(
             f"calibration file {path} is not text ({err}); re-extract it from the KITTI archive."
@@ -153,9 +155,9 @@ def odometry_intrinsics(calib_path: str | os.PathLike, key: str = "P2") -> np.nd
 
 def intrinsics_from_projection(P: np.ndarray, path: str | os.PathLike, key: str) -> np.ndarray:
     K = np.array(P, dtype=np.float64)[:, :3].copy()
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+    if not (K[0, 0] >= MIN_FOCAL and K[1, 1] >= MIN_FOCAL) or not np.allclose(K[2], [0, 0, 1]):
         raise MgdepthError(
             f"calibration file {path} key {key!r} is not a rectified projection matrix "
-            "(focal lengths must be positive and the last row 0 0 1 ...)."
+            f"(focal lengths must be positive, at least {MIN_FOCAL:g} px, and the last row 0 0 1 ...)."
         )
     return K

@@ -19,7 +19,9 @@ from mgdepth.data.augment import augment_snippet, sample_params
 from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared_format import COMPLETE_MARKER, IN_PROGRESS_MARKER, scene_is_interrupted
 from mgdepth.errors import MgdepthError
-from mgdepth.io import read_image, resolve_under
+from mgdepth.io import read_image, read_npy, resolve_under
+from mgdepth.limits import MIN_FOCAL
+from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +42,7 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     is returned."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path, "intrinsics", MAX_CONFIG_BYTES)  # no FIFO, no /dev/zero
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(f"cannot read intrinsics {path}: {err}. Rerun the preparer.") from err
     # Drop "P2:"-style labels so calibration lines can be pasted as they are.
@@ -59,8 +61,11 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
         )
     if not np.isfinite(K).all():
         raise MgdepthError(f"intrinsics {path} contains NaN or Inf; rerun the preparer or fix the file.")
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise MgdepthError(f"intrinsics {path}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be > 0.")
+    if not (K[0, 0] >= MIN_FOCAL and K[1, 1] >= MIN_FOCAL):  # 0, negative, denormal: K is (near) singular
+        raise MgdepthError(
+            f"intrinsics {path}: focal lengths fx={K[0, 0]:g} fy={K[1, 1]:g} must be > 0, at least "
+            f"{MIN_FOCAL:g} pixels (a zero or tiny focal length makes K singular); fix the file."
+        )
     if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
         raise MgdepthError(
             f"intrinsics {path} is not an upper-triangular camera matrix with last row 0 0 1: {K.tolist()}"
@@ -73,7 +78,7 @@ def read_poses(path: str | Path, expected: int | None = None) -> np.ndarray:
     (N, 4, 4). ``expected`` is the frame count the poses must match."""
     path = Path(path)
     try:
-        lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        lines = [ln for ln in read_regular_text(path, "poses").splitlines() if ln.strip()]
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(f"cannot read poses {path}: {err}. Rerun the preparer for this scene.") from err
     poses = np.zeros((len(lines), 4, 4), dtype=np.float64)
@@ -96,6 +101,9 @@ def read_poses(path: str | Path, expected: int | None = None) -> np.ndarray:
         if wrong.any():
             bad = int(np.argmax(wrong))
             raise MgdepthError(f"poses {path} line {bad + 1}: the 3x3 part is not a rotation (R R^T != I).")
+    if len(lines) and np.abs(poses[:, :3, 3]).max() > 1e8:
+        bad = int(np.argmax(np.abs(poses[:, :3, 3]).max(axis=1) > 1e8))
+        raise MgdepthError(f"poses {path} line {bad + 1}: a translation above 1e8 (overflow?); fix the file.")
     if expected is not None and len(lines) != expected:
         raise MgdepthError(
             f"poses {path} has {len(lines)} poses for {expected} frames; there must be one a frame. "
@@ -115,14 +123,14 @@ def read_split(root: str | Path, name: str) -> list[str]:
             "(mgdepth prepare ...) or pick an existing split (train, val, test)."
         )
     try:
-        text = list_path.read_text(encoding="utf-8")
+        text = read_regular_text(list_path, "split list")
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(
             f"cannot read split list {list_path} ({err}); it must be UTF-8 text, one scene name a line. "
             "Rerun the preparer or fix the file."
         ) from None
     scenes: list[str] = []
-    first_line: dict[str, int] = {}
+    first_line: dict[Path, int] = {}  # by resolved folder: 'x', './x' and 'x/' are one scene
     for lineno, raw in enumerate(text.splitlines(), start=1):
         scene = raw.split("#", 1)[0].strip()
         if not scene:
@@ -136,12 +144,12 @@ def read_split(root: str | Path, name: str) -> list[str]:
                 f"{list_path} line {lineno} names scene {scene!r}, but {scene_dir} is not a folder; "
                 "rerun the preparer or remove the line."
             )
-        if scene in first_line:
+        if scene_dir in first_line:
             raise MgdepthError(
-                f"{list_path} lists scene {scene!r} twice (lines {first_line[scene]} and {lineno}); "
-                "remove one."
+                f"{list_path} lists scene {scene!r} twice (lines {first_line[scene_dir]} and {lineno}, "
+                f"both {scene_dir}); remove one."
             )
-        first_line[scene] = lineno
+        first_line[scene_dir] = lineno
         scenes.append(scene)
     return scenes
 
@@ -234,9 +242,9 @@ def image_size(path: Path) -> tuple[int, int]:
 def read_depth(path: Path, hw: tuple[int, int]) -> np.ndarray:
     """A depth map (metres, 0 invalid) that must match the frame size ``hw``."""
     try:
-        depth = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as err:
-        raise MgdepthError(f"depth {path} is corrupt ({err}); rerun the preparer.") from err
+        depth = read_npy(path, "depth", kinds="iuf")  # header checked first: no huge shape, no strings
+    except MgdepthError as err:
+        raise MgdepthError(f"{err} (rerun the preparer)") from None
     if depth.ndim == 3 and depth.shape[0] == 1:
         depth = depth[0]
     if depth.shape != tuple(hw):

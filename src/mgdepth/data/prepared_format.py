@@ -9,6 +9,7 @@
 
 and the writer's own bookkeeping, which readers do not require:
 
+    DIR/<scene>/.mgdepth-scene         written first and kept: the folder was made by a preparer
     DIR/<scene>/.in_progress           written first, removed last: the scene is unfinished
     DIR/<scene>/.complete              frame count, written before .in_progress is removed
 
@@ -34,6 +35,10 @@ from mgdepth.io import atomic_save_image, atomic_save_npy, atomic_write_text
 
 COMPLETE_MARKER = ".complete"
 IN_PROGRESS_MARKER = ".in_progress"
+# Written first into every scene folder a preparer creates and kept: only a folder holding it (or a
+# .complete marker, or nothing) is ever removed as unfinished, so a preparer never deletes a folder it
+# did not make (an input).
+OWNER_MARKER = ".mgdepth-scene"
 SPLIT_FILES = ("train.txt", "val.txt", "test.txt")
 
 
@@ -93,9 +98,9 @@ def write_scene(
     scene_dir = Path(out_dir) / scene
     if scene_is_complete(scene_dir) and not overwrite:
         return False
-    if scene_dir.exists():
-        shutil.rmtree(scene_dir)  # unfinished: start it again rather than trust partial files
+    remove_unfinished_scene(scene_dir)  # unfinished: start it again rather than trust partial files
     scene_dir.mkdir(parents=True)
+    (scene_dir / OWNER_MARKER).write_bytes(b"")
     atomic_write_text(scene_dir / IN_PROGRESS_MARKER, "mgdepth is writing this scene\n")
     poses: list[np.ndarray] = []
     shape = None
@@ -136,6 +141,27 @@ def write_scene(
     atomic_write_text(scene_dir / COMPLETE_MARKER, f"{count}\n")
     (scene_dir / IN_PROGRESS_MARKER).unlink()
     return True
+
+
+def remove_unfinished_scene(scene_dir: str | Path) -> None:
+    """Delete ``scene_dir`` if a preparer made it (it holds :data:`OWNER_MARKER` or a complete marker
+    being redone) or it is empty; any other folder is refused, never deleted."""
+    scene_dir = Path(scene_dir)
+    if not scene_dir.exists() and not scene_dir.is_symlink():
+        return
+    if scene_dir.is_symlink() or not scene_dir.is_dir():
+        raise MgdepthError(
+            f"{scene_dir} is in the way of the scene and is not a folder mgdepth made (a file or a link); "
+            "nothing was deleted. Move it or choose another --out."
+        )
+    ours = any((scene_dir / m).is_file() for m in (OWNER_MARKER, COMPLETE_MARKER, IN_PROGRESS_MARKER))
+    if not ours and any(scene_dir.iterdir()):
+        raise MgdepthError(
+            f"{scene_dir} exists and was not made by an mgdepth preparer (no {OWNER_MARKER} or "
+            f"{COMPLETE_MARKER} in it); it is never deleted to make room. Move it, give another --scene "
+            "name, or choose another --out."
+        )
+    shutil.rmtree(scene_dir)
 
 
 def write_split_files(out_dir: str | Path, splits: dict[str, list[str]]) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,9 +18,17 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.data.augment import resize_image
-from mgdepth.data.prepared_format import Frame, scene_is_complete, write_scene, write_split_files
+from mgdepth.data.prepared_format import (
+    OWNER_MARKER,
+    Frame,
+    remove_unfinished_scene,
+    scene_is_complete,
+    write_scene,
+    write_split_files,
+)
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image
+from mgdepth.safe_paths import require_regular_file
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
 FOLDER_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -88,6 +95,7 @@ def open_folder(folder: Path) -> FrameSource:
 
 def open_video(path: Path) -> FrameSource:
     """Frames decoded one at a time by ffmpeg (imageio-ffmpeg), never the whole video in memory."""
+    require_regular_file(path, "video")  # ffmpeg would wait forever on a FIFO
     import imageio.v2 as imageio
 
     try:
@@ -127,8 +135,9 @@ def open_video(path: Path) -> FrameSource:
 def open_input(path: Path) -> FrameSource:
     if path.is_dir():
         return open_folder(path)
-    if not path.is_file():
+    if not path.exists():
         raise MgdepthError(f"input {path} does not exist; give a video file or a folder of frames.")
+    require_regular_file(path, "input")  # a FIFO or device named .mp4 would block ffmpeg
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise MgdepthError(
             f"input {path} is not a video ({', '.join(VIDEO_SUFFIXES)}) or a folder of frames."
@@ -357,8 +366,8 @@ def run(args: argparse.Namespace) -> int:
             write_scene(out_dir, scene, frames, K, image_ext=args.image_ext, overwrite=True)
         except BaseException:
             # write_scene leaves an unfinished folder (no .complete) behind; nothing in it is reusable.
-            if (out_dir / scene).is_dir() and not scene_is_complete(out_dir / scene):
-                shutil.rmtree(out_dir / scene)
+            if (out_dir / scene / OWNER_MARKER).is_file():  # only a folder write_scene made
+                remove_unfinished_scene(out_dir / scene)
             raise
     finally:
         source.close()

@@ -261,7 +261,8 @@ def copy_checkpoint(source: str | Path, folder: str | Path) -> Path:
     source = Path(source)
     manifest = read_manifest(source)
     if manifest is None:
-        raise MgdepthError(f"cannot copy checkpoint {source}: it is incomplete.")
+        raise MgdepthError(f"cannot copy checkpoint {source}: {manifest_problem(source)}.")
+    verify_files(source)  # every file it brings is hashed before it is linked or copied
 
     def fill(tmp: Path) -> None:
         tmp.mkdir(parents=True)
@@ -279,18 +280,72 @@ def copy_checkpoint(source: str | Path, folder: str | Path) -> Path:
 # --------------------------------------------------------------------------- finding checkpoints
 
 
+# The only files a checkpoint folder may list: a manifest naming anything else (``../../.bashrc``, a
+# subfolder, an absolute path) is refused, so copying or linking a checkpoint never leaves its folder.
+KNOWN_FILES = (WEIGHTS_FILE, STATE_FILE)
+MAX_MANIFEST_BYTES = 64 * 1024
+MAX_CHECKPOINT_FILE_BYTES = 1 << 40  # 1 TiB: far above any network here, below any overflow
+
+
+def manifest_problem(folder: Path) -> str | None:
+    """Why ``folder`` is not a complete checkpoint (None when it is): the manifest unreadable, not an
+    mgdepth manifest, naming a file outside :data:`KNOWN_FILES`, a size that is not a plain integer, a
+    listed file missing, not a regular file or of another size."""
+    import stat
+
+    from mgdepth.safe_paths import parse_json, read_regular_bytes
+
+    path = folder / MANIFEST_FILE
+    try:
+        manifest = parse_json(read_regular_bytes(path, "checkpoint manifest", MAX_MANIFEST_BYTES), str(path))
+    except OSError as err:
+        return f"{path} cannot be read ({err.strerror or type(err).__name__})"
+    except MgdepthError as err:
+        return str(err).rstrip(".")
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        return f"{path} is not an mgdepth checkpoint manifest"
+    files = manifest.get("files")
+    if not isinstance(files, dict) or WEIGHTS_FILE not in files:
+        return f"{path} lists no {WEIGHTS_FILE}"
+    step = manifest.get("step", 0)
+    if type(step) is not int or not 0 <= step < 1 << 62:
+        return f"{path}: step is not a plain non-negative integer"
+    for name, info in files.items():
+        if name not in KNOWN_FILES:
+            return f"{path} lists {name[:80]!r}; a checkpoint holds only {', '.join(KNOWN_FILES)}"
+        size = info.get("bytes") if isinstance(info, dict) else None
+        digest = info.get("sha256") if isinstance(info, dict) else None
+        if type(size) is not int or not 0 <= size <= MAX_CHECKPOINT_FILE_BYTES:
+            return f"{path}: the size of {name} is not a plain integer in [0, {MAX_CHECKPOINT_FILE_BYTES}]"
+        if not isinstance(digest, str) or len(digest) != 64:
+            return f"{path}: the SHA-256 of {name} is not 64 hex digits"
+        try:
+            info_stat = os.lstat(folder / name)
+        except OSError:
+            return f"{folder / name} is missing"
+        if not stat.S_ISREG(info_stat.st_mode):
+            return f"{folder / name} is not a regular file (links and devices are refused)"
+        if info_stat.st_size != size:
+            return f"{folder / name} is {info_stat.st_size} bytes, the manifest says {size} (truncated?)"
+    return None
+
+
 def read_manifest(folder: Path) -> dict[str, Any] | None:
     """The manifest of a complete checkpoint folder (listed files present with the right sizes), else None."""
-    try:
-        manifest = json.loads((folder / MANIFEST_FILE).read_text(encoding="utf-8"))
-        if manifest.get("format") != FORMAT or not isinstance(manifest.get("files"), dict):
-            return None
-        for name, info in manifest["files"].items():
-            if (folder / name).stat().st_size != int(info["bytes"]):
-                return None
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    if manifest_problem(folder) is not None:
         return None
-    return manifest
+    return json.loads((folder / MANIFEST_FILE).read_text(encoding="utf-8"))
+
+
+def verify_files(checkpoint: Path) -> None:
+    """Hash every file the manifest of ``checkpoint`` lists; a mismatch -> :class:`MgdepthError`."""
+    manifest = read_manifest(checkpoint)
+    if manifest is None:
+        raise MgdepthError(
+            f"checkpoint {checkpoint} is incomplete or damaged: {manifest_problem(checkpoint)}."
+        )
+    for name in manifest["files"]:
+        _verify(checkpoint, name)
 
 
 def _candidates(parent: Path, name: str) -> list[Path]:
@@ -329,6 +384,36 @@ def recover_checkpoints(checkpoints_dir: str | Path, names: tuple[str, ...] = (L
                 shutil.rmtree(path, ignore_errors=True)
 
 
+def resume_point(checkpoints_dir: str | Path) -> Path | None:
+    """The checkpoint a resume continues from: ``last``, complete and with intact hashes; None when the
+    run has no checkpoint at all (it died before its first save). A damaged or missing ``last`` beside
+    other checkpoints -> :class:`MgdepthError` naming the file and offering the intact one: a resume
+    resumes or refuses, it never silently starts again from step 0 (which would overwrite ``best``)."""
+    parent = Path(checkpoints_dir)
+    last, best = parent / LAST, parent / BEST
+    if not last.exists() and not best.exists():
+        return None
+    try:
+        if not last.exists():
+            raise MgdepthError(f"{last} is missing")
+        verify_files(last)
+        return last
+    except MgdepthError as err:
+        problem = str(err).rstrip(".")
+    offer = f" No other complete checkpoint is in {parent}; start a new run with --out."
+    if best.exists() and read_manifest(best) is not None:
+        step = read_manifest(best).get("step")
+        offer = (
+            f" {best} (step {step}) is complete: to go on from it, replace {LAST} by a copy of it "
+            f"(rm -r {last} && cp -r {best} {last}) and resume again, or start a new run with "
+            f"--init-from {best}."
+        )
+    raise MgdepthError(
+        f"cannot resume from {last}: {problem}. Nothing was changed: the run is not restarted from "
+        f"step 0, which would overwrite its logs and checkpoints.{offer}"
+    )
+
+
 def resolve_checkpoint(path: str | Path) -> Path:
     """A run folder -> its best checkpoint, else its last; a checkpoint folder or a ``.safetensors`` file as
     is (a file inside a checkpoint folder gives the folder). Nothing usable -> :class:`MgdepthError`."""
@@ -349,7 +434,7 @@ def resolve_checkpoint(path: str | Path) -> Path:
         return path
     if (path / MANIFEST_FILE).exists() or (path / WEIGHTS_FILE).exists():
         raise MgdepthError(
-            f"checkpoint {path} is incomplete or damaged (manifest missing or file sizes differ); "
+            f"checkpoint {path} is incomplete or damaged ({manifest_problem(path)}); "
             "use another checkpoint, e.g. the run's other one (best/last)."
         )
     for parent in (path / CHECKPOINTS_DIR, path):
@@ -406,16 +491,30 @@ def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, s
         raise MgdepthError(
             f"{weights} is a safetensors file but not an mgdepth checkpoint (no '{FORMAT}' metadata)."
         )
+    broken = [k for k, t in tensors.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if broken:  # NaN/Inf weights would write NaN depth and report success
+        raise MgdepthError(
+            f"{weights} holds NaN or Inf weights in {_listing('tensors', sorted(broken))}; the training "
+            "diverged or the file is damaged. Use another checkpoint (e.g. the run's best)."
+        )
     return tensors, metadata
 
 
 def config_from_metadata(metadata: dict[str, str], source: str) -> Config:
+    # Checked before any network is built from it: a crafted config must not allocate or recurse.
     try:
         values = json.loads(metadata["config"])
-    except (KeyError, json.JSONDecodeError) as err:
-        raise MgdepthError(f"checkpoint {source} stores no readable config ({err}).") from err
-    if not isinstance(values, dict):
-        raise MgdepthError(f"checkpoint {source} stores a config that is not a mapping.")
+    except (KeyError, ValueError, RecursionError) as err:
+        reason = "nested too deeply" if isinstance(err, RecursionError) else type(err).__name__
+        raise MgdepthError(
+            f"checkpoint {source} stores no readable config ({reason}); nothing was built from it. Use a "
+            "checkpoint written by mgdepth train."
+        ) from None
+    if not isinstance(values, dict) or not all(isinstance(k, str) for k in values):
+        raise MgdepthError(
+            f"checkpoint {source} stores a config that is not a mapping of key: value; use a checkpoint "
+            "written by mgdepth train."
+        )
     # Checkpoints from before depth_decoder existed all have SC-SfMLearner's decoder.
     values.setdefault("depth_decoder", "sc-sfmlearner")
     return apply_overrides(Config(), values, source=f"the config stored in {source}").validate()
