@@ -231,7 +231,7 @@ def _refuse_overwriting_inputs(plans: list[InputPlan], fmt: str, colour: bool) -
     from mgdepth.safe_paths import refuse_overwriting
 
     stills = [p for p in plans if p.kind != "video"]  # frames_of is lazy: nothing is decoded here
-    outputs = [path for base, _ in frames_of(stills) for path in output_paths(base, fmt, colour).values()]
+    outputs = [path for base, *_ in frames_of(stills) for path in output_paths(base, fmt, colour).values()]
     inputs = [f for p in stills for f in ([p.path] if p.kind == "image" else p.files or [])]
     refuse_overwriting(NAME, outputs, inputs)
 
