@@ -71,7 +71,10 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
                 m = resize_bilinear(m, hw)
             masks.append(m)
             cats.append(cat)
-            if example is None and c == centres[len(centres) // 2]:
+            # The figure shows the middle snippet's pair with the most out-of-view pixels.
+            if c == centres[len(centres) // 2] and (
+                example is None or cat.out_of_view.sum() > example[1].out_of_view.sum()
+            ):
                 example = (m, cat)
         if model.discriminator is not None:
             real, fake = _disc_inputs(pred, model.config.mask_processing)
