@@ -173,3 +173,23 @@ def test_bidirectional_loss_supervises_the_source_depth():
     assert exact < 0.02  # both directions reconstruct with the true depths
     assert rec(True, 3.0) > 2 * exact  # a wrong source depth now costs photometric error ...
     assert rec(False, 3.0) == pytest.approx(rec(False, 1.0))  # ... which the one-way loss never sees
+
+
+def test_eval_depth_breaks_depth_down_by_class_beside_the_baselines(tmp_path):
+    import json
+
+    from mgdepth import cli
+    from mgdepth.assets import shipped_checkpoint
+
+    render_world_dataset(tmp_path / "w", 64, 224, train_scenes=1, val_scenes=0, test_scenes=1,
+                         frames_per_scene=4, progress=False)
+    out = tmp_path / "e.json"
+    argv = ["eval-depth", "--checkpoint", str(shipped_checkpoint()), "--data", str(tmp_path / "w"),
+            "--protocol", "generic", "--json", str(out), "--device", "cpu"]
+    assert cli.main(argv) == 0
+    by_class = json.loads(out.read_text())["by_class"]
+    assert set(by_class) == {"model", "constant", "layout"}
+    assert "ground" in by_class["model"] and by_class["model"]["ground"]["n_pixels"] > 0
+    # the baselines are scored on exactly the model's pixels
+    for group, metrics in by_class["model"].items():
+        assert by_class["constant"][group]["n_pixels"] == metrics["n_pixels"]

@@ -324,7 +324,9 @@ def evaluate(
     depth_by_class = {}
     if test.classes and all(c is not None for c in test.classes):
         stage("depth per class")
-        depth_by_class = _depth_by_class(preds, test, prior)
+        from mgdepth.evaluation.depth_classes import depth_by_class_with_baselines
+
+        depth_by_class = depth_by_class_with_baselines(preds, test.depths, test.classes, prior)
     else:
         notes.append("no class maps in the test data: depth is not broken down by class")
     picks = np.unique(np.linspace(0, len(preds) - 1, min(EXAMPLE_FRAMES, len(preds))).round().astype(int))
@@ -408,22 +410,6 @@ def evaluate(
         depth_by_class=depth_by_class,
         masknet=masknet,
     )
-
-
-def _depth_by_class(preds, test: _Frames, prior) -> dict[str, dict[str, dict[str, float]]]:
-    """Per class group, the model's and the baselines' metrics on the same pixels."""
-    from mgdepth import baselines
-    from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
-
-    out = {"model": evaluate_depth_by_class(preds, test.depths, test.classes)}
-    out["constant"] = evaluate_depth_by_class(
-        [baselines.constant_depth(g.shape) for g in test.depths], test.depths, test.classes
-    )
-    if prior is not None:
-        out["layout"] = evaluate_depth_by_class(
-            [baselines.fit_prior(prior, g.shape) for g in test.depths], test.depths, test.classes
-        )
-    return out
 
 
 # --------------------------------------------------------------------------- pictures

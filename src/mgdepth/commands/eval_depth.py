@@ -555,20 +555,14 @@ def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 
 
 def _depth_by_class(inputs, data: Path, max_depth: float) -> dict[str, dict[str, dict[str, float]]]:
-    """Per class group: the predictions and, on the same pixels, a constant depth and (when the folder
-    has a training split with depth) the average-layout prior of its training frames."""
+    """Per class group: the predictions beside a constant depth and, when the folder has a training
+    split with depth, the average-layout prior of its training frames."""
     from mgdepth import baselines
     from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
-    from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
+    from mgdepth.evaluation.depth_classes import depth_by_class_with_baselines
     from mgdepth.io import resolve_under
 
-    preds, gts, classes = inputs
-    out = {
-        "model": evaluate_depth_by_class(preds, gts, classes, max_depth=max_depth),
-        "constant": evaluate_depth_by_class(
-            [baselines.constant_depth(g.shape) for g in gts], gts, classes, max_depth=max_depth
-        ),
-    }
+    prior = None
     try:
         train = read_split(data, "train") if (data / "train.txt").is_file() else []
         depths = []
@@ -578,12 +572,9 @@ def _depth_by_class(inputs, data: Path, max_depth: float) -> dict[str, dict[str,
             depths += [read_depth(d, image_size(f)) for f, d in paths[:: max(1, len(paths) // 10)]]
         if depths and len({d.shape for d in depths}) == 1:
             prior = baselines.layout_prior(depths, max_depth=max_depth)
-            out["layout"] = evaluate_depth_by_class(
-                [baselines.fit_prior(prior, g.shape) for g in gts], gts, classes, max_depth=max_depth
-            )
     except MgdepthError:
         pass  # no usable training split: the layout column is left out
-    return out
+    return depth_by_class_with_baselines(*inputs, prior=prior, max_depth=max_depth)
 
 
 def run(args: argparse.Namespace) -> int:

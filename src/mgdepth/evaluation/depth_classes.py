@@ -73,6 +73,26 @@ def evaluate_depth_by_class(
     return out
 
 
+def depth_by_class_with_baselines(
+    preds: Sequence[np.ndarray],
+    gts: Sequence[np.ndarray],
+    class_maps: Sequence[np.ndarray],
+    prior: np.ndarray | None = None,
+    max_depth: float | None = None,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Per class group: the predictions ("model") and, on the same pixels, a constant depth and (given
+    the average-layout ``prior``, :func:`mgdepth.baselines.layout_prior`) the layout baseline."""
+    from mgdepth import baselines  # baselines imports evaluation.depth; keep this module light
+
+    def score(predictions):
+        return evaluate_depth_by_class(predictions, gts, class_maps, max_depth=max_depth)
+
+    out = {"model": score(preds), "constant": score([baselines.constant_depth(g.shape) for g in gts])}
+    if prior is not None:
+        out["layout"] = score([baselines.fit_prior(prior, g.shape) for g in gts])
+    return out
+
+
 def format_class_table(by_source: dict[str, dict[str, dict[str, float]]]) -> str:
     """Plain-text abs rel / δ<1.25 per class group, one column pair per source (model, baselines)."""
     sources = list(by_source)

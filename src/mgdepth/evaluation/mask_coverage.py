@@ -53,17 +53,14 @@ def pixel_categories(
     grid, z_in_s, inside = source_coordinates(torch.where(d_t > 0, d_t, torch.full_like(d_t, 1e4)), T, Km)
     # Nearest-pixel lookup of the source depth: bilinear would blend across depth edges.
     near = F.grid_sample(d_s, grid, mode="nearest", padding_mode="zeros", align_corners=False)
-    inside = inside[0, 0] > 0.5
-    z = z_in_s[0, 0]
-    src = near[0, 0]
-    occluded = inside & (src > 0) & (z > src * (1 + occlusion_tolerance))
+    inside = (inside[0, 0] > 0.5).numpy()
+    z, src = z_in_s[0, 0].numpy(), near[0, 0].numpy()
     moving = np.zeros((H, W), bool) if moving_t is None else np.asarray(moving_t, bool)
-    hd = has_depth.numpy()
-    out_of_view = hd & ~inside.numpy()
-    occluded_np = hd & occluded.numpy() & ~moving
-    moving_np = hd & moving
-    visible = hd & ~out_of_view & ~occluded_np & ~moving_np
-    return PixelCategories(out_of_view & ~moving, occluded_np, moving_np, visible)
+    static = has_depth.numpy() & ~moving
+    out_of_view = static & ~inside
+    occluded = static & inside & (src > 0) & (z > src * (1 + occlusion_tolerance))
+    visible = static & ~out_of_view & ~occluded
+    return PixelCategories(out_of_view, occluded, has_depth.numpy() & moving, visible)
 
 
 def mask_coverage(

@@ -44,7 +44,7 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
     """None when the scene lacks what is needed (depth, poses) or the model has no MaskNet."""
     if not model.config.use_mask or scene.poses is None or any(p is None for p in scene.depth_paths):
         return None
-    stride = int(getattr(model.config, "frame_stride", 1))  # the snippets the model was trained on
+    stride = model.config.frame_stride  # the snippets the model was trained on
     half = (model.sequence_length // 2) * stride
     n = len(scene.frames)
     if n < 2 * half + 1:

@@ -16,6 +16,8 @@ import torch.nn.functional as F
 
 from mgdepth import losses
 from mgdepth.config import Config
+from mgdepth.data.classes import CLASS_GROUPS
+from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.geometry import (
     depth_consistency_pair,
     invert_pose,
@@ -342,9 +344,6 @@ def _detach(out: GeneratorOutput) -> GeneratorOutput:
 def _class_abs_rel(depth, gt, batch) -> dict[str, float]:
     """abs rel on object pixels (cars, poles, trees) of the batch, pooled: the learning curve where a
     layout prior fails. Empty without class maps."""
-    from mgdepth.data.classes import CLASS_GROUPS
-    from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
-
     if "has_classes" not in batch:
         return {}
     keep = [i for i in range(len(gt)) if bool(batch["has_classes"][i]) and (gt[i] > 1e-3).any()]
