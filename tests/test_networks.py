@@ -6,13 +6,14 @@ import pytest
 import torch
 from torch import nn
 
-from mgdepth.config import Config, preset
+from mgdepth.config import Config, apply_overrides, preset
 from mgdepth.errors import MgdepthError
 from mgdepth.networks import Networks, build_networks, count_parameters
 from mgdepth.networks.depth import DispResNet
 from mgdepth.networks.discriminator import Discriminator
 from mgdepth.networks.fuse import finest_only, fold_batchnorm, prepare_for_inference
 from mgdepth.networks.pose_mask import PoseMaskNet
+from mgdepth.networks.pose_resnet import PoseResNet
 
 SIZES = [(128, 416), (192, 640)]  # (H, W) of the paper's two resolutions
 
@@ -382,3 +383,55 @@ def test_count_parameters_trainable_only():
     assert total == sum(p.numel() for p in net.parameters()) > 0
     net.classifier.requires_grad_(False)
     assert count_parameters(net, trainable_only=True) == total - net.classifier.weight.numel() - 1
+
+
+# ---------------------------------------------------------------- PoseResNet (pose_encoder=resnet18)
+
+
+@pytest.mark.parametrize("num_sources", [2, 4])
+@pytest.mark.parametrize("num_scales", [1, 4])
+def test_pose_resnet_has_the_pose_mask_contract(num_sources, num_scales):
+    torch.manual_seed(0)
+    net = PoseResNet(num_sources=num_sources, num_scales=num_scales)
+    with torch.no_grad():
+        poses, masks = net(torch.rand(2, 3, 64, 96), torch.rand(2, num_sources, 3, 64, 96))
+    assert poses.shape == (2, num_sources, 6) and poses.abs().max() < 0.05  # near identity at the start
+    assert len(masks) == num_scales
+    for s, m in enumerate(masks):
+        assert m.shape == (2, num_sources, 64 >> s, 96 >> s)
+        assert bool((m > 0).all()) and bool((m < 1).all())
+    assert net.encoder.conv1.in_channels == 6  # one (target, source) pair per pass, as SC-SfMLearner
+
+
+def test_pose_resnet_pose_of_a_source_depends_on_its_own_pair_only():
+    torch.manual_seed(0)
+    net = PoseResNet(num_sources=2, with_mask=False).eval()
+    t, s = torch.rand(1, 3, 64, 96), torch.rand(1, 2, 3, 64, 96)
+    changed = s.clone()
+    changed[:, 1] = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        (p1, m1), (p2, _) = net(t, s), net(t, changed)
+    assert m1 is None and net.mask_heads is None
+    assert torch.equal(p1[:, 0], p2[:, 0]) and not torch.equal(p1[:, 1], p2[:, 1])
+
+
+def test_pose_resnet_skips_and_gradients():
+    torch.manual_seed(0)
+    skip, noskip = PoseResNet(2, skips=True), PoseResNet(2, skips=False)
+    assert count_parameters(skip) > count_parameters(noskip)
+    t, s = torch.rand(2, 3, 64, 96), torch.rand(2, 2, 3, 64, 96)
+    poses, masks = skip(t, s)
+    (poses.square().sum() * 100 + sum(m.mean() for m in masks)).backward()
+    for pname, p in skip.named_parameters():
+        assert p.grad is not None and bool(torch.isfinite(p.grad).all()), pname
+    assert all(float(h.weight.grad.abs().sum()) > 0 for h in skip.mask_heads)
+
+
+def test_build_networks_picks_the_pose_encoder():
+    cfg = preset("sc-sfmlearner")
+    small = dict(depth_encoder="resnet18", height=64, width=96)
+    assert isinstance(build_networks(apply_overrides(cfg, small)).pose, PoseMaskNet)
+    nets = build_networks(apply_overrides(cfg, {**small, "pose_encoder": "resnet18"}))
+    assert isinstance(nets.pose, PoseResNet) and nets.pose.mask_heads is None  # use_mask is off there
+    with pytest.raises(MgdepthError, match="pose_encoder"):
+        apply_overrides(Config(), {"pose_encoder": "vgg"}).validate()

@@ -1,8 +1,10 @@
 from types import SimpleNamespace
 
 import torch
+import torch.nn.functional as F
 
 from mgdepth.config import resolve_config
+from mgdepth.geometry import pose_vec_to_mat, sample, source_coordinates
 from mgdepth.networks import build_networks
 from mgdepth.train.step import adversarial_inputs, forward_generator, make_optimizers, train_step
 
@@ -128,3 +130,39 @@ def test_full_resolution_loss_warps_every_scale_at_the_input_size():
     a = forward_generator(nets1, batch, resolve_config("bmp", one)).terms
     b = forward_generator(nets1, batch, resolve_config("bmp", [*one, "loss_resolution=full"])).terms
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+
+def _ssim_l1(x, y, alpha=0.85, l1_clip=1.0):
+    """Eq. (4) per pixel, written out again: 3x3 reflect-padded SSIM, C1 = 0.01^2, C2 = 0.03^2."""
+    def mu(z):
+        return F.avg_pool2d(F.pad(z, (1, 1, 1, 1), mode="reflect"), 3, 1)
+
+    sx, sy, sxy = mu(x * x) - mu(x) ** 2, mu(y * y) - mu(y) ** 2, mu(x * y) - mu(x) * mu(y)
+    num = (2 * mu(x) * mu(y) + 1e-4) * (2 * sxy + 9e-4)
+    ssim = num / ((mu(x) ** 2 + mu(y) ** 2 + 1e-4) * (sx + sy + 9e-4))
+    l1 = (x - y).abs().clamp(max=l1_clip)
+    return (alpha * (1 - ssim.clamp(-1, 1)) / 2 + (1 - alpha) * l1).mean(1, keepdim=True)
+
+
+def test_normalized_photometric_space_is_sc_sfmlearners_and_keeps_the_figures_in_unit_space():
+    """photometric_space=normalized compares (x - 0.45) / 0.225 images with the L1 clipped at 1, as
+    SC-SfMLearner's loss does; the Î_s handed to the discriminator and the figures stays in [0, 1]."""
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1", "use_scale=false"]
+    batch = _batch(1, 2, 32, 64)
+    disps = [torch.full((1, 1, 32, 64), 0.5)]
+    poses = torch.tensor([[[0.05, 0.0, 0.2, 0.0, 0.01, 0.0], [-0.05, 0.0, -0.2, 0.0, -0.01, 0.0]]])
+    fixed = SimpleNamespace(depth=lambda images: disps, pose=lambda tgt, srcs: (poses, None))
+    unit = forward_generator(fixed, batch, resolve_config("basic", settings))
+    normalized = resolve_config("basic", [*settings, "photometric_space=normalized"])
+    norm = forward_generator(fixed, batch, normalized)
+    assert torch.equal(unit.synthesized, norm.synthesized)
+
+    depth = (1.0 / disps[0]).repeat(2, 1, 1, 1)
+    T = pose_vec_to_mat(poses, "euler").flatten(0, 1)
+    grid, _, valid = source_coordinates(depth, T, batch["K"].repeat(2, 1, 1))
+    tgt = ((batch["tgt"] - 0.45) / 0.225).repeat(2, 1, 1, 1)
+    synth = sample(((batch["srcs"] - 0.45) / 0.225).flatten(0, 1), grid)
+    want = (_ssim_l1(tgt, synth) * valid).sum() / valid.sum()
+    assert torch.allclose(norm.terms["rec"], want, rtol=1e-4)
+    assert not torch.allclose(unit.terms["rec"], want, rtol=1e-2)

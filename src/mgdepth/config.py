@@ -52,6 +52,7 @@ class Config:
     bidirectional: bool = False  # not in the paper: also reconstruct each source from the target (SC)
     source_reduction: str = "mean"  # Eq. (4)/(8) over sources: mean (paper) | min (monodepth2, per pixel)
     auto_mask: bool = False  # not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)
+    photometric_space: str = "unit"  # Eq. (4)/(5) on images in [0, 1] (paper) | normalized (SC-SfMLearner's)
     loss_resolution: str = "scale"  # Eq. (4)/(6) at each scale's size (paper) | "full" (monodepth2)
     freeze_depth: bool = False  # not in the paper: train PoseNet/MaskNet only, DepthNet stays fixed
     # ---- networks
@@ -60,6 +61,7 @@ class Config:
     max_disparity: float = 10.01  # DepthNet output 0.01 + (max - 0.01) sigmoid, SC-SfMLearner's (method.md)
     init_disparity: float = 0.0  # initial disparity everywhere; 0 = the sigmoid midpoint
     mask_skips: bool = True  # the paper's encoder->decoder skips; False = SfMLearner's PoseExpNet
+    pose_encoder: str = "posexpnet"  # PoseNet+MaskNet: posexpnet (paper) | resnet18 (SC-SfMLearner's, pairs)
     rotation_mode: str = "euler"
     disc_base_channels: int = 16  # DispNet encoder widths x 16/64; 64 = DispNet exactly (docs/method.md)
     # ---- data
@@ -123,6 +125,8 @@ class Config:
         need(self.mask_processing in MASK_PROCESSING, "mask_processing", f"choose one of {MASK_PROCESSING}")
         need(self.scale_depth_norm in ("mean", "none"), "scale_depth_norm", "choose mean or none")
         need(self.smooth_target in ("disparity", "depth"), "smooth_target", "choose disparity or depth")
+        need(self.photometric_space in ("unit", "normalized"), "photometric_space",
+             "choose unit or normalized")
         need(self.loss_resolution in ("scale", "full"), "loss_resolution", "choose scale or full")
         need(
             self.rec_valid_mask in ("auto", "always", "never", "max_error"),
@@ -132,6 +136,7 @@ class Config:
         need(self.depth_encoder in ("resnet50", "resnet18"), "depth_encoder", "choose resnet50 or resnet18")
         need(self.depth_decoder in ("auto", "geonet", "sc-sfmlearner"), "depth_decoder",
              "choose auto, geonet or sc-sfmlearner")
+        need(self.pose_encoder in ("posexpnet", "resnet18"), "pose_encoder", "choose posexpnet or resnet18")
         need(self.rotation_mode in ("euler", "axisangle"), "rotation_mode", "choose euler or axisangle")
         need(self.amp in ("none", "bf16", "fp16"), "amp", "choose none, bf16 or fp16")
         need(self.best_metric in ("abs_rel", "photometric"), "best_metric", "choose abs_rel or photometric")

@@ -36,16 +36,21 @@ def ssim_map(x: torch.Tensor, y: torch.Tensor, c1: float = 0.01**2, c2: float = 
     return (num / den).clamp(-1.0, 1.0)
 
 
-def ssim_l1_map(x: torch.Tensor, y: torch.Tensor, alpha: float) -> torch.Tensor:
-    """alpha (1 - SSIM)/2 + (1 - alpha) |x - y|, averaged over channels -> (B,1,H,W)."""
+def ssim_l1_map(x: torch.Tensor, y: torch.Tensor, alpha: float, l1_clip: float | None = None) -> torch.Tensor:
+    """alpha (1 - SSIM)/2 + (1 - alpha) |x - y|, averaged over channels -> (B,1,H,W).
+
+    ``l1_clip`` caps |x - y| per channel (SC-SfMLearner clamps it at 1 on its normalised images).
+    """
     x, y = _f32(x), _f32(y)
     dssim = (1 - ssim_map(x, y)) / 2
-    return (alpha * dssim + (1 - alpha) * (x - y).abs()).mean(1, keepdim=True)
+    l1 = (x - y).abs() if l1_clip is None else (x - y).abs().clamp(max=l1_clip)
+    return (alpha * dssim + (1 - alpha) * l1).mean(1, keepdim=True)
 
 
-def reconstruction_error(target: torch.Tensor, synthesized: torch.Tensor, alpha3: float) -> torch.Tensor:
+def reconstruction_error(target: torch.Tensor, synthesized: torch.Tensor, alpha3: float,
+                         l1_clip: float | None = None) -> torch.Tensor:
     """Eq. (4), per pixel: alpha3 (1 - SSIM(I_t, Î_s))/2 + (1 - alpha3) |I_t - Î_s|  -> (B,1,H,W)."""
-    return ssim_l1_map(target, synthesized, alpha3)
+    return ssim_l1_map(target, synthesized, alpha3, l1_clip)
 
 
 def reconstruction_loss(error: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:

@@ -11,17 +11,21 @@ from torch import nn
 from mgdepth.networks.depth import DispResNet
 from mgdepth.networks.discriminator import Discriminator
 from mgdepth.networks.pose_mask import PoseMaskNet
+from mgdepth.networks.pose_resnet import PoseResNet
 
 if TYPE_CHECKING:
     from mgdepth.config import Config
 
-__all__ = ["DispResNet", "Discriminator", "Networks", "PoseMaskNet", "build_networks", "count_parameters"]
+__all__ = [
+    "DispResNet", "Discriminator", "Networks", "PoseMaskNet", "PoseResNet", "build_networks",
+    "count_parameters",
+]
 
 
 @dataclass
 class Networks:
     depth: DispResNet
-    pose: PoseMaskNet
+    pose: PoseMaskNet | PoseResNet
     disc: Discriminator | None = None
 
     def generator_parameters(self) -> list[nn.Parameter]:
@@ -54,7 +58,8 @@ def build_networks(cfg: Config) -> Networks:
     """Networks for a config: depth encoder, scales, sources = sequence_length - 1, mask, skips, GAN."""
     depth = DispResNet(cfg.depth_encoder, cfg.num_scales, max_disparity=cfg.max_disparity,
                        init_disparity=cfg.init_disparity, decoder=cfg.depth_decoder)
-    pose = PoseMaskNet(num_sources=cfg.sequence_length - 1, with_mask=cfg.use_mask, skips=cfg.mask_skips,
+    pose_class = PoseResNet if cfg.pose_encoder == "resnet18" else PoseMaskNet
+    pose = pose_class(num_sources=cfg.sequence_length - 1, with_mask=cfg.use_mask, skips=cfg.mask_skips,
                        num_scales=cfg.num_scales)
     disc = Discriminator(cfg.disc_base_channels) if cfg.use_gan else None
     nets = Networks(depth=depth, pose=pose, disc=disc)

@@ -50,6 +50,7 @@ ARCHITECTURE_KEYS = (
     "sequence_length",
     "use_mask",
     "mask_skips",
+    "pose_encoder",
     "use_gan",
     "disc_base_channels",
 )

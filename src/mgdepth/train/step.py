@@ -28,6 +28,8 @@ from mgdepth.geometry import (
 )
 from mgdepth.train.ddp import all_finite
 
+PHOTOMETRIC_MEAN, PHOTOMETRIC_STD = 0.45, 0.225  # SC-SfMLearner's input normalisation
+
 
 @dataclass
 class Optimizers:
@@ -122,6 +124,8 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
     T = pose_vec_to_mat(poses.float(), cfg.rotation_mode).flatten(0, 1)  # (B*S,4,4)
     T_inv = invert_pose(T) if cfg.bidirectional else None
     use_valid = use_valid_mask_in_rec(cfg)
+    # SC-SfMLearner clips the per-pixel L1 of its normalised images at 1 (= 0.225 in [0, 1] units).
+    l1_clip = 1.0 if cfg.photometric_space == "normalized" else None
 
     sums: dict[str, torch.Tensor] = {}
     tgt_disps: list[torch.Tensor] = []
@@ -142,20 +146,21 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         tgt_disps.append(disp_t)
         tgt_s = _resize(tgt, (h, w)).float()
         srcs_s = _resize(srcs.flatten(0, 1), (h, w)).float()
+        tgt_p, srcs_p = _photometric(tgt_s, cfg), _photometric(srcs_s, cfg)
         K_s = scale_intrinsics_torch(K, w / W).repeat_interleave(S, 0)
         depth_t = (1.0 / disp_t).repeat_interleave(S, 0)
         coords = source_coordinates(depth_t, T, K_s)
         grid, _, valid = coords
-        synth = sample(srcs_s, grid)
-        tgt_rep = tgt_s.repeat_interleave(S, 0)
-        error = losses.reconstruction_error(tgt_rep, synth, cfg.alpha3)  # Eq. (4)
+        synth = sample(srcs_p, grid)
+        tgt_rep = tgt_p.repeat_interleave(S, 0)
+        error = losses.reconstruction_error(tgt_rep, synth, cfg.alpha3, l1_clip)  # Eq. (4)
         if cfg.rec_valid_mask == "max_error":
             error = losses.out_of_view_error(error, valid)
         rec_weight = valid if use_valid else None
         if cfg.auto_mask:
             # Pixels that the unwarped source already explains better (objects moving with the camera,
             # a standing camera) carry no depth information; monodepth2 leaves them out.
-            identity = losses.reconstruction_error(tgt_rep, srcs_s, cfg.alpha3)
+            identity = losses.reconstruction_error(tgt_rep, srcs_p, cfg.alpha3, l1_clip)
             keep = (error.detach() < identity).to(error.dtype)
             rec_weight = keep if rec_weight is None else rec_weight * keep
         mask = None
@@ -175,7 +180,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 0] if with_src_depth else smooth_disp
         )
         smooth_map = smooth_t if cfg.smooth_target == "disparity" else 1.0 / smooth_t
-        smooth_img = _resize(tgt, smooth_t.shape[-2:]).float()
+        smooth_img = _photometric(_resize(tgt, smooth_t.shape[-2:]).float(), cfg)
         # Eq. (5), with GeoNet's per-scale decay
         smooth = losses.smoothness_loss(smooth_map, smooth_img, cfg.smooth_order) / (2**s)
         if cfg.bidirectional:
@@ -183,11 +188,11 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             # its own depth, so every frame DepthNet sees is supervised, at the cost of a warp.
             depth_src = 1.0 / disp_s
             grid_r, _, valid_r = source_coordinates(depth_src, T_inv, K_s)
-            error_r = losses.reconstruction_error(srcs_s, sample(tgt_rep, grid_r), cfg.alpha3)
+            error_r = losses.reconstruction_error(srcs_p, sample(tgt_rep, grid_r), cfg.alpha3, l1_clip)
             rec = 0.5 * (rec + losses.reconstruction_loss(error_r, valid_r))
             smooth_src = smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 1:].flatten(0, 1)
             smooth_src = smooth_src if cfg.smooth_target == "disparity" else 1.0 / smooth_src
-            src_img = _resize(srcs.flatten(0, 1), smooth_src.shape[-2:]).float()
+            src_img = _photometric(_resize(srcs.flatten(0, 1), smooth_src.shape[-2:]).float(), cfg)
             smooth_r = losses.smoothness_loss(smooth_src, src_img, cfg.smooth_order) / (2**s)
             smooth = 0.5 * (smooth + smooth_r)
         sums["rec"] = sums.get("rec", 0) + rec
@@ -200,10 +205,21 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
                 d_ts, d_ss, v_scale, cfg.alpha4, cfg.scale_depth_norm
             )
         if s == 0:
-            synthesized = synth.reshape(B, S, C, h, w)
+            # Î_s in [0, 1] for the discriminator and the figures, whatever space the loss used.
+            synth_unit = synth if srcs_p is srcs_s else sample(srcs_s, grid)
+            synthesized = synth_unit.reshape(B, S, C, h, w)
             valid0 = valid.reshape(B, S, 1, h, w)
     terms = {k: v / cfg.num_scales for k, v in sums.items()}
     return GeneratorOutput(tgt_disps, poses, masks, synthesized, valid0, terms)
+
+
+def _photometric(image: torch.Tensor, cfg: Config) -> torch.Tensor:
+    """The images Eq. (4) and the edge weights of Eq. (5) compare: [0, 1] (paper, monodepth2) or
+    SC-SfMLearner's normalised (x - 0.45) / 0.225, where SSIM's fixed constants weigh 20x less against
+    the local variances, so low-contrast texture drives the loss (docs/method.md)."""
+    if cfg.photometric_space == "normalized":
+        return (image - PHOTOMETRIC_MEAN) / PHOTOMETRIC_STD
+    return image
 
 
 def _per_pixel_minimum(error, valid, mask, weight, B: int, S: int):

@@ -1,0 +1,106 @@
+"""PoseNet with a ResNet-18 encoder on image pairs (SC-SfMLearner's PoseResNet, monodepth2's pose decoder).
+
+Not the paper's PoseNet (that is SfMLearner's PoseExpNet, ``networks/pose_mask.py``); a switch
+(``pose_encoder=resnet18``) because issue 11 measured PoseNet's rotation as the first bottleneck of
+learning from scratch (docs/training.md). Each (target, source) pair is one 6-channel image through the
+encoder, so the pose of every source comes from its own pair, as in SC-SfMLearner and monodepth2.
+
+With ``with_mask=True`` a MaskNet decoder reads the same pair features (skip-connected from the encoder
+when ``skips=True``, the paper's modification) and predicts one mask per source at ``num_scales`` scales,
+so the masked objective of Eq. (8)-(9) and the Boolean mask processing of Eq. (12)-(15) work unchanged.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mgdepth.errors import MgdepthError
+from mgdepth.networks.resnet import ResNetEncoder, check_image_batch
+
+POSE_SCALING = 0.01  # monodepth2 / SC-SfMLearner scale the mean pose prediction by 0.01
+MAX_SCALES = 4
+MASK_DECODER_CHANNELS = (16, 32, 64, 128, 256)  # finest first, monodepth2's decoder widths
+INPUT_MEAN, INPUT_STD = 0.45, 0.225  # SC-SfMLearner's / monodepth2's input normalisation
+
+
+class PoseResNet(nn.Module):
+    """``forward(target (B,3,H,W), sources (B,S,3,H,W)) -> (poses (B,S,6), masks | None)``.
+
+    The same contract as ``PoseMaskNet``: poses are (tx, ty, tz, r1, r2, r3) of T_target->source; masks
+    are ``num_scales`` tensors (B, S, H/2^s, W/2^s), finest first, values in (0, 1).
+    """
+
+    def __init__(self, num_sources: int = 2, with_mask: bool = True, skips: bool = True,
+                 num_scales: int = 4) -> None:
+        super().__init__()
+        if num_sources < 1:
+            raise MgdepthError(f"PoseResNet num_sources={num_sources} is invalid; use 2 or 4 (>= 1)")
+        if not 1 <= num_scales <= MAX_SCALES:
+            raise MgdepthError(f"PoseResNet num_scales={num_scales} is invalid; use 1..{MAX_SCALES}")
+        self.num_sources = num_sources
+        self.with_mask = with_mask
+        self.skips = skips
+        self.num_scales = num_scales
+        self.encoder = ResNetEncoder("resnet18", in_channels=6)
+        top = self.encoder.num_ch_enc[-1]
+        self.pose_decoder = nn.Sequential(
+            nn.Conv2d(top, 256, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(256, 256, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(256, 256, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(256, 6, 1),
+        )
+        self.up_convs: nn.ModuleList | None = None
+        self.fuse_convs: nn.ModuleList | None = None
+        self.mask_heads: nn.ModuleList | None = None
+        if with_mask:
+            ups, fuses = [], []
+            cin = top
+            for level in range(4, -1, -1):  # 1/32 -> 1/16 ... 1/2 -> 1/1
+                cout = MASK_DECODER_CHANNELS[level]
+                ups.append(nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.ELU(inplace=True)))
+                skip = self.encoder.num_ch_enc[level - 1] if skips and level >= 1 else 0
+                fuses.append(nn.Sequential(nn.Conv2d(cout + skip, cout, 3, padding=1), nn.ELU(inplace=True)))
+                cin = cout
+            self.up_convs, self.fuse_convs = nn.ModuleList(ups), nn.ModuleList(fuses)
+            # mask_heads[s] reads the decoder level of scale s (1/2^s), finest first.
+            self.mask_heads = nn.ModuleList(
+                nn.Conv2d(MASK_DECODER_CHANNELS[s], 1, 3, padding=1) for s in range(num_scales)
+            )
+
+    def _check(self, target: torch.Tensor, sources: torch.Tensor) -> None:
+        check_image_batch(target, "PoseResNet target", 3)
+        if torch.jit.is_tracing():
+            return
+        b, _, h, w = target.shape
+        want = (b, self.num_sources, 3, h, w)
+        if sources.dim() != 5 or tuple(sources.shape) != want:
+            raise MgdepthError(
+                f"PoseResNet sources must have shape {want} (batch, num_sources, 3, H, W like the "
+                f"target), got {tuple(sources.shape)}; set sequence_length = num_sources + 1"
+            )
+
+    def forward(self, target: torch.Tensor,
+                sources: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
+        self._check(target, sources)
+        b, s = sources.shape[0], sources.shape[1]
+        pairs = torch.cat([target.unsqueeze(1).expand_as(sources), sources], dim=2).flatten(0, 1)
+        feats = self.encoder((pairs - INPUT_MEAN) / INPUT_STD)  # strides 2, 4, 8, 16, 32
+        poses = POSE_SCALING * self.pose_decoder(feats[4]).mean(dim=(2, 3)).view(b, s, 6)
+        if self.up_convs is None or self.fuse_convs is None or self.mask_heads is None:
+            return poses, None
+
+        x = feats[4]
+        by_scale: dict[int, torch.Tensor] = {}
+        for up, fuse, level in zip(self.up_convs, self.fuse_convs, range(4, -1, -1), strict=True):
+            x = F.interpolate(up(x), scale_factor=2.0, mode="nearest")  # now at 1/2^level
+            if self.skips and level >= 1:
+                x = torch.cat([x, feats[level - 1]], dim=1)
+            x = fuse(x)
+            by_scale[level] = x
+        masks = []
+        for scale, head in enumerate(self.mask_heads):
+            m = torch.sigmoid(head(by_scale[scale]))  # (B*S, 1, h, w)
+            masks.append(m.view(b, s, *m.shape[-2:]))
+        return poses, masks
