@@ -138,6 +138,7 @@ def test_first_order_smoothness_and_the_sc_sfmlearner_preset():
     cfg = resolve_config("sc-sfmlearner")
     assert (cfg.num_scales, cfg.smooth_order, cfg.alpha2, cfg.phi) == (1, 1, 0.1, 0.5)
     assert cfg.use_scale and not cfg.use_gan and not cfg.use_mask and cfg.rec_valid_mask == "always"
+    assert (cfg.pose_encoder, cfg.photometric_space) == ("resnet18", "normalized")
 
 
 def test_per_pixel_minimum_takes_the_best_source_and_never_an_out_of_view_one():
@@ -165,7 +166,8 @@ def test_bidirectional_loss_supervises_the_source_depth():
     def rec(bidirectional: bool, source_depth_factor: float) -> float:
         disp = torch.cat([1 / v["depth_t"], 1 / (v["depth_s"] * source_depth_factor)]).float()
         # one way: Eq. (6) needs the source depth too, but the photometric term does not see it
-        overrides = [f"bidirectional={bidirectional}", f"use_scale={not bidirectional}"]
+        overrides = [f"bidirectional={bidirectional}", f"use_scale={not bidirectional}",
+                     "photometric_space=unit"]
         cfg = resolve_config("sc-sfmlearner", overrides)
         return float(_generator_terms(tgt, srcs, K, [disp], pose, None, cfg).terms["rec"])
 

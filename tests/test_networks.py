@@ -430,8 +430,9 @@ def test_pose_resnet_skips_and_gradients():
 def test_build_networks_picks_the_pose_encoder():
     cfg = preset("sc-sfmlearner")
     small = dict(depth_encoder="resnet18", height=64, width=96)
-    assert isinstance(build_networks(apply_overrides(cfg, small)).pose, PoseMaskNet)
-    nets = build_networks(apply_overrides(cfg, {**small, "pose_encoder": "resnet18"}))
+    paper_pose = apply_overrides(cfg, {**small, "pose_encoder": "posexpnet"})
+    assert isinstance(build_networks(paper_pose).pose, PoseMaskNet)
+    nets = build_networks(apply_overrides(cfg, small))  # the preset's own PoseNet: SC-SfMLearner's
     assert isinstance(nets.pose, PoseResNet) and nets.pose.mask_heads is None  # use_mask is off there
     with pytest.raises(MgdepthError, match="pose_encoder"):
         apply_overrides(Config(), {"pose_encoder": "vgg"}).validate()

@@ -51,6 +51,7 @@ class Config:
     disc_valid_mask: bool = False  # not in the paper: also zero out-of-view pixels in both D inputs
     bidirectional: bool = False  # not in the paper: also reconstruct each source from the target (SC)
     source_reduction: str = "mean"  # Eq. (4)/(8) over sources: mean (paper) | min (monodepth2, per pixel)
+    self_discovered_mask: bool = False  # not in the paper: SC-SfMLearner's 1 - depth inconsistency weight
     auto_mask: bool = False  # not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)
     photometric_space: str = "unit"  # Eq. (4)/(5) on images in [0, 1] (paper) | normalized (SC-SfMLearner's)
     loss_resolution: str = "scale"  # Eq. (4)/(6) at each scale's size (paper) | "full" (monodepth2)
@@ -194,7 +195,8 @@ _TABLE1 = {
 PRESETS: dict[str, dict[str, Any]] = {
     **_TABLE1,
     # SC-SfMLearner's recipe in this framework (Bian et al., their train.py defaults): the basic+scale row
-    # with first-order edge-aware smoothness at 0.1, Eq. (6) at 0.5, one scale, out-of-view pixels dropped.
+    # with first-order edge-aware smoothness at 0.1, Eq. (6) at 0.5, one scale, out-of-view pixels dropped,
+    # their PoseResNet and their normalised images in the loss (docs/training.md: both measured gains).
     "sc-sfmlearner": dict(
         use_gan=False,
         use_mask=False,
@@ -205,6 +207,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         phi=0.5,
         rec_valid_mask="always",
         depth_decoder="sc-sfmlearner",  # SC-SfMLearner's DispResNet decoder, not GeoNet's
+        pose_encoder="resnet18",
+        photometric_space="normalized",
     ),
     "gamma-1e-2": dict(gamma=1e-2),
     "gamma-1e-3": dict(gamma=1e-3),

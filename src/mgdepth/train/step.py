@@ -108,7 +108,7 @@ def use_valid_mask_in_rec(cfg: Config) -> bool:
 def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> GeneratorOutput:
     """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (2)-(9)."""
     tgt, srcs, K = batch["tgt"], batch["srcs"], batch["K"].float()
-    with_src_depth = cfg.use_scale or cfg.bidirectional
+    with_src_depth = cfg.use_scale or cfg.bidirectional or cfg.self_discovered_mask
     depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if with_src_depth else tgt
     disps = nets.depth(depth_input)
     poses, masks = nets.pose(tgt, srcs)
@@ -120,7 +120,7 @@ def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> Gene
 
 def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> GeneratorOutput:
     B, S, C, H, W = srcs.shape
-    with_src_depth = cfg.use_scale or cfg.bidirectional
+    with_src_depth = cfg.use_scale or cfg.bidirectional or cfg.self_discovered_mask
     T = pose_vec_to_mat(poses.float(), cfg.rotation_mode).flatten(0, 1)  # (B*S,4,4)
     T_inv = invert_pose(T) if cfg.bidirectional else None
     use_valid = use_valid_mask_in_rec(cfg)
@@ -154,6 +154,13 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         synth = sample(srcs_p, grid)
         tgt_rep = tgt_p.repeat_interleave(S, 0)
         error = losses.reconstruction_error(tgt_rep, synth, cfg.alpha3, l1_clip)  # Eq. (4)
+        consistency = None
+        if cfg.use_scale or cfg.self_discovered_mask:
+            consistency = depth_consistency_pair(depth_t, 1.0 / disp_s, T, K_s, coords=coords)  # Eq. (7)
+        if cfg.self_discovered_mask:
+            # Not in the paper (SC-SfMLearner's with_mask): pixels whose two depths disagree (moving
+            # objects, occlusions) weigh less in Eq. (4); not detached, as SC-SfMLearner.
+            error = error * losses.self_discovered_mask(*consistency[:2])
         if cfg.rec_valid_mask == "max_error":
             error = losses.out_of_view_error(error, valid)
         rec_weight = valid if use_valid else None
@@ -198,9 +205,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         sums["rec"] = sums.get("rec", 0) + rec
         sums["smooth"] = sums.get("smooth", 0) + smooth
         if cfg.use_scale:
-            d_ts, d_ss, v_scale = depth_consistency_pair(
-                depth_t, 1.0 / disp_s, T, K_s, coords=coords
-            )  # Eq. (7)
+            d_ts, d_ss, v_scale = consistency
             sums["scale"] = sums.get("scale", 0) + losses.scale_consistency_loss(  # Eq. (6)
                 d_ts, d_ss, v_scale, cfg.alpha4, cfg.scale_depth_norm
             )
