@@ -7,7 +7,8 @@ encoder, so the pose of every source comes from its own pair, as in SC-SfMLearne
 
 With ``with_mask=True`` a MaskNet decoder reads the same pair features (skip-connected from the encoder
 when ``skips=True``, the paper's modification) and predicts one mask per source at ``num_scales`` scales,
-so the masked objective of Eq. (8)-(9) and the Boolean mask processing of Eq. (12)-(15) work unchanged.
+so the masked objective of Eq. (8) and Eq. (9) and the Boolean mask processing of Eq. (12) to Eq. (15)
+work unchanged.
 """
 
 from __future__ import annotations
