@@ -23,10 +23,10 @@ SECTIONS = ("metrics", "depth", "masks", "trajectory", "training", "details")
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A run folder holding an untrained 32x96 checkpoint and a short training log, plus held-out data."""
+    from mgdepth.checkpoint import Progress, save_checkpoint
     from mgdepth.config import resolve_config
-    from mgdepth.demo import render_held_out_world
     from mgdepth.networks import build_networks
-    from mgdepth.train.checkpoint import Progress, save_checkpoint
+    from mgdepth.report import held_out_data
 
     root = tmp_path_factory.mktemp("report")
     cfg = resolve_config("cpu-small", ["height=32", "width=96"])
@@ -41,7 +41,7 @@ def tiny_run(tmp_path_factory):
     lines.append({"split": "val", "step": 20, "epoch": 0, "metrics": {"photometric": 0.15, "abs_rel": 0.3}})
     text = "".join(json.dumps(r) + "\n" for r in lines) + '{"half a line'
     (run / "metrics.jsonl").write_text(text, encoding="utf-8")
-    data = render_held_out_world(root / "data", 32, 96, scenes=(1, 0, 1), frames=6, test_frames=20)
+    data = held_out_data(root / "data", 32, 96, scenes=(1, 0, 1), frames=6, test_frames=20)
     return run, data.root
 
 
@@ -165,7 +165,7 @@ def test_straight_line_baseline():
 
 
 def test_running_mean_of_the_loss_curves_skips_nan():
-    from mgdepth.report import _running_mean
+    from mgdepth.report.figures import _running_mean
 
     out = _running_mean([1.0, 2.0, 3.0, float("nan"), 5.0], 2)
     assert np.allclose(out, [1.0, 1.5, 2.5, 3.0, 5.0])
@@ -200,12 +200,12 @@ def _prepared_without(root, what: str):
 
 
 def test_report_says_when_the_runs_data_cannot_be_scored(tiny_run, tmp_path, capsys, monkeypatch):
-    import mgdepth.demo
+    import mgdepth.report.protocol
     from mgdepth.report import eval_data_in, run_data_problem
 
     run, data = tiny_run
     # The held-out world the report falls back to: the fixture's, already rendered (saves 30 s).
-    monkeypatch.setattr(mgdepth.demo, "render_held_out_world", lambda *a, **k: eval_data_in(data, "world"))
+    monkeypatch.setattr(mgdepth.report.protocol, "held_out_data", lambda *a, **k: eval_data_in(data, "world"))
     assert run_data_problem(run) is None  # no run.json: nothing to explain
     odom = _prepared_without(tmp_path / "odom", "depth")
     raw = _prepared_without(tmp_path / "raw", "poses")

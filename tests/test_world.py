@@ -236,8 +236,8 @@ def test_world_dataset_layout_splits_and_resume(tmp_path):
 
 def test_prepare_world_command(tmp_path, capsys):
     prepare = importlib.import_module("mgdepth.commands.prepare")
-    assert "mgdepth.data.world" in prepare.PREPARER_MODULES
-    ((kind, _help, add_args, run),) = W.PREPARERS
+    assert "mgdepth.commands.prepare.world" in prepare.PREPARER_MODULES
+    ((kind, _help, add_args, run),) = importlib.import_module("mgdepth.commands.prepare.world").PREPARERS
     assert kind == "world"
     parser = argparse.ArgumentParser()
     add_args(parser)
