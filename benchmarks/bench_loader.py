@@ -26,7 +26,7 @@ import torch
 
 from mgdepth.data.prepared import SnippetDataset, build_loader, set_loader_epoch
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
-from mgdepth.geometry import resize_intrinsics
+from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.io import read_image
 from mgdepth.perf import gemm_gflops, peak_rss_mib
 

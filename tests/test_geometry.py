@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from mgdepth import geometry as g
+from mgdepth import intrinsics as intr
 from tests.plane_scene import intrinsics, two_views
 
 
@@ -59,7 +60,7 @@ def test_pixel_centre_convention_normalisation_matches_sampling():
 
 def test_resized_intrinsics_project_to_the_resized_pixel():
     K = np.array([[720.0, 0, 620.5], [0, 718.0, 187.0], [0, 0, 1]])
-    K2 = g.resize_intrinsics(K, (375, 1242), (128, 416))
+    K2 = intr.resize_intrinsics(K, (375, 1242), (128, 416))
     X = np.array([1.3, -0.4, 9.0])
     p = K @ X
     p2 = K2 @ X
@@ -71,9 +72,9 @@ def test_resized_intrinsics_project_to_the_resized_pixel():
 
 def test_crop_and_flip_intrinsics_by_hand():
     K = np.array([[100.0, 0, 50.0], [0, 90.0, 30.0], [0, 0, 1]])
-    Kc = g.crop_intrinsics(K, top=5, left=7)
+    Kc = intr.crop_intrinsics(K, top=5, left=7)
     assert Kc[0, 2] == 43.0 and Kc[1, 2] == 25.0 and Kc[0, 0] == 100.0
-    Kf = g.flip_intrinsics(K, width=120)
+    Kf = intr.flip_intrinsics(K, width=120)
     assert Kf[0, 2] == 69.0
     X = np.array([0.7, 0.1, 4.0])
     u = (K @ X)[0] / X[2]

@@ -11,16 +11,14 @@ import pytest
 from mgdepth.cli import main
 from mgdepth.data.calib import calib_matrix, read_calib_file, read_object_velo_to_image
 from mgdepth.data.kitti import (
-    depth_from_calib,
-    generate_depth_map,
     load_gt_depths_npz,
-    load_velodyne_points,
-    pick_val,
     read_split_list,
     read_static_frames,
     read_test_scenes,
     save_gt_depths_npz,
 )
+from mgdepth.data.preparers import pick_val
+from mgdepth.data.velodyne import depth_from_calib, generate_depth_map, load_velodyne_points
 from mgdepth.errors import MgdepthError
 from tests.fixtures_datasets import (
     KITTI_SPLITS,
@@ -384,7 +382,7 @@ def test_kitti_raw_frames_static_removal_test_exclusion_splits(tmp_path, capsys)
     assert len(frames_in(out / "2011_09_28_drive_0001_sync_03")) == 4
     assert len(frames_in(out / "2011_09_28_drive_0002_sync_02")) == 5
     # Frame 000002 of drive 0001 is the source frame 4 (2 and 3 were static): compare pixels.
-    from mgdepth.data.kitti import resize_rgb
+    from mgdepth.data.preparers import resize_rgb
     from mgdepth.io import read_image
 
     src = read_image(root / "2011_09_28/2011_09_28_drive_0001_sync/image_02/data/0000000004.png")

@@ -1,4 +1,4 @@
-"""Camera geometry: intrinsics, pose parameterisation, projection (Eq. 3) and inverse warping.
+"""Camera geometry: intrinsics, pose parameterisation, projection (Eq. (3)) and inverse warping.
 
 Pixel convention (used everywhere in mgdepth): pixel (u, v) has its centre at integer coordinates,
 so an image of width W spans [-0.5, W - 0.5]. Sampling uses ``grid_sample(align_corners=False)``
@@ -11,49 +11,10 @@ All torch functions are batched (B leading), differentiable, and run in the inpu
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
-# --------------------------------------------------------------------------- intrinsics (numpy)
-
-
-def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """Intrinsics after resizing an image by factors (sx, sy) (new_size / old_size)."""
-    K = np.array(K, dtype=np.float64, copy=True)
-    K[0, 0] *= sx
-    K[0, 1] *= sx
-    K[1, 1] *= sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return K
-
-
-def resize_intrinsics(K: np.ndarray, old_hw: tuple[int, int], new_hw: tuple[int, int]) -> np.ndarray:
-    """Intrinsics after resizing from ``old_hw`` = (H, W) to ``new_hw``."""
-    return scale_intrinsics(K, new_hw[1] / old_hw[1], new_hw[0] / old_hw[0])
-
-
-def crop_intrinsics(K: np.ndarray, top: int, left: int) -> np.ndarray:
-    """Intrinsics after cropping the image so that pixel (left, top) becomes (0, 0)."""
-    K = np.array(K, dtype=np.float64, copy=True)
-    K[0, 2] -= left
-    K[1, 2] -= top
-    return K
-
-
-def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
-    """Intrinsics after a horizontal flip of an image ``width`` pixels wide (u -> W - 1 - u)."""
-    K = np.array(K, dtype=np.float64, copy=True)
-    K[0, 2] = width - 1 - K[0, 2]
-    K[0, 1] = -K[0, 1]
-    return K
-
-
-def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> np.ndarray:
-    """Pinhole intrinsics with square pixels from a horizontal field of view in degrees."""
-    f = 0.5 * width / np.tan(np.deg2rad(hfov_deg) / 2)
-    return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]], dtype=np.float64)
+# Intrinsics in numpy (resize, crop, flip) are mgdepth.intrinsics; the batched torch scaling is here.
 
 
 def scale_intrinsics_torch(K: torch.Tensor, scale: float) -> torch.Tensor:
@@ -174,7 +135,7 @@ def pixel_grid(height: int, width: int, dtype: torch.dtype, device: torch.device
 
 
 def backproject(depth: torch.Tensor, K_inv: torch.Tensor) -> torch.Tensor:
-    """Depth (B,1,H,W) -> camera points (B,3,H*W): X = D(p) K^-1 p  (the right half of Eq. 3)."""
+    """Depth (B,1,H,W) -> camera points (B,3,H*W): X = D(p) K^-1 p  (the right half of Eq. (3))."""
     B, _, H, W = depth.shape
     pix = pixel_grid(H, W, depth.dtype, depth.device)
     rays = K_inv.to(depth.dtype) @ pix  # (B,3,HW)
@@ -187,7 +148,7 @@ def transform_points(points: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
 
 
 def project(points: torch.Tensor, K: torch.Tensor, eps: float = 1e-3) -> tuple[torch.Tensor, torch.Tensor]:
-    """Camera points (B,3,N) -> pixel coordinates (B,2,N) and depth z (B,1,N) (the K of Eq. 3)."""
+    """Camera points (B,3,N) -> pixel coordinates (B,2,N) and depth z (B,1,N) (the K of Eq. (3))."""
     cam = K.to(points.dtype) @ points
     z = cam[:, 2:3]
     uv = cam[:, :2] / z.clamp_min(eps)
@@ -238,7 +199,7 @@ def source_coordinates(
 def inverse_warp(
     source: torch.Tensor, depth_t: torch.Tensor, T_t2s: torch.Tensor, K: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Synthesise the target view Î_s from a source image (view reconstruction, Eq. 3).
+    """Synthesise the target view Î_s from a source image (view reconstruction, Eq. (3)).
 
     Returns the warped image (B,C,H,W) and the validity mask (B,1,H,W).
     """
@@ -253,9 +214,9 @@ def depth_consistency_pair(
     K: torch.Tensor,
     coords: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The two depth maps compared by the scale-consistency loss, Eq. (6)-(7).
+    """The two depth maps compared by the scale-consistency loss, Eq. (6) and Eq. (7).
 
-    ``D^t_s`` (Eq. 7): target depth moved into the source frame — the z of each target point in the
+    ``D^t_s`` (Eq. (7)): target depth moved into the source frame — the z of each target point in the
     source camera, on the target pixel grid. ``D̂^s_s``: the source depth map sampled at the pixels those
     points project to. Both live on the target grid, so they are compared pixel by pixel.
     ``coords`` reuses the output of :func:`source_coordinates` when the caller already has it.

@@ -1,6 +1,6 @@
 """Training-time augmentation of a snippet: flip, scale-up-and-crop, colour jitter.
 
-Every frame of a snippet gets the *same* transform, because view reconstruction (Eq. 3) compares the
+Every frame of a snippet gets the *same* transform, because view reconstruction (Eq. (3)) compares the
 frames pixel by pixel: a per-frame transform would break the photometric constancy the losses rely on.
 Each geometric change updates the intrinsics through :mod:`mgdepth.geometry`, and the target depth is
 moved with nearest-neighbour sampling so it stays aligned (and sparse values are never blended).
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.intrinsics import crop_intrinsics, flip_intrinsics, resize_intrinsics
 
 # RGB -> YIQ (NTSC); hue is a rotation of the (I, Q) chroma plane, luma Y is kept.
 _RGB_TO_YIQ = np.array(
@@ -135,7 +136,6 @@ def transform_snippet(
     The images go from their stored size straight to the scaled size in one resampling.
     """
     # Imported here: mgdepth.geometry imports torch, and this module is on `mgdepth --help`'s path.
-    from mgdepth.geometry import crop_intrinsics, flip_intrinsics, resize_intrinsics
 
     in_hw = images[0].shape[:2]
     scaled_hw = tuple(out_hw) if params is None else params.scaled_hw

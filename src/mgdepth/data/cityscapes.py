@@ -8,12 +8,12 @@ Layout read::
 Every contiguous run of frames of one ``<city>_<seq>`` (a 30-frame snippet) becomes a scene. The
 bottom quarter of each frame (the ego car's bonnet and the Mercedes star) is cut off: rows
 ``[0, int(0.75 H))`` are kept, 768 of 1024, as SfMLearner and SC-SfMLearner do; then the frames are
-resized to the training size with the intrinsics adjusted to match.
+resized to the training size with the intrinsics adjusted to match. ``mgdepth prepare cityscapes`` is
+:mod:`mgdepth.commands.prepare.cityscapes`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 from collections.abc import Iterator
@@ -22,17 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mgdepth.data.kitti import (
-    VAL_FRACTION,
-    add_size_arguments,
-    check_out_size,
-    complete_scene_matches,
-    pick_val,
-    report,
-    resize_rgb,
-)
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
+from mgdepth.data.preparers import complete_scene_matches, pick_val, resize_rgb
 from mgdepth.errors import MgdepthError
+from mgdepth.intrinsics import crop_intrinsics, resize_intrinsics
 from mgdepth.io import read_image
 from mgdepth.limits import MIN_FOCAL
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
@@ -151,7 +144,6 @@ def prepare_cityscapes(
 ) -> tuple[dict, dict[str, list[str]]]:
     from tqdm import tqdm
 
-    from mgdepth.geometry import crop_intrinsics, resize_intrinsics
 
     snippets = find_snippets(root, split)
     cameras = {s.name: snippet_camera_file(root, split, s) for s in snippets}  # check all before writing
@@ -176,39 +168,3 @@ def prepare_cityscapes(
             summary["written"].append(s.name)
     write_split_files(out, splits)
     return summary, splits
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--root", required=True, type=Path, help="Cityscapes root (holds leftImg8bit_sequence/, camera/)"
-    )
-    parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)")
-    add_size_arguments(parser)
-    parser.add_argument("--split", default="train", help="Cityscapes split folder to read (default train)")
-    parser.add_argument(
-        "--val-fraction", type=float, default=VAL_FRACTION, help="share of snippets for val.txt"
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    if not re.fullmatch(r"[A-Za-z0-9_]+", args.split):
-        raise MgdepthError(
-            f"--split {args.split!r} must be a plain folder name such as train, val or train_extra."
-        )
-    out_hw = check_out_size(args.height, args.width)
-    out = Path(args.out)
-    summary, splits = prepare_cityscapes(
-        Path(args.root), out, args.split, out_hw, args.image_ext, args.val_fraction
-    )
-    report(summary, out, splits)
-    return 0
-
-
-PREPARERS = [
-    (
-        "cityscapes",
-        "Cityscapes leftImg8bit_sequence snippets -> prepared scenes (bonnet cropped)",
-        add_arguments,
-        run,
-    )
-]

@@ -1,7 +1,8 @@
 """`mgdepth prepare KIND ...`: turn a dataset or video into the prepared format.
 
-Each data module that offers a preparer defines ``PREPARERS``: a list of
-``(kind, help, add_arguments(parser), run(args) -> int)``; the modules are listed here.
+Each module of this package defines ``PREPARERS``: a list of
+``(kind, help, add_arguments(parser), run(args) -> int)``; the modules are listed here. The work itself
+is plain functions of the data modules (:mod:`mgdepth.data.kitti`, :mod:`mgdepth.data.video`, ...).
 """
 
 from __future__ import annotations
@@ -13,10 +14,10 @@ NAME = "prepare"
 HELP = "prepare a dataset (KITTI raw/odometry, Cityscapes, a video, the built-in world) for training"
 
 PREPARER_MODULES: list[str] = [
-    "mgdepth.data.video",
-    "mgdepth.data.kitti",
-    "mgdepth.data.cityscapes",
-    "mgdepth.data.world",
+    "mgdepth.commands.prepare.video",
+    "mgdepth.commands.prepare.kitti",
+    "mgdepth.commands.prepare.cityscapes",
+    "mgdepth.commands.prepare.world",
 ]
 
 

@@ -1,0 +1,46 @@
+"""``mgdepth prepare world``: render the built-in synthetic world (:mod:`mgdepth.data.world`)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)")
+    parser.add_argument("--height", type=int, default=128, help="image height (default 128)")
+    parser.add_argument("--width", type=int, default=416, help="image width (default 416)")
+    parser.add_argument("--train-scenes", type=int, default=8, help="training scenes (default 8)")
+    parser.add_argument("--val-scenes", type=int, default=2, help="validation scenes (default 2)")
+    parser.add_argument("--test-scenes", type=int, default=2, help="held-out test scenes (default 2)")
+    parser.add_argument("--frames-per-scene", type=int, default=200, help="frames per scene (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mgdepth.data.world import render_world_dataset
+
+    out = render_world_dataset(
+        args.out,
+        height=args.height,
+        width=args.width,
+        train_scenes=args.train_scenes,
+        val_scenes=args.val_scenes,
+        test_scenes=args.test_scenes,
+        frames_per_scene=args.frames_per_scene,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    scenes = args.train_scenes + args.val_scenes + args.test_scenes
+    print(
+        f"wrote the built-in world to {out}: {scenes} scenes x {args.frames_per_scene} frames = "
+        f"{scenes * args.frames_per_scene} frames at {args.width}x{args.height} "
+        f"(train {args.train_scenes}, val {args.val_scenes}, test {args.test_scenes})"
+    )
+    return 0
+
+
+PREPARERS = [
+    ("world", "render the built-in synthetic driving world (no download needed)", add_arguments, run),
+]
