@@ -24,7 +24,7 @@ from mgdepth.evaluation.odometry import (
     kitti_odometry_errors,
     kitti_odometry_errors_reference,
 )
-from mgdepth.evaluation.poses_io import read_kitti_poses
+from mgdepth.poses import read_kitti_poses
 from mgdepth.io import atomic_write_json
 from mgdepth.perf import gemm_gflops, peak_rss_mib
 

@@ -8,7 +8,7 @@ nan/inf/words/huge numbers, lines dropped, duplicated, swapped or cut). The budg
 (``derandomize=True``), so CI runs the same examples every time; ``EXAMPLES`` below is the count per
 test and docs/reliability.md records the total.
 
-Round trips of the KITTI/TUM trajectory writers (mgdepth.evaluation.poses_io) are property-tested in
+Round trips of the KITTI/TUM trajectory writers (mgdepth.poses) are property-tested in
 tests/test_poses_io.py and are not repeated here.
 """
 
@@ -116,7 +116,7 @@ def scratch(tmp_path_factory) -> Path:
 
 def _pose_rows(n: int = 4, seed: int = 0) -> np.ndarray:
     """``n`` random rigid camera-to-world poses."""
-    from mgdepth.evaluation.poses_io import quaternion_to_matrix
+    from mgdepth.poses import quaternion_to_matrix
 
     rng = np.random.default_rng(seed)
     out = []
@@ -131,13 +131,13 @@ def _pose_rows(n: int = 4, seed: int = 0) -> np.ndarray:
 
 
 def _kitti_text() -> str:
-    from mgdepth.evaluation.poses_io import format_kitti_poses
+    from mgdepth.poses import format_kitti_poses
 
     return format_kitti_poses(_pose_rows())
 
 
 def _tum_text() -> str:
-    from mgdepth.evaluation.poses_io import format_tum_trajectory
+    from mgdepth.poses import format_tum_trajectory
 
     header = "# timestamp tx ty tz qx qy qz qw\n"
     return header + format_tum_trajectory(_pose_rows(), np.arange(4) * 0.1 + 1.5)
@@ -181,7 +181,7 @@ def _check_trajectory(traj) -> None:
 @given(content=file_contents(KITTI_TEXT))
 @example(content="1e200 1e200 0 0 -1e200 1e200 0 0 0 0 1 0\n")  # overflows to NaN in R^T R
 def test_kitti_pose_file(scratch, content):
-    from mgdepth.evaluation.poses_io import read_kitti_poses, read_trajectory
+    from mgdepth.poses import read_kitti_poses, read_trajectory
 
     path = write(scratch / "kitti.txt", content)
     for parser in (read_kitti_poses, read_trajectory):
@@ -193,7 +193,7 @@ def test_kitti_pose_file(scratch, content):
 @FUZZ
 @given(content=file_contents(TUM_TEXT))
 def test_tum_trajectory_file(scratch, content):
-    from mgdepth.evaluation.poses_io import read_trajectory, read_tum_trajectory
+    from mgdepth.poses import read_trajectory, read_tum_trajectory
 
     path = write(scratch / "tum.txt", content)
     for parser in (read_tum_trajectory, read_trajectory):
@@ -207,11 +207,11 @@ def test_tum_trajectory_file(scratch, content):
 @FUZZ
 @given(content=file_contents(KITTI_TEXT))
 def test_kitti_odometry_gt_pose_file_of_the_preparer(scratch, content):
-    from mgdepth.data.kitti import read_kitti_poses
+    from mgdepth.poses import read_kitti_poses  # the odometry preparer's reader (mgdepth.data.kitti)
 
-    poses = parse_or_refuse(read_kitti_poses, write(scratch / "00.txt", content))
-    if poses is not None:
-        assert all(p.shape == (4, 4) and np.isfinite(p).all() for p in poses)
+    traj = parse_or_refuse(read_kitti_poses, write(scratch / "00.txt", content))
+    if traj is not None:
+        assert all(p.shape == (4, 4) and np.isfinite(p).all() for p in traj.poses)
 
 
 # --------------------------------------------------------------------------- calibration
@@ -291,7 +291,7 @@ def test_cam_txt(scratch, content):
 @FUZZ
 @given(content=file_contents(KITTI_TEXT), expected=st.sampled_from([None, 4]))
 def test_prepared_poses_txt(scratch, content, expected):
-    from mgdepth.data.prepared import read_poses
+    from mgdepth.poses import read_poses
 
     poses = parse_or_refuse(read_poses, write(scratch / "poses.txt", content), expected)
     if poses is not None:
@@ -469,8 +469,8 @@ def damaged_bytes(draw, data: bytes) -> bytes:
 @FUZZ
 @given(data=st.data())
 def test_gt_depth_and_prediction_npz(scratch, data):
-    from mgdepth.commands.eval_depth import PredictionFile
     from mgdepth.data.kitti import load_gt_depths_npz
+    from mgdepth.evaluation.predictions import PredictionFile
 
     valid = _valid_npz(scratch)
     content = data.draw(st.binary() | damaged_bytes(valid))
@@ -505,8 +505,7 @@ def test_intrinsics_round_trip(scratch, fx, fy, cx, cy, skew):
 @FUZZ
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 6), scale=st.sampled_from([1e-3, 1.0, 1e3]))
 def test_prepared_poses_round_trip(scratch, seed, n, scale):
-    from mgdepth.data.prepared import read_poses
-    from mgdepth.data.prepared_format import format_kitti_poses
+    from mgdepth.poses import format_kitti_poses, read_poses
 
     poses = _pose_rows(n, seed)
     poses[:, :3, 3] *= scale
@@ -517,12 +516,11 @@ def test_prepared_poses_round_trip(scratch, seed, n, scale):
 @FUZZ
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 5))
 def test_kitti_pose_writer_round_trips_through_the_preparers_reader(scratch, seed, n):
-    from mgdepth.data.kitti import read_kitti_poses
-    from mgdepth.evaluation.poses_io import write_kitti_poses
+    from mgdepth.poses import read_kitti_poses, write_kitti_poses
 
     poses = _pose_rows(n, seed)
     write_kitti_poses(scratch / "gt_rt.txt", poses)
-    assert np.array_equal(np.stack(read_kitti_poses(scratch / "gt_rt.txt")), poses)  # bit-exact
+    assert np.array_equal(read_kitti_poses(scratch / "gt_rt.txt").poses, poses)  # bit-exact
 
 
 @FUZZ
@@ -699,7 +697,7 @@ def test_a_damaged_last_is_resumed_only_when_intact(scratch, damage, target, pos
     import json
     import shutil
 
-    from mgdepth.train.checkpoint import resume_point
+    from mgdepth.checkpoint import resume_point
 
     parent = scratch / "resume" / "checkpoints"
     shutil.rmtree(parent.parent, ignore_errors=True)

@@ -24,7 +24,7 @@ from mgdepth.evaluation.odometry import (
     snippet_ate_errors,
     trajectory_distances,
 )
-from mgdepth.evaluation.poses_io import Trajectory, read_kitti_poses, read_tum_trajectory
+from mgdepth.poses import Trajectory, read_kitti_poses, read_tum_trajectory
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 KITTI = SHARED / "kitti_odom"

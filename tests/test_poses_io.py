@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mgdepth.errors import MgdepthError
-from mgdepth.evaluation.poses_io import (
+from mgdepth.poses import (
     detect_format,
     format_kitti_poses,
     matrix_to_quaternion,

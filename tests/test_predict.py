@@ -13,8 +13,8 @@ from PIL import Image
 from mgdepth.api import load_model
 from mgdepth.cli import main
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
-from mgdepth.evaluation.poses_io import read_kitti_poses, read_tum_trajectory
 from mgdepth.io import read_image
+from mgdepth.poses import read_kitti_poses, read_tum_trajectory
 from tests.test_api import random_trajectory, save_tiny_run, smooth_image
 
 VIDEO_FRAMES = 5
@@ -192,7 +192,7 @@ def test_predict_trajectory_on_a_prepared_scene(run_dir, model, tmp_path, capsys
 
 
 def test_predict_trajectory_on_a_video_with_gt(run_dir, video, tmp_path):
-    from mgdepth.evaluation.poses_io import write_kitti_poses
+    from mgdepth.poses import write_kitti_poses
 
     gt = tmp_path / "gt.txt"
     write_kitti_poses(gt, random_trajectory(VIDEO_FRAMES, seed=5))

@@ -15,14 +15,14 @@ from mgdepth.data.prepared import (
     list_frames,
     load_scene,
     read_intrinsics,
-    read_poses,
     read_split,
     set_loader_epoch,
 )
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
-from mgdepth.geometry import resize_intrinsics
+from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.io import atomic_save_image, atomic_write_text
+from mgdepth.poses import read_poses
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 H0, W0 = 24, 32  # stored frame size
@@ -415,7 +415,7 @@ def test_sc_sfmlearner_layout_trains_and_evaluates(tmp_path: Path, capsys):
     import json
 
     from mgdepth.cli import main
-    from mgdepth.commands.eval_depth import save_predictions
+    from mgdepth.evaluation.predictions import save_predictions
 
     root = sc_sfmlearner_folder(tmp_path / "dump", frames=5)
     tiny = ["height=32", "width=32", "batch_size=2", "num_workers=0", "max_steps=1", "num_scales=1",

@@ -1,9 +1,14 @@
-"""Strict readers and exact writers for trajectory files: KITTI odometry and TUM RGB-D formats.
+"""Pose files and numpy SE(3): every pose format mgdepth reads or writes, and the rigid-transform helpers
+(inverse, quaternions, midpoint) of the numpy code. Torch's batched pose maths is mgdepth.geometry.
+
+Formats (strict readers, exact writers):
 
 KITTI: one pose a line, 12 numbers = the row-major 3x4 camera-to-world matrix [R | t]; or 13 numbers
 with a leading integer frame index (kitti-odom-eval's format for predictions that skip frames).
 TUM:   ``timestamp tx ty tz qx qy qz qw`` a line (Hamilton quaternion, scalar last).
 Lines starting with ``#`` and blank lines are ignored in both.
+A prepared scene's ``poses.txt`` (:func:`read_poses`) is a 12-column KITTI file with one pose a frame,
+written by :func:`write_kitti_poses`'s formatter.
 
 Readers refuse anything that would silently change a metric: wrong column counts, NaN/Inf, rotations
 that are not orthonormal (beyond a tolerance), non-increasing frame indices, decreasing timestamps,
@@ -43,6 +48,30 @@ class Trajectory:
 
     def __len__(self) -> int:
         return int(self.poses.shape[0])
+
+
+# --------------------------------------------------------------------------- SE(3) in numpy
+
+
+def rigid_inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms (..., 4, 4) via R^T."""
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def average_rigid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Midpoint of two sets of rigid transforms (n,4,4): mean translation, quaternion midpoint (the
+    normalised sum of sign-aligned unit quaternions is the slerp midpoint)."""
+    qa, qb = matrix_to_quaternion(a[:, :3, :3]), matrix_to_quaternion(b[:, :3, :3])
+    qb = np.where((qa * qb).sum(-1, keepdims=True) < 0, -qb, qb)
+    out = np.tile(np.eye(4), (a.shape[0], 1, 1))
+    out[:, :3, :3] = quaternion_to_matrix(qa + qb)
+    out[:, :3, 3] = 0.5 * (a[:, :3, 3] + b[:, :3, 3])
+    return out
 
 
 # --------------------------------------------------------------------------- quaternions
@@ -286,6 +315,48 @@ def write_kitti_poses(
             f"{len(frame_indices)} frame indices for {len(poses)} poses; writing {path} refused."
         )
     atomic_write_text(path, format_kitti_poses(poses, frame_indices))
+
+
+# --------------------------------------------------------------------------- a prepared scene's poses.txt
+
+
+def read_poses(path: str | os.PathLike, expected: int | None = None) -> np.ndarray:
+    """Parse ``poses.txt`` (KITTI format: 12 numbers a line, row-major 3x4 camera-to-world) into
+    (N, 4, 4). ``expected`` is the frame count the poses must match."""
+    path = Path(path)
+    try:
+        lines = [ln for ln in read_regular_text(path, "poses").splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError) as err:
+        raise MgdepthError(f"cannot read poses {path}: {err}. Rerun the preparer for this scene.") from err
+    poses = np.zeros((len(lines), 4, 4), dtype=np.float64)
+    for i, line in enumerate(lines):
+        try:
+            values = [float(tok) for tok in line.replace(",", " ").split()]
+        except ValueError as err:
+            raise MgdepthError(f"poses {path} line {i + 1} holds a non-number ({err}).") from err
+        if len(values) != 12:
+            raise MgdepthError(f"poses {path} line {i + 1} has {len(values)} numbers; KITTI poses have 12.")
+        poses[i, :3] = np.array(values).reshape(3, 4)
+        poses[i, 3, 3] = 1.0
+    if not np.isfinite(poses).all():
+        bad = int(np.argwhere(~np.isfinite(poses).reshape(len(lines), -1).all(1))[0, 0])
+        raise MgdepthError(f"poses {path} line {bad + 1} contains NaN or Inf; rerun the preparer.")
+    if len(lines):
+        R = poses[:, :3, :3]
+        err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+        wrong = ~(err <= 1e-2)  # NaN (overflowed entries) counts as wrong
+        if wrong.any():
+            bad = int(np.argmax(wrong))
+            raise MgdepthError(f"poses {path} line {bad + 1}: the 3x3 part is not a rotation (R R^T != I).")
+    if len(lines) and np.abs(poses[:, :3, 3]).max() > 1e8:
+        bad = int(np.argmax(np.abs(poses[:, :3, 3]).max(axis=1) > 1e8))
+        raise MgdepthError(f"poses {path} line {bad + 1}: a translation above 1e8 (overflow?); fix the file.")
+    if expected is not None and len(lines) != expected:
+        raise MgdepthError(
+            f"poses {path} has {len(lines)} poses for {expected} frames; there must be one a frame. "
+            "Rerun the preparer for this scene."
+        )
+    return poses
 
 
 def _check_pose_array(poses: np.ndarray) -> np.ndarray:

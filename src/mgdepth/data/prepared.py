@@ -21,6 +21,7 @@ from mgdepth.data.prepared_format import COMPLETE_MARKER, IN_PROGRESS_MARKER, sc
 from mgdepth.errors import MgdepthError
 from mgdepth.io import read_image, read_npy, resolve_under
 from mgdepth.limits import MIN_FOCAL
+from mgdepth.poses import read_poses
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text
 
 log = logging.getLogger(__name__)
@@ -71,45 +72,6 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
             f"intrinsics {path} is not an upper-triangular camera matrix with last row 0 0 1: {K.tolist()}"
         )
     return K
-
-
-def read_poses(path: str | Path, expected: int | None = None) -> np.ndarray:
-    """Parse ``poses.txt`` (KITTI format: 12 numbers a line, row-major 3x4 camera-to-world) into
-    (N, 4, 4). ``expected`` is the frame count the poses must match."""
-    path = Path(path)
-    try:
-        lines = [ln for ln in read_regular_text(path, "poses").splitlines() if ln.strip()]
-    except (OSError, UnicodeDecodeError) as err:
-        raise MgdepthError(f"cannot read poses {path}: {err}. Rerun the preparer for this scene.") from err
-    poses = np.zeros((len(lines), 4, 4), dtype=np.float64)
-    for i, line in enumerate(lines):
-        try:
-            values = _numbers(line)
-        except ValueError as err:
-            raise MgdepthError(f"poses {path} line {i + 1} holds a non-number ({err}).") from err
-        if len(values) != 12:
-            raise MgdepthError(f"poses {path} line {i + 1} has {len(values)} numbers; KITTI poses have 12.")
-        poses[i, :3] = np.array(values).reshape(3, 4)
-        poses[i, 3, 3] = 1.0
-    if not np.isfinite(poses).all():
-        bad = int(np.argwhere(~np.isfinite(poses).reshape(len(lines), -1).all(1))[0, 0])
-        raise MgdepthError(f"poses {path} line {bad + 1} contains NaN or Inf; rerun the preparer.")
-    if len(lines):
-        R = poses[:, :3, :3]
-        err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
-        wrong = ~(err <= 1e-2)  # NaN (overflowed entries) counts as wrong
-        if wrong.any():
-            bad = int(np.argmax(wrong))
-            raise MgdepthError(f"poses {path} line {bad + 1}: the 3x3 part is not a rotation (R R^T != I).")
-    if len(lines) and np.abs(poses[:, :3, 3]).max() > 1e8:
-        bad = int(np.argmax(np.abs(poses[:, :3, 3]).max(axis=1) > 1e8))
-        raise MgdepthError(f"poses {path} line {bad + 1}: a translation above 1e8 (overflow?); fix the file.")
-    if expected is not None and len(lines) != expected:
-        raise MgdepthError(
-            f"poses {path} has {len(lines)} poses for {expected} frames; there must be one a frame. "
-            "Rerun the preparer for this scene."
-        )
-    return poses
 
 
 def read_split(root: str | Path, name: str) -> list[str]:

@@ -32,6 +32,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_save_image, atomic_save_npy, atomic_write_text
+from mgdepth.poses import format_kitti_poses
 
 COMPLETE_MARKER = ".complete"
 IN_PROGRESS_MARKER = ".in_progress"
@@ -71,14 +72,6 @@ def scene_is_interrupted(scene_dir: Path) -> bool:
 def format_intrinsics(K: np.ndarray) -> str:
     K = np.asarray(K, dtype=np.float64).reshape(3, 3)
     return "\n".join(" ".join(f"{v:.8g}" for v in row) for row in K) + "\n"
-
-
-def format_kitti_poses(poses: Iterable[np.ndarray]) -> str:
-    lines = []
-    for pose in poses:
-        p = np.asarray(pose, dtype=np.float64)[:3, :4].reshape(-1)
-        lines.append(" ".join(f"{v:.9g}" for v in p))
-    return "\n".join(lines) + "\n"
 
 
 def write_scene(
@@ -137,7 +130,7 @@ def write_scene(
         raise MgdepthError(f"scene {scene}: {len(poses)} poses for {count} frames")
     atomic_write_text(scene_dir / "cam.txt", format_intrinsics(intrinsics))
     if poses:
-        atomic_write_text(scene_dir / "poses.txt", format_kitti_poses(poses))
+        atomic_write_text(scene_dir / "poses.txt", format_kitti_poses(np.stack([p[:3, :4] for p in poses])))
     atomic_write_text(scene_dir / COMPLETE_MARKER, f"{count}\n")
     (scene_dir / IN_PROGRESS_MARKER).unlink()
     return True

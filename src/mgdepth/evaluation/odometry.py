@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from mgdepth.errors import MgdepthError
-from mgdepth.evaluation.poses_io import Trajectory
+from mgdepth.poses import Trajectory
 
 KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 KITTI_STEP_SIZE = 10
