@@ -45,7 +45,7 @@ def build_tiny_networks(cfg, seed: int = 0):
 
 def save_tiny_run(run_dir: Path, cfg=None, nets=None) -> Path:
     """A run folder holding checkpoints/last, written with the project's checkpoint writer."""
-    from mgdepth.train.checkpoint import Progress, save_checkpoint
+    from mgdepth.checkpoint import Progress, save_checkpoint
 
     cfg = cfg or tiny_config()
     nets = nets or build_tiny_networks(cfg)
@@ -66,7 +66,7 @@ def model(tiny_run):
 @pytest.fixture(scope="module")
 def reference(tiny_run):
     """The checkpoint's plain (unfused) networks and config, loaded without mgdepth.api."""
-    from mgdepth.train.checkpoint import load_networks
+    from mgdepth.checkpoint import load_networks
 
     return load_networks(tiny_run)
 
@@ -289,7 +289,7 @@ def test_predict_masks_needs_a_masknet(tmp_path):
 
 
 def test_checkpoint_of_another_architecture_is_refused(tmp_path):
-    from mgdepth.train.checkpoint import Progress, save_checkpoint
+    from mgdepth.checkpoint import Progress, save_checkpoint
 
     nets = build_tiny_networks(tiny_config())  # resnet18 tensors ...
     folder = tmp_path / "mixed"

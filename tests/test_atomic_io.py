@@ -26,8 +26,8 @@ import pytest
 import torch
 
 import mgdepth.io as mio
+from mgdepth import checkpoint as ckpt
 from mgdepth.errors import MgdepthError
-from mgdepth.train import checkpoint as ckpt
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -52,9 +52,9 @@ def umask_022():
 
 
 def _writers() -> dict[str, Callable[[Path], None]]:
-    from mgdepth.commands.eval_depth import save_predictions
     from mgdepth.data.kitti import save_gt_depths_npz
-    from mgdepth.evaluation.poses_io import write_kitti_poses, write_tum_trajectory
+    from mgdepth.evaluation.predictions import save_predictions
+    from mgdepth.poses import write_kitti_poses, write_tum_trajectory
 
     poses = np.tile(np.eye(4), (3, 1, 1))
     return {
@@ -151,7 +151,7 @@ def test_an_interrupt_mid_write_keeps_the_previous_file(tmp_path):
 def test_a_writer_bug_mid_write_keeps_the_previous_file(tmp_path):
     target = tmp_path / "poses.txt"
     target.write_text("previous")
-    from mgdepth.evaluation.poses_io import write_kitti_poses
+    from mgdepth.poses import write_kitti_poses
 
     with pytest.raises(MgdepthError, match="NaN or Inf"):
         write_kitti_poses(target, np.full((2, 4, 4), np.nan))
@@ -200,7 +200,7 @@ def test_a_file_where_the_folder_should_be_gives_an_mgdepth_error(tmp_path):
 
 def test_the_cli_reports_an_unwritable_json_output_with_exit_2(tmp_path, capsys):
     from mgdepth.cli import main
-    from mgdepth.evaluation.poses_io import write_kitti_poses
+    from mgdepth.poses import write_kitti_poses
 
     poses = np.tile(np.eye(4), (5, 1, 1))
     poses[:, 2, 3] = np.arange(5.0)

@@ -19,8 +19,8 @@ import pytest
 import torch
 from torch import nn
 
+from mgdepth import checkpoint as ckpt
 from mgdepth.errors import MgdepthError
-from mgdepth.train import checkpoint as ckpt
 from tests.test_train_loop import plane_batch, tiny_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -273,7 +273,7 @@ _SAVER = textwrap.dedent(
     sys.path.insert(0, {repo!r})
     from tests.test_checkpoint import SmallNets
     from tests.test_train_loop import tiny_config
-    from mgdepth.train import checkpoint as ckpt
+    from mgdepth import checkpoint as ckpt
     nets = SmallNets(nn.Linear(1024, 2048), nn.Linear(2048, 1024))  # ~16 MB a save
     cfg = tiny_config()
     step = int(sys.argv[2])

@@ -87,7 +87,7 @@ def test_ranks_hold_identical_weights_after_ddp_steps(tmp_path):
 
 @pytest.mark.slow
 def test_torchrun_trains_with_two_processes_and_only_rank0_writes(tmp_path):
-    from mgdepth.train.checkpoint import load_networks, load_training_state
+    from mgdepth.checkpoint import load_networks, load_training_state
 
     data = write_tiny_dataset(tmp_path / "data", train_scenes=2, frames=6)
     run = tmp_path / "run"

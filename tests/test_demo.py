@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from mgdepth import cli
-from mgdepth.data.world import SEEDS_PER_BASE, SPLIT_SEED_OFFSET, render_sequence, scene_seed
-from mgdepth.demo import DemoOptions, StageBar, evaluation_reserve, held_out_seed, run_demo
+from mgdepth.data.world import SEEDS_PER_BASE, SPLIT_SEED_OFFSET, held_out_seed, render_sequence, scene_seed
+from mgdepth.demo import DemoOptions, StageBar, evaluation_reserve, run_demo
 from mgdepth.errors import MgdepthError
 from mgdepth.report import DEPTH_FRAMES
 

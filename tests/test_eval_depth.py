@@ -12,7 +12,6 @@ import torch
 import torch.nn.functional as F
 
 from mgdepth.cli import main
-from mgdepth.commands.eval_depth import PredictionFile, kitti_samples, save_predictions
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import (
@@ -27,6 +26,8 @@ from mgdepth.evaluation.depth import (
     resize_bilinear,
     resize_nearest_cv2,
 )
+from mgdepth.evaluation.predictions import PredictionFile, save_predictions
+from mgdepth.evaluation.samples import kitti_samples
 
 SPLITS = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_splits"
 
@@ -410,7 +411,7 @@ class _StubModel:
 
 
 def test_predict_with_model_batches_and_checks():
-    from mgdepth.commands.eval_depth import predict_with_model
+    from mgdepth.evaluation.predictions import predict_with_model
 
     images = [np.full((4, 6, 3), i, dtype=np.uint8) for i in range(5)]
     model = _StubModel()

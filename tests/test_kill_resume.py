@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 
-from mgdepth.train import checkpoint as ckpt
+from mgdepth import checkpoint as ckpt
 from tests.test_train_loop import write_tiny_dataset
 
 REPO = Path(__file__).resolve().parents[1]

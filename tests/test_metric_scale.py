@@ -146,8 +146,8 @@ def test_exact_world_depth_gives_the_true_scale(world):
 def test_eval_depth_camera_height_on_exact_depth_recovers_metres(world, tmp_path, capsys):
     """Predictions = ground truth / 9 (a perfect network up to scale): the camera-height scaling
     gives back metres, so its abs rel is near 0 and its scale error within the world's 1 cm."""
-    from mgdepth.commands.eval_depth import save_predictions
     from mgdepth.data.prepared import image_size, load_scene, read_depth
+    from mgdepth.evaluation.predictions import save_predictions
 
     names, preds = [], []
     for scene_name in ("world_test_000", "world_test_001"):
@@ -256,7 +256,7 @@ def test_predict_depth_camera_height_needs_intrinsics(world, tmp_path, capsys):
 
 
 def test_predict_trajectory_camera_height_scales_the_translations(world, tmp_path, capsys):
-    from mgdepth.evaluation.poses_io import read_kitti_poses
+    from mgdepth.poses import read_kitti_poses
 
     scene = world / "world_test_001"
     plain, metric = tmp_path / "plain.txt", tmp_path / "metric.txt"

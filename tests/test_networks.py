@@ -96,7 +96,7 @@ def test_resnet50_depthnet_is_geonets_decoder_and_coarser_disparities_feed_finer
 def test_checkpoints_without_a_depth_decoder_key_load_as_sc_sfmlearner():
     import json
 
-    from mgdepth.train.checkpoint import config_from_metadata
+    from mgdepth.checkpoint import config_from_metadata
 
     old = {k: v for k, v in preset("bmp").to_dict().items() if k != "depth_decoder"}
     assert config_from_metadata({"config": json.dumps(old)}, "old").depth_decoder == "sc-sfmlearner"

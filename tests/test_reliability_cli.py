@@ -197,9 +197,9 @@ def shared(tmp_path_factory) -> dict:
     """Built once: a tiny prepared dataset, a tiny checkpoint of the real networks, and a run folder."""
     import yaml
 
+    from mgdepth import checkpoint as ckpt
     from mgdepth.io import atomic_write_json
     from mgdepth.networks import build_networks
-    from mgdepth.train import checkpoint as ckpt
     from tests.test_train_loop import tiny_config, write_tiny_dataset
 
     base = tmp_path_factory.mktemp("reliability")
@@ -263,7 +263,7 @@ def train_args(data: Path, out: Path, *extra: str) -> list[str]:
 
 
 def pose_file(path: Path, n: int = 6) -> Path:
-    from mgdepth.evaluation.poses_io import write_kitti_poses as write
+    from mgdepth.poses import write_kitti_poses as write
 
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, 2, 3] = np.arange(n, dtype=np.float64)
@@ -1134,7 +1134,7 @@ def row_train_resume_not_a_run(tmp, shared):
 
 
 def _rewrite_manifest(folder: Path, name: str) -> None:
-    from mgdepth.train import checkpoint as ckpt
+    from mgdepth import checkpoint as ckpt
 
     manifest = json.loads((folder / ckpt.MANIFEST_FILE).read_text())
     manifest["files"][name] = {"bytes": (folder / name).stat().st_size, "sha256": ckpt._sha256(folder / name)}
@@ -1541,7 +1541,7 @@ def row_eval_depth_checkpoint_malicious_pt(tmp, shared):
 def row_eval_depth_checkpoint_missing_tensors(tmp, shared):
     from safetensors.torch import save_file
 
-    from mgdepth.train import checkpoint as ckpt
+    from mgdepth import checkpoint as ckpt
 
     tensors, metadata = ckpt.read_weights(shared["checkpoint"])
     renamed = {
@@ -1777,7 +1777,7 @@ def row_predict_trajectory_16bit_frames(tmp, shared):
     out = tmp / "traj.txt"
 
     def check(stdout, stderr):
-        from mgdepth.evaluation.poses_io import read_kitti_poses
+        from mgdepth.poses import read_kitti_poses
 
         assert len(read_kitti_poses(out)) == 5
 
@@ -1829,7 +1829,7 @@ def row_predict_trajectory_refined_scene(tmp, shared):
     out = tmp / "traj.txt"
 
     def check(stdout, stderr):
-        from mgdepth.evaluation.poses_io import read_kitti_poses
+        from mgdepth.poses import read_kitti_poses
 
         poses = read_kitti_poses(out)
         assert len(poses) >= 3 and np.isfinite(poses.poses).all()
@@ -2115,7 +2115,7 @@ def _escaping_checkpoint(tmp: Path, shared: dict) -> tuple[Path, Path, Path]:
     assert (evil / name).resolve() == payload.resolve()
 
     def edit(manifest: dict) -> None:
-        from mgdepth.train.checkpoint import _sha256
+        from mgdepth.checkpoint import _sha256
 
         manifest["files"][name] = {"bytes": payload.stat().st_size, "sha256": _sha256(payload)}
 
@@ -2154,7 +2154,7 @@ def _checkpoint_with_config(tmp: Path, shared: dict, config_text: str) -> Path:
     """A weights-only checkpoint folder whose stored config is ``config_text`` (manifest consistent)."""
     from safetensors.torch import load_file, save_file
 
-    from mgdepth.train.checkpoint import _sha256, read_weights
+    from mgdepth.checkpoint import _sha256, read_weights
 
     folder = _copy_checkpoint(shared, tmp / "crafted")
     (folder / "training_state.pt").unlink()
@@ -3111,7 +3111,7 @@ def row_silent_int32_tiff(tmp, shared):
 def row_silent_nan_weights(tmp, shared):
     from safetensors.torch import load_file, save_file
 
-    from mgdepth.train.checkpoint import _sha256, read_weights
+    from mgdepth.checkpoint import _sha256, read_weights
 
     folder = _copy_checkpoint(shared, tmp / "ckpt")
     weights = folder / "model.safetensors"

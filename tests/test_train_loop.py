@@ -97,7 +97,7 @@ def datasets(root: Path, cfg):
 
 
 def weights(path: Path) -> dict[str, torch.Tensor]:
-    from mgdepth.train.checkpoint import read_weights
+    from mgdepth.checkpoint import read_weights
 
     return read_weights(path)[0]
 
@@ -257,7 +257,7 @@ class _NaNDataset(torch.utils.data.Dataset):
 
 
 def test_nan_guard_counts_skipped_steps_and_stops_with_a_clear_error(tmp_path):
-    from mgdepth.train.checkpoint import load_networks
+    from mgdepth.checkpoint import load_networks
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data", frames=5)
@@ -274,7 +274,7 @@ def test_nan_guard_counts_skipped_steps_and_stops_with_a_clear_error(tmp_path):
 
 
 def test_static_textureless_frames_do_not_crash(tmp_path):
-    from mgdepth.train.checkpoint import load_networks
+    from mgdepth.checkpoint import load_networks
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data", frames=4, static=True)
@@ -346,9 +346,9 @@ def test_cli_lists_presets_and_keys(capsys):
 
 @pytest.mark.slow
 def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
+    from mgdepth.checkpoint import load_networks, read_weights
     from mgdepth.cli import main
     from mgdepth.config import load_config_file
-    from mgdepth.train.checkpoint import load_networks, read_weights
 
     data = write_tiny_dataset(tmp_path / "data")
     run = tmp_path / "run"
@@ -446,7 +446,7 @@ def test_stop_request_flags_the_first_signal_and_interrupts_on_the_second():
 @pytest.mark.slow
 def test_sigterm_to_the_process_group_saves_a_loadable_last_and_exits_143(tmp_path):
     """As a scheduler stops a job: SIGTERM to the trainer and its DataLoader worker."""
-    from mgdepth.train.checkpoint import load_networks, load_training_state, resolve_checkpoint
+    from mgdepth.checkpoint import load_networks, load_training_state, resolve_checkpoint
 
     data = write_tiny_dataset(tmp_path / "data")
     run = tmp_path / "run"
@@ -489,8 +489,8 @@ def test_sigterm_to_the_process_group_saves_a_loadable_last_and_exits_143(tmp_pa
 
 
 def test_init_from_takes_the_networks_both_sides_have(tmp_path, capsys):
+    from mgdepth import checkpoint as ckpt
     from mgdepth.networks import build_networks
-    from mgdepth.train import checkpoint as ckpt
     from mgdepth.train.ddp import DistContext
     from mgdepth.train.loop import _init_weights
 
@@ -512,7 +512,7 @@ def test_init_from_takes_the_networks_both_sides_have(tmp_path, capsys):
 
 
 def test_resume_applies_an_overridden_learning_rate(tmp_path):
-    from mgdepth.train.checkpoint import load_training_state
+    from mgdepth.checkpoint import load_training_state
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data")
@@ -527,7 +527,7 @@ def test_resume_applies_an_overridden_learning_rate(tmp_path):
 
 
 def test_fine_tuning_validates_the_start_so_best_is_never_worse(tmp_path):
-    from mgdepth.train.checkpoint import read_manifest
+    from mgdepth.checkpoint import read_manifest
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from mgdepth.train.checkpoint import (
+from mgdepth.checkpoint import (
     Progress,
     load_networks,
     read_manifest,

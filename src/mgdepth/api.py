@@ -32,8 +32,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from mgdepth.checkpoint import load_networks, resolve_checkpoint
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
+from mgdepth.geometry import inverse_warp, pose_vec_to_mat
+from mgdepth.intrinsics import resize_intrinsics
+from mgdepth.losses import boolean_mask, mask_processing
+from mgdepth.metric_scale import NoGroundPlaneError, check_camera_height, estimate_scale
+from mgdepth.networks.fuse import finest_only, prepare_for_inference
+from mgdepth.perf import resolve_device
+from mgdepth.pose_refine import refine_relative_poses
+from mgdepth.poses import average_rigid, rigid_inverse
 
 COMBINE_MODES = ("average", "forward")
 
@@ -49,29 +58,6 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- pure pose helpers
-
-
-def _rigid_inverse(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms (..., 4, 4) via R^T."""
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _average_rigid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Midpoint of two sets of rigid transforms (n,4,4): mean translation, quaternion midpoint (the
-    normalised sum of sign-aligned unit quaternions is the slerp midpoint)."""
-    from mgdepth.evaluation.poses_io import matrix_to_quaternion, quaternion_to_matrix
-
-    qa, qb = matrix_to_quaternion(a[:, :3, :3]), matrix_to_quaternion(b[:, :3, :3])
-    qb = np.where((qa * qb).sum(-1, keepdims=True) < 0, -qb, qb)
-    out = np.tile(np.eye(4), (a.shape[0], 1, 1))
-    out[:, :3, :3] = quaternion_to_matrix(qa + qb)
-    out[:, :3, 3] = 0.5 * (a[:, :3, 3] + b[:, :3, 3])
-    return out
 
 
 def combine_snippet_transforms(snippets: np.ndarray, combine: str = "average") -> np.ndarray:
@@ -103,7 +89,7 @@ def combine_snippet_transforms(snippets: np.ndarray, combine: str = "average") -
         rows = centres - half
         to_next = offsets[rows, pairs + 1 - centres + half]
         to_this = offsets[rows, pairs - centres + half]
-        return to_next @ _rigid_inverse(to_this)
+        return to_next @ rigid_inverse(to_this)
 
     pairs = np.arange(n - 1)
     has_fwd = (pairs >= first) & (pairs <= last)
@@ -113,7 +99,7 @@ def combine_snippet_transforms(snippets: np.ndarray, combine: str = "average") -
     if combine == "average":
         both = np.flatnonzero(has_fwd & has_bwd)
         if both.size:
-            out[both] = _average_rigid(out[both], estimate(both, both + 1))
+            out[both] = average_rigid(out[both], estimate(both, both + 1))
     return out
 
 
@@ -121,7 +107,7 @@ def chain_relative_poses(relative: np.ndarray) -> np.ndarray:
     """Camera-to-world poses (N,4,4) from T_{i->i+1} (N-1,4,4): P_0 = I, P_{i+1} = P_i @ inv(T_{i->i+1})."""
     relative = np.asarray(relative, dtype=np.float64)
     poses = np.tile(np.eye(4), (len(relative) + 1, 1, 1))
-    steps = _rigid_inverse(relative)
+    steps = rigid_inverse(relative)
     for i, step in enumerate(steps):
         poses[i + 1] = poses[i] @ step
     return poses
@@ -142,7 +128,7 @@ class MaskPrediction:
     poses: np.ndarray  # (S,4,4) float64 T_target->source
     masks: np.ndarray  # MaskNet M at the finest scale (S,h,w), float32 in (0,1)
     boolean_masks: np.ndarray  # M_b, Eq. (12): M > theta (S,h,w) bool
-    synthesized: np.ndarray  # Î_s, inverse warp of each source (Eq. 3) (S,h,w,3)
+    synthesized: np.ndarray  # Î_s, inverse warp of each source (Eq. (3)) (S,h,w,3)
     valid: np.ndarray  # geometric validity of Î_s (inside the source, in front) (S,h,w) bool
     masked_target: np.ndarray  # I_t^{M_b} = M_b I_t, Eq. (13) (S,h,w,3): the discriminator's real input
     masked_synthesized: np.ndarray  # Î_s^{M_b} = M_b Î_s, Eq. (14) (S,h,w,3): its fake input
@@ -210,8 +196,6 @@ class DepthPoseModel:
     """
 
     def __init__(self, nets, config: Config, device: torch.device, checkpoint: Path | None = None) -> None:
-        from mgdepth.networks.fuse import finest_only, prepare_for_inference
-
         self.config = config
         self.device = device
         self.checkpoint = checkpoint
@@ -302,8 +286,6 @@ class DepthPoseModel:
             single = not isinstance(results, list)
             for i, r in enumerate([results] if single else results):
                 if not r.ok:
-                    from mgdepth.metric_scale import NoGroundPlaneError
-
                     raise NoGroundPlaneError(f"image {i}: {r.reason}")
             return results.depth if single else [r.depth for r in results]
         if intrinsics is not None:
@@ -329,8 +311,6 @@ class DepthPoseModel:
         sits ``camera_height`` metres above it (:mod:`mgdepth.metric_scale`; ``fit_options`` go to
         its ``fit_ground_plane``). ``intrinsics``: 3x3 at the images' size, or a list, one per image.
         For a whole sequence, :class:`mgdepth.metric_scale.SequenceScale` gives one robust scale."""
-        from mgdepth.metric_scale import check_camera_height, estimate_scale
-
         camera_height = check_camera_height(camera_height)
         if intrinsics is None:
             raise MgdepthError(
@@ -358,8 +338,6 @@ class DepthPoseModel:
 
     def _run_pose(self, snippets: list[torch.Tensor]) -> np.ndarray:
         """(B, L, 3, h, w) snippets -> (B, S, 4, 4) float64 T_target->source."""
-        from mgdepth.geometry import pose_vec_to_mat
-
         batch = torch.stack(snippets)
         half = self.sequence_length // 2
         target = batch[:, half]
@@ -442,9 +420,6 @@ class DepthPoseModel:
         self, relative: np.ndarray, kept: _KeptFrames, K: np.ndarray, steps: int, batch_size: int
     ) -> np.ndarray:
         """Photometric refinement of every T_{i->i+1}, in chunks of ``2 * batch_size`` pairs."""
-        from mgdepth.geometry import resize_intrinsics
-        from mgdepth.pose_refine import refine_relative_poses
-
         K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
         K_net = torch.as_tensor(K_net, dtype=torch.float32, device=self.device)
         out = relative.copy()
@@ -456,12 +431,12 @@ class DepthPoseModel:
             with torch.inference_mode():
                 depth = 1.0 / self._disparity(targets)
             # The pair's target is frame i+1, so it starts from T_{i+1->i} = inv(T_{i->i+1}).
-            T_init = torch.as_tensor(_rigid_inverse(relative[start : start + len(pairs)]), device=self.device)
+            T_init = torch.as_tensor(rigid_inverse(relative[start : start + len(pairs)]), device=self.device)
             cfg = self.config
             refined = refine_relative_poses(
                 targets, sources, depth, T_init.float(), K_net, steps, cfg.alpha3, cfg.rotation_mode
             )
-            out[start : start + len(pairs)] = _rigid_inverse(refined.double().cpu().numpy())
+            out[start : start + len(pairs)] = rigid_inverse(refined.double().cpu().numpy())
         return out
 
     def predict_trajectory(
@@ -494,12 +469,10 @@ class DepthPoseModel:
     def predict_masks(
         self, target: np.ndarray, sources: Sequence[np.ndarray], intrinsics: np.ndarray
     ) -> MaskPrediction:
-        """MaskNet masks, synthesized views Î_s and the Boolean-masked real/fake pair (Eq. 12-14) for
-        one snippet: ``target`` and ``sources`` (``sequence_length - 1`` frames in temporal order, the
-        target being the middle frame) uint8 HxWx3 of one size; ``intrinsics`` 3x3 at that size."""
-        from mgdepth.geometry import inverse_warp, pose_vec_to_mat, resize_intrinsics
-        from mgdepth.losses import boolean_mask, mask_processing
-
+        """MaskNet masks, synthesized views Î_s and the Boolean-masked real/fake pair (Eq. (12),
+        Eq. (13) and Eq. (14)) for one snippet: ``target`` and ``sources`` (``sequence_length - 1``
+        frames in temporal order, the target being the middle frame) uint8 HxWx3 of one size;
+        ``intrinsics`` 3x3 at that size."""
         if not self.config.use_mask or not self.pose_net.with_mask:
             raise MgdepthError(
                 f"checkpoint {self.checkpoint} was trained without the MaskNet (use_mask=false); "
@@ -530,7 +503,8 @@ class DepthPoseModel:
             synth, valid = inverse_warp(src, depth.expand(S, 1, *hw), T, K_t)  # Eq. (3)
             mask = masks[0][0].float().unsqueeze(1)  # finest scale, (S,1,h,w)
             tgt_rep = tgt.expand(S, 3, *hw)
-            real_b, fake_b = mask_processing(tgt_rep, synth, mask, "boolean", self.config.theta)  # (13)-(14)
+            # Eq. (13), Eq. (14)
+            real_b, fake_b = mask_processing(tgt_rep, synth, mask, "boolean", self.config.theta)
             real_f, _ = mask_processing(tgt_rep, synth, mask, "float", self.config.theta)  # Eq. (16)
             m_b = boolean_mask(mask, self.config.theta)  # Eq. (12)
 
@@ -556,9 +530,6 @@ class DepthPoseModel:
 def load_model(checkpoint: str | Path, device: str | torch.device = "auto") -> DepthPoseModel:
     """Load a run folder (its best checkpoint, else its last), a checkpoint folder or a
     ``.safetensors`` file onto ``device`` ("auto" = CUDA when available, else CPU)."""
-    from mgdepth.perf import resolve_device
-    from mgdepth.train.checkpoint import load_networks, resolve_checkpoint
-
     dev = resolve_device(str(device)) if not isinstance(device, torch.device) else device
     resolved = resolve_checkpoint(checkpoint)
     nets, cfg = load_networks(resolved, device=dev)

@@ -24,79 +24,161 @@ MASK_PROCESSING = ("none", "float", "boolean")
 DEVICE_PATTERN = re.compile(r"auto|cpu|mps|cuda(:[0-9]{1,3})?")
 
 
+def key(
+    default: Any,
+    help: str = "",
+    equation: str | None = None,
+    choices: tuple | None = None,
+    architecture: int = 0,
+    resume_safe: bool = False,
+    rule: str | None = None,
+    term: str | dict | None = None,
+) -> Any:
+    """A Config field with what the rest of the package needs to know about it, in its metadata:
+    ``help`` (``--list-keys``), the paper ``equation`` it sets, its ``choices`` (checked by
+    :meth:`Config.validate`; ``rule`` words the error), ``architecture`` (> 0: it decides which tensors
+    exist, and its place in a checkpoint's architecture string) and ``resume_safe`` (a resumed run may
+    change it and still follow the uninterrupted run's trajectory); ``term`` is Table 1's name for what
+the key turns on (a dict: per value), read by the ablation's row labels."""
+    meta = {
+        "help": help,
+        "equation": equation,
+        "choices": choices,
+        "architecture": architecture,
+        "resume_safe": resume_safe,
+        "rule": rule,
+        "term": term,
+    }
+    return dataclasses.field(default=default, metadata=meta)
+
+
 @dataclass
 class Config:
-    # ---- loss weights, Eq. (1), (2), (4), (6) and the Boolean threshold of Eq. (12)
-    alpha: float = 1.0  # weight of L_basic in Eq. (1)
-    alpha1: float = 1.0  # reconstruction weight, Eq. (2)/(9)
-    alpha2: float = 0.5  # smoothness weight, Eq. (2)/(9)
-    alpha3: float = 0.85  # SSIM vs L1 balance of the reconstruction loss, Eq. (4)
-    alpha4: float = 0.2  # SSIM vs L1 balance of the scale-consistency loss, Eq. (6)
-    phi: float = 0.5  # weight of L_scale, Eq. (1)
-    beta: float = 0.3  # weight of L_mask, Eq. (1)
-    gamma: float = 1e-4  # weight of L_GAN, Eq. (1)
-    theta: float = 0.9  # Boolean mask threshold, Eq. (12)
+    # ---- loss weights, Eq. (1), Eq. (2), Eq. (4), Eq. (6) and the Boolean threshold of Eq. (12)
+    alpha: float = key(1.0, "weight of L_basic in Eq. (1)", "Eq. (1)")
+    alpha1: float = key(1.0, "reconstruction weight, Eq. (2) and Eq. (9)", "Eq. (2)")
+    alpha2: float = key(0.5, "smoothness weight, Eq. (2) and Eq. (9)", "Eq. (2)")
+    alpha3: float = key(0.85, "SSIM vs L1 balance of the reconstruction loss, Eq. (4)", "Eq. (4)")
+    alpha4: float = key(0.2, "SSIM vs L1 balance of the scale-consistency loss, Eq. (6)", "Eq. (6)")
+    phi: float = key(0.5, "weight of L_scale, Eq. (1)", "Eq. (1)")
+    beta: float = key(0.3, "weight of L_mask, Eq. (1)", "Eq. (1)")
+    gamma: float = key(1e-4, "weight of L_GAN, Eq. (1)", "Eq. (1)")
+    theta: float = key(0.9, "Boolean mask threshold, Eq. (12)", "Eq. (12)")
     # ---- which terms are on (Table 1 rows)
-    use_scale: bool = True
-    use_gan: bool = True
-    use_mask: bool = True  # masked reconstruction Eq. (8)-(9) and L_mask
-    mask_processing: str = "boolean"  # none: Eq. (11) | float: Eq. (16)-(17) | boolean: Eq. (12)-(15)
-    num_scales: int = 4
-    scale_depth_norm: str = "mean"  # normalisation of depth before Eq. (6): mean | none (docs/method.md)
-    smooth_target: str = "disparity"  # Eq. (5) acts on mean-normalised disparity | depth
-    rec_valid_mask: str = (
-        "auto"  # out-of-view pixels in L_rec: auto (dropped when MaskNet is off) | always | never | max_error
+    use_scale: bool = key(True, "the scale-consistency loss L_scale, Eq. (6)", "Eq. (6)", term="L_scale")
+    use_gan: bool = key(True, "the discriminator and L_GAN, Eq. (11)", "Eq. (11)", architecture=7)
+    use_mask: bool = key(
+        True, "MaskNet: masked reconstruction Eq. (8) and Eq. (9) and L_mask", "Eq. (8)", architecture=5,
+        term={True: ("L^m_basic", "L_mask"), False: ("L_basic", None)},
     )
-    smooth_order: int = 2  # Eq. (5) is second-order (paper); 1 = SC-SfMLearner/monodepth2's first order
-    disc_valid_mask: bool = False  # not in the paper: also zero out-of-view pixels in both D inputs
-    bidirectional: bool = False  # not in the paper: also reconstruct each source from the target (SC)
-    source_reduction: str = "mean"  # Eq. (4)/(8) over sources: mean (paper) | min (monodepth2, per pixel)
-    auto_mask: bool = False  # not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)
-    loss_resolution: str = "scale"  # Eq. (4)/(6) at each scale's size (paper) | "full" (monodepth2)
-    freeze_depth: bool = False  # not in the paper: train PoseNet/MaskNet only, DepthNet stays fixed
+    mask_processing: str = key(
+        "boolean",
+        "none: Eq. (11) | float: Eq. (16) and Eq. (17) | boolean: Eq. (12) to Eq. (15)",
+        "Eq. (15)",
+        choices=MASK_PROCESSING,
+        term={"none": "L_GAN", "float": "L^Mf_GAN", "boolean": "L^Mb_GAN"},
+    )
+    num_scales: int = key(4, "scales of the losses (DepthNet outputs used)", architecture=3)
+    scale_depth_norm: str = key(
+        "mean", "normalisation of depth before Eq. (6): mean | none (docs/method.md)", "Eq. (6)",
+        choices=("mean", "none"),
+    )
+    smooth_target: str = key(
+        "disparity", "Eq. (5) acts on mean-normalised disparity | depth", "Eq. (5)",
+        choices=("disparity", "depth"),
+    )
+    rec_valid_mask: str = key(
+        "auto",
+        "out-of-view pixels in L_rec: auto (dropped when MaskNet is off) | always | never | max_error",
+        "Eq. (4)",
+        choices=("auto", "always", "never", "max_error"),
+    )
+    smooth_order: int = key(
+        2, "Eq. (5) is second-order (paper); 1 = SC-SfMLearner/monodepth2's first order", "Eq. (5)",
+        choices=(1, 2),
+    )
+    disc_valid_mask: bool = key(False, "not in the paper: also zero out-of-view pixels in both D inputs")
+    bidirectional: bool = key(False, "not in the paper: also reconstruct each source from the target (SC)")
+    source_reduction: str = key(
+        "mean", "Eq. (4) and Eq. (8) over sources: mean (paper) | min (monodepth2, per pixel)", "Eq. (8)",
+        choices=("mean", "min"),
+    )
+    auto_mask: bool = key(
+        False, "not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)"
+    )
+    loss_resolution: str = key(
+        "scale", "Eq. (4) and Eq. (6) at each scale's size (paper) | full (monodepth2)", "Eq. (4)",
+        choices=("scale", "full"),
+    )
+    freeze_depth: bool = key(False, "not in the paper: train PoseNet/MaskNet only, DepthNet stays fixed")
     # ---- networks
-    depth_encoder: str = "resnet50"  # DispResNet encoder | resnet18 for small machines
-    depth_decoder: str = "auto"  # geonet (GeoNet's disp_net_res50) | sc-sfmlearner; auto: geonet on resnet50
-    max_disparity: float = 10.01  # DepthNet output 0.01 + (max - 0.01) sigmoid, SC-SfMLearner's (method.md)
-    init_disparity: float = 0.0  # initial disparity everywhere; 0 = the sigmoid midpoint
-    mask_skips: bool = True  # the paper's encoder->decoder skips; False = SfMLearner's PoseExpNet
-    rotation_mode: str = "euler"
-    disc_base_channels: int = 16  # DispNet encoder widths x 16/64; 64 = DispNet exactly (docs/method.md)
+    depth_encoder: str = key(
+        "resnet50", "DispResNet encoder | resnet18 for small machines", choices=("resnet50", "resnet18"),
+        architecture=1,
+    )
+    depth_decoder: str = key(
+        "auto", "geonet (GeoNet's disp_net_res50) | sc-sfmlearner; auto: geonet on resnet50",
+        choices=("auto", "geonet", "sc-sfmlearner"), architecture=2,
+    )
+    max_disparity: float = key(
+        10.01, "DepthNet output 0.01 + (max - 0.01) sigmoid, SC-SfMLearner's (method.md)"
+    )
+    init_disparity: float = key(0.0, "initial disparity everywhere; 0 = the sigmoid midpoint")
+    mask_skips: bool = key(
+        True, "the paper's encoder->decoder skips; False = SfMLearner's PoseExpNet", architecture=6,
+        term={False: "Mask network ([2]) (BMP, no skips)"},
+    )
+    rotation_mode: str = key(
+        "euler", "pose vector rotation: euler | axisangle", choices=("euler", "axisangle")
+    )
+    disc_base_channels: int = key(
+        16, "DispNet encoder widths x 16/64; 64 = DispNet exactly (docs/method.md)", architecture=8
+    )
     # ---- data
-    height: int = 128
-    width: int = 416
-    sequence_length: int = 3  # 3 for pose (paper), 5 for depth
-    frame_stride: int = 1  # frames between snippet members; 1 = consecutive (paper)
-    augment: bool = True
+    height: int = key(128, "image height, a multiple of 32")
+    width: int = key(416, "image width, a multiple of 32")
+    sequence_length: int = key(
+        3, "3 for pose (paper), 5 for depth", choices=(3, 5), architecture=4,
+        rule="must be 3 or 5 (target in the middle)",
+    )
+    frame_stride: int = key(1, "frames between snippet members; 1 = consecutive (paper)")
+    augment: bool = key(True, "random scale, crop and flip of each snippet (intrinsics follow)")
     # ---- optimisation (Section IV-A)
-    lr: float = 2e-4
-    disc_lr: float = 2e-4
-    adam_beta1: float = 0.9
-    adam_beta2: float = 0.999
-    weight_decay: float = 0.0
-    epochs: int = 50
-    epoch_size: int = 0  # steps per epoch; 0 = one pass over the training snippets
-    batch_size: int = 4
-    max_steps: int = 0  # stop after this many steps in total; 0 = no limit
-    gan_warmup_steps: int = 0  # generator-only steps before the discriminator joins
-    grad_clip: float = 0.0
-    max_bad_steps: int = 50  # NaN/Inf steps tolerated before the run stops
-    skip_bad_frames: bool = True  # an unreadable frame mid-run is logged and its snippet replaced
+    lr: float = key(2e-4, "Adam learning rate of DepthNet and PoseNet/MaskNet")
+    disc_lr: float = key(2e-4, "Adam learning rate of the discriminator")
+    adam_beta1: float = key(0.9, "Adam beta1")
+    adam_beta2: float = key(0.999, "Adam beta2")
+    weight_decay: float = key(0.0, "Adam weight decay")
+    epochs: int = key(50, "epochs to train", resume_safe=True)
+    epoch_size: int = key(0, "steps per epoch; 0 = one pass over the training snippets")
+    batch_size: int = key(4, "snippets per step")
+    max_steps: int = key(0, "stop after this many steps in total; 0 = no limit", resume_safe=True)
+    gan_warmup_steps: int = key(0, "generator-only steps before the discriminator joins")
+    grad_clip: float = key(0.0, "gradient norm clip; 0 = none")
+    max_bad_steps: int = key(50, "NaN/Inf steps tolerated before the run stops", resume_safe=True)
+    skip_bad_frames: bool = key(True, "an unreadable frame mid-run is logged and its snippet replaced")
     # ---- validation and checkpoints
-    val_batches: int = 10  # the paper validates on 10 random batches per epoch
-    val_draw: str = "epoch"  # a new random draw each epoch (paper) | "fixed": the same batches every epoch
-    best_metric: str = "abs_rel"  # abs_rel (needs ground truth) | photometric
-    checkpoint_every: int = 0  # also save 'last' every N steps; 0 = at epoch ends only
+    val_batches: int = key(10, "the paper validates on 10 random batches per epoch")
+    val_draw: str = key(
+        "epoch", "a new random draw each epoch (paper) | fixed: the same batches every epoch",
+        choices=("epoch", "fixed"),
+    )
+    best_metric: str = key(
+        "abs_rel", "abs_rel (needs ground truth) | photometric", choices=("abs_rel", "photometric")
+    )
+    checkpoint_every: int = key(
+        0, "also save 'last' every N steps; 0 = at epoch ends only", resume_safe=True
+    )
     # ---- runtime
-    seed: int = 0
-    device: str = "auto"
-    num_workers: int = 2
-    amp: str = "none"  # none | bf16 | fp16 (CUDA autocast)
-    channels_last: bool = False
-    compile: bool = False
-    deterministic: bool = False
-    log_every: int = 10
-    image_log_every: int = 200
+    seed: int = key(0, "seed of the data order, augmentation and initial weights")
+    device: str = key("auto", "auto, cpu, cuda[:N] or mps", resume_safe=True)
+    num_workers: int = key(2, "DataLoader worker processes", resume_safe=True)
+    amp: str = key("none", "none | bf16 | fp16 (CUDA autocast)", choices=("none", "bf16", "fp16"))
+    channels_last: bool = key(False, "channels-last memory format")
+    compile: bool = key(False, "torch.compile the networks", resume_safe=True)
+    deterministic: bool = key(False, "deterministic kernels (slower)")
+    log_every: int = key(10, "steps between log records", resume_safe=True)
+    image_log_every: int = key(200, "steps between TensorBoard images", resume_safe=True)
 
     def validate(self) -> Config:
         def need(cond: bool, key: str, why: str) -> None:
@@ -120,26 +202,11 @@ class Config:
             need(0.0 <= getattr(self, key) <= 1.0, key, "must be in [0, 1]")
         for key in ("adam_beta1", "adam_beta2"):
             need(0.0 <= getattr(self, key) < 1.0, key, "must be in [0, 1)")
-        need(self.mask_processing in MASK_PROCESSING, "mask_processing", f"choose one of {MASK_PROCESSING}")
-        need(self.scale_depth_norm in ("mean", "none"), "scale_depth_norm", "choose mean or none")
-        need(self.smooth_target in ("disparity", "depth"), "smooth_target", "choose disparity or depth")
-        need(self.loss_resolution in ("scale", "full"), "loss_resolution", "choose scale or full")
-        need(
-            self.rec_valid_mask in ("auto", "always", "never", "max_error"),
-            "rec_valid_mask",
-            "choose auto, always, never or max_error",
-        )
-        need(self.depth_encoder in ("resnet50", "resnet18"), "depth_encoder", "choose resnet50 or resnet18")
-        need(self.depth_decoder in ("auto", "geonet", "sc-sfmlearner"), "depth_decoder",
-             "choose auto, geonet or sc-sfmlearner")
-        need(self.rotation_mode in ("euler", "axisangle"), "rotation_mode", "choose euler or axisangle")
-        need(self.amp in ("none", "bf16", "fp16"), "amp", "choose none, bf16 or fp16")
-        need(self.best_metric in ("abs_rel", "photometric"), "best_metric", "choose abs_rel or photometric")
-        need(self.val_draw in ("epoch", "fixed"), "val_draw", "choose epoch or fixed")
-        need(self.smooth_order in (1, 2), "smooth_order", "must be 1 or 2")
-        need(self.source_reduction in ("mean", "min"), "source_reduction", "choose mean or min")
+        for f in dataclasses.fields(self):  # the declared choices (key(..., choices=...))
+            choices = f.metadata["choices"]
+            if choices is not None:
+                need(getattr(self, f.name) in choices, f.name, f.metadata["rule"] or choice_rule(choices))
         need(1 <= self.num_scales <= 4, "num_scales", "must be 1..4")
-        need(self.sequence_length in (3, 5), "sequence_length", "must be 3 or 5 (target in the middle)")
         need(self.height % 32 == 0 and self.height >= 32, "height", "must be a positive multiple of 32")
         need(self.width % 32 == 0 and self.width >= 32, "width", "must be a positive multiple of 32")
         for key in ("epochs", "batch_size", "frame_stride"):
@@ -174,6 +241,39 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def choice_rule(choices: tuple) -> str:
+    """How an error words a key's choices: "choose a, b or c" (strings), "must be 1 or 2" (numbers)."""
+    words = [str(c) for c in choices]
+    listed = words[0] if len(words) == 1 else f"{', '.join(words[:-1])} or {words[-1]}"
+    return f"choose {listed}" if all(isinstance(c, str) for c in choices) else f"must be {listed}"
+
+
+def architecture_keys() -> tuple[str, ...]:
+    """The keys that decide which tensors exist and their shapes, in architecture-string order."""
+    ranked = [(f.metadata["architecture"], f.name) for f in dataclasses.fields(Config)]
+    return tuple(name for rank, name in sorted(ranked) if rank > 0)
+
+
+def resume_safe_keys() -> frozenset[str]:
+    """The keys a resumed run may change without leaving the uninterrupted run's trajectory."""
+    return frozenset(f.name for f in dataclasses.fields(Config) if f.metadata["resume_safe"])
+
+
+def key_help(name: str) -> str:
+    """A key's help text (``--list-keys``)."""
+    return Config.__dataclass_fields__[name].metadata["help"]
+
+
+def key_term(name: str) -> Any:
+    """Table 1's name for what a key turns on (see :func:`key`), or None."""
+    return Config.__dataclass_fields__[name].metadata["term"]
+
+
+def key_equation(name: str) -> str | None:
+    """The paper equation a key sets, e.g. ``"Eq. (12)"``, or None."""
+    return Config.__dataclass_fields__[name].metadata["equation"]
 
 
 # Each preset is a set of overrides on the defaults (the defaults are the full paper model).
@@ -353,6 +453,11 @@ def resolve_config(spec: str | None, overrides: list[str] | dict[str, Any] | Non
 
 __all__ = [
     "Config",
+    "architecture_keys",
+    "key_equation",
+    "key_help",
+    "key_term",
+    "resume_safe_keys",
     "PRESETS",
     "TABLE1_PRESETS",
     "apply_overrides",

@@ -24,18 +24,34 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from mgdepth.errors import MgdepthError
-from mgdepth.report import REFINE_STEPS
-from mgdepth.safe_paths import read_json
+from tqdm.auto import tqdm
 
-# World seeds: render_world_dataset(seed=s) draws scene seeds s * SEEDS_PER_BASE + split offset + index,
-# so any base other than the training run's seed gives worlds it never saw. 9000 + --seed is far from
-# the seeds runs use (0 by default).
-HELD_OUT_SEED_BASE = 9000
-DEFAULT_MINUTES = 10.0
-DEFAULT_SCENES = (3, 1, 1)  # train, val, test
-DEFAULT_FRAMES = 60  # frames of each train/val scene
-DEFAULT_TEST_FRAMES = 240  # the test drive: about 200 m, long enough for KITTI's 100 m segments
+from mgdepth import checkpoint as ckpt
+from mgdepth.assets import shipped_checkpoint
+from mgdepth.checkpoint import LAST, read_config, resolve_checkpoint
+from mgdepth.config import apply_overrides, resolve_config
+from mgdepth.data.world import held_out_seed
+from mgdepth.defaults import DEMO_MINUTES, DEMO_SCENES, HELD_OUT_FRAMES, HELD_OUT_TEST_FRAMES, REFINE_STEPS
+from mgdepth.errors import MgdepthError
+from mgdepth.io import atomic_write_json
+from mgdepth.perf import fast_bf16, resolve_device
+from mgdepth.pose_refine import estimate_refine_seconds
+from mgdepth.report import evaluate_run, held_out_data, report_paths, write_outputs
+from mgdepth.run_folder import (
+    CHECKPOINTS_DIR,
+    DEMO_FILE,
+    METRICS_FILE,
+    WORLD_DIR,
+    holds_run,
+    write_run_files,
+)
+from mgdepth.run_lock import run_folder_lock
+from mgdepth.train.loop import build_datasets, run_training
+
+DEFAULT_MINUTES = DEMO_MINUTES
+DEFAULT_SCENES = DEMO_SCENES  # train, val, test
+DEFAULT_FRAMES = HELD_OUT_FRAMES  # frames of each train/val scene
+DEFAULT_TEST_FRAMES = HELD_OUT_TEST_FRAMES  # the test drive: about 200 m, for KITTI's 100 m segments
 EPOCH_SIZE = 100  # steps between validations, 'best' updates and checkpoint saves
 VAL_BATCHES = 8  # 32 images: fewer make the choice of "best" a coin toss
 # Wall clock kept for evaluation, the report and the step that crosses the deadline: a multiple of the
@@ -44,90 +60,6 @@ VAL_BATCHES = 8  # 32 images: fewer make the choice of "best" a coin toss
 RESERVE_PER_RENDER_S = 2.0
 MIN_RESERVE_S = 30.0
 MAX_RESERVE_FRACTION = 0.25  # of the budget
-DEMO_FILE = "demo.json"
-WORLD_DIR = "world_data"
-
-
-# --------------------------------------------------------------------------- the held-out world
-
-
-def held_out_seed(train_seed: int, seed: int = 0) -> int:
-    """World base seed for held-out scenes: ``HELD_OUT_SEED_BASE + seed``, moved on if it is the
-    training run's own seed (the one base whose scenes it saw)."""
-    base = HELD_OUT_SEED_BASE + int(seed)
-    return base + 1 if base == int(train_seed) else base
-
-
-def render_held_out_world(
-    out: str | Path,
-    height: int,
-    width: int,
-    train_seed: int = 0,
-    seed: int = 0,
-    scenes: tuple[int, int, int] = (2, 0, 1),
-    frames: int = DEFAULT_FRAMES,
-    test_frames: int = DEFAULT_TEST_FRAMES,
-    progress: Callable[[int], None] | None = None,
-):
-    """Render train/val/test scenes of held-out world seeds into ``out`` (the prepared format); the
-    test scenes get ``test_frames`` frames (a long drive), the others ``frames``. Complete scenes are
-    kept on a rerun. Returns a :class:`mgdepth.report.EvalData` of it."""
-    from mgdepth.data.prepared_format import scene_is_complete, write_scene, write_split_files
-    from mgdepth.data.world import WORLD_VERSION, render_sequence, scene_seed
-    from mgdepth.io import atomic_write_json
-    from mgdepth.report import EvalData
-
-    if min(scenes) < 0 or scenes[0] + scenes[2] < 1 or scenes[2] < 1:
-        raise MgdepthError(f"world scenes {scenes} must be TRAIN,VAL,TEST counts with TEST >= 1")
-    if frames < 3 or test_frames < 5:
-        raise MgdepthError(
-            f"world frames {frames}/{test_frames}: train/val scenes need >= 3 frames, test scenes >= 5"
-        )
-    out = Path(out)
-    base = held_out_seed(train_seed, seed)
-    settings = {
-        "height": height,
-        "width": width,
-        "seed": base,
-        "scenes": list(scenes),
-        "frames": frames,
-        "test_frames": test_frames,
-        "world_version": WORLD_VERSION,
-    }
-    settings_file = out / "world.json"
-    if settings_file.is_file():
-        try:
-            stored = read_json(settings_file, "world settings")
-        except (OSError, MgdepthError) as err:
-            raise MgdepthError(
-                f"{settings_file} is unreadable ({err}); delete it or choose another --out"
-            ) from err
-        if stored != settings:
-            raise MgdepthError(f"{out} holds a world rendered with other settings; choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(settings_file, settings)
-    splits: dict[str, list[str]] = {}
-    for split, count in zip(("train", "val", "test"), scenes, strict=True):
-        n = test_frames if split == "test" else frames
-        splits[split] = []
-        for i in range(count):
-            name = f"heldout_{split}_{i:03d}"
-            splits[split].append(name)
-            if scene_is_complete(out / name):
-                if progress:
-                    progress(n)
-                continue
-            seq = render_sequence(scene_seed(base, split, i), n, height, width)
-
-            def counted(seq=seq):
-                for frame in seq.frames():
-                    yield frame
-                    if progress:
-                        progress(1)
-
-            write_scene(out, name, counted(), seq.intrinsics)
-    write_split_files(out, {k: v for k, v in splits.items() if v})
-    return EvalData(out, splits["test"], splits["train"], f"a held-out world (seed base {base}) in {out}")
 
 
 # --------------------------------------------------------------------------- progress
@@ -153,7 +85,6 @@ class StageBar:
         self._bar = None
         self._thread = None
         if enabled and sys.stderr.isatty():  # a bar in a log file would be thousands of redraws
-            from tqdm.auto import tqdm
 
             fmt = "{desc} |{bar}| {n:.0f}/{total:.0f} s, {remaining} left{postfix}"
             self._bar = tqdm(
@@ -235,8 +166,6 @@ class StageBar:
 
 def training_status(run_dir: Path) -> Callable[[], str]:
     """A detail callback: the last logged step and total loss of ``RUN_DIR/metrics.jsonl``."""
-    from mgdepth.train.logging import METRICS_FILE
-
     path = run_dir / METRICS_FILE
 
     def status() -> str:
@@ -300,10 +229,6 @@ class DemoOptions:
 
 def starting_point(opts: DemoOptions):
     """(checkpoint to start from or None, base Config)."""
-    from mgdepth.assets import shipped_checkpoint
-    from mgdepth.config import resolve_config
-    from mgdepth.train.checkpoint import read_config, resolve_checkpoint
-
     if opts.from_scratch:
         return None, resolve_config("cpu-small")
     source = resolve_checkpoint(opts.checkpoint if opts.checkpoint is not None else shipped_checkpoint())
@@ -312,9 +237,6 @@ def starting_point(opts: DemoOptions):
 
 def demo_config(base, opts: DemoOptions):
     """The starting config with the demo's run settings: the budget stops it, not the epoch count."""
-    from mgdepth.config import apply_overrides
-    from mgdepth.perf import fast_bf16, resolve_device
-
     overrides: dict[str, Any] = {
         "epochs": 100_000,
         "epoch_size": EPOCH_SIZE,
@@ -351,29 +273,19 @@ def default_out() -> Path:
 def _write_run_files(run_dir: Path, cfg, data: Path, opts: DemoOptions, source: Path | None) -> None:
     """config.yaml, command.txt and run.json as ``mgdepth train`` writes them (so ``--resume`` works),
     plus demo.json with the demo's own settings."""
-    import yaml
-
-    from mgdepth.commands.train import COMMAND_FILE, CONFIG_FILE, RUN_FILE
-    from mgdepth.io import atomic_write_json, atomic_write_text
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / CONFIG_FILE, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     command = (
         shlex.join(sys.argv) if "demo" in sys.argv[1:] else f"mgdepth demo --out {shlex.quote(str(run_dir))}"
     )
-    atomic_write_text(run_dir / COMMAND_FILE, command + "\n")
-    atomic_write_json(run_dir / RUN_FILE, {"data": str(data.resolve()), "world": False})
+    data_json = {"data": str(data.resolve()), "world": False}
+    write_run_files(run_dir, cfg, command, data_json, append_command=False)
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(opts).items()}
     atomic_write_json(run_dir / DEMO_FILE, {**settings, "started_from": str(source) if source else None})
 
 
 def _check_out(run_dir: Path) -> None:
-    from mgdepth.train.checkpoint import CHECKPOINTS_DIR
-    from mgdepth.train.logging import METRICS_FILE
-
     if run_dir.exists() and not run_dir.is_dir():
         raise MgdepthError(f"--out {run_dir} exists and is not a folder; choose another path")
-    if (run_dir / CHECKPOINTS_DIR).is_dir() or (run_dir / METRICS_FILE).exists():
+    if holds_run(run_dir):
         raise MgdepthError(f"--out {run_dir} already holds a run; choose another folder or delete it")
 
 
@@ -391,8 +303,6 @@ class DemoResult:
 
 
 def _train(cfg, run_dir: Path, data: Path, source: Path | None, deadline: float | None, bar: StageBar):
-    from mgdepth.train.loop import build_datasets, run_training
-
     train_set, val_set = build_datasets(cfg, data)
     result = run_training(
         cfg, run_dir, train_set, val_set, init_from=source, progress_bar=False, deadline=deadline
@@ -410,8 +320,6 @@ def _train(cfg, run_dir: Path, data: Path, source: Path | None, deadline: float 
 
 def _copy_weights(source: Path, dest: Path) -> None:
     """Put the evaluated model into the run (``--minutes 0``), so ``mgdepth report RUN_DIR`` finds it."""
-    from mgdepth.train import checkpoint as ckpt
-
     if source.is_dir():
         ckpt.copy_checkpoint(source, dest)
     else:  # a bare .safetensors file: rewrite it as a weights-only checkpoint folder
@@ -422,8 +330,6 @@ def _copy_weights(source: Path, dest: Path) -> None:
 def run_demo(opts: DemoOptions) -> DemoResult:
     """Render, fine-tune (or train), evaluate and report; see the module docstring. The run folder is
     locked meanwhile (a second demo or train on it is refused, mgdepth.run_lock)."""
-    from mgdepth.run_lock import run_folder_lock
-
     opts.check()
     _check_out(Path(opts.out))
     with run_folder_lock(Path(opts.out), "demo"):
@@ -431,9 +337,6 @@ def run_demo(opts: DemoOptions) -> DemoResult:
 
 
 def _run_demo(opts: DemoOptions) -> DemoResult:
-    from mgdepth.report import evaluate_run, report_paths, write_outputs
-    from mgdepth.train.checkpoint import CHECKPOINTS_DIR, LAST
-
     opts.check()
     run_dir = Path(opts.out)
     _check_out(run_dir)
@@ -453,7 +356,7 @@ def _run_demo(opts: DemoOptions) -> DemoResult:
 
         bar.stage("render held-out world", lambda: f"{rendered[0]}/{total_frames} frames")
         render_start = time.monotonic()
-        data = render_held_out_world(
+        data = held_out_data(
             data_dir,
             cfg.height,
             cfg.width,
@@ -469,9 +372,6 @@ def _run_demo(opts: DemoOptions) -> DemoResult:
         if opts.minutes > 0:
             refine_s = 0.0
             if opts.refine_steps:
-                from mgdepth.perf import resolve_device
-                from mgdepth.pose_refine import estimate_refine_seconds
-
                 device = resolve_device(opts.device)
                 pairs = opts.test_frames - 1
                 refine_s = estimate_refine_seconds(pairs, opts.refine_steps, cfg.height, cfg.width, device)
@@ -516,9 +416,6 @@ __all__ = [
     "DEFAULT_MINUTES",
     "DemoOptions",
     "DemoResult",
-    "HELD_OUT_SEED_BASE",
     "StageBar",
-    "held_out_seed",
-    "render_held_out_world",
     "run_demo",
 ]

@@ -28,6 +28,8 @@ from torch import nn
 
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
+from mgdepth.io import atomic_path, atomic_write_json
+from mgdepth.networks.fuse import finest_only, prepare_for_inference
 
 FORMATS = ("onnx", "torchscript")
 NETWORKS = ("depth", "pose")
@@ -72,8 +74,6 @@ def _check_size(height: int, width: int) -> None:
 
 def export_modules(nets, cfg: Config, with_masks: bool = False) -> dict[str, nn.Module]:
     """The eval-mode modules that are exported: finest-only BN-folded DepthNet, pose-only PoseNet."""
-    from mgdepth.networks.fuse import finest_only, prepare_for_inference
-
     depth = finest_only(prepare_for_inference(nets.depth, channels_last=False)).eval()
     if with_masks and not cfg.use_mask:
         raise MgdepthError(
@@ -207,8 +207,6 @@ def _export_onnx(
     input_names: list[str],
     output_names: list[str],
 ) -> None:
-    from mgdepth.io import atomic_path
-
     dynamic = {name: {0: "batch"} for name in [*input_names, *output_names]}
     with atomic_path(path) as tmp, _quiet_export(), torch.no_grad():
         torch.onnx.export(
@@ -225,8 +223,6 @@ def _export_onnx(
 
 
 def _export_torchscript(module: nn.Module, example: tuple[torch.Tensor, ...], path: Path) -> None:
-    from mgdepth.io import atomic_path
-
     with _quiet_export(), torch.no_grad():
         traced = torch.jit.trace(module, example, check_trace=False)
         frozen = torch.jit.freeze(traced.eval())
@@ -246,8 +242,6 @@ def export_networks(
     checkpoint: str = "",
 ) -> list[ExportedGraph]:
     """Export the named networks of ``nets`` as ``fmt`` into ``out_dir``; returns what was written."""
-    from mgdepth.io import atomic_write_json
-
     if fmt not in FORMATS:
         raise MgdepthError(f"export format {fmt!r} is unknown; choose one of {', '.join(FORMATS)}")
     unknown = [n for n in networks if n not in NETWORKS]

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mgdepth.data.prepared import read_intrinsics
 from mgdepth.errors import MgdepthError
 from mgdepth.limits import MIN_FOCAL
 
@@ -142,8 +143,6 @@ def explicit_camera(values) -> Camera:
 
 
 def cam_txt_camera(path: Path) -> Camera:
-    from mgdepth.data.prepared import read_intrinsics
-
     return Camera(read_intrinsics(path), f"intrinsics file {path}")
 
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import require_regular_file
 
 # Refuse decompression bombs and absurd frames before they exhaust memory.
 MAX_IMAGE_PIXELS = 100_000_000
@@ -235,8 +236,6 @@ def check_array_header(
 
 def read_npy(path: str | os.PathLike, what: str = "array", kinds: str = NUMERIC_KINDS) -> np.ndarray:
     """A ``.npy`` file, its header checked by :func:`check_array_header` before the data is read."""
-    from mgdepth.safe_paths import require_regular_file
-
     path = require_regular_file(path, what)
     label = f"{what} {path}"
     try:

@@ -6,6 +6,8 @@ Choices the paper leaves open are explained in docs/method.md beside the equatio
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 
@@ -66,7 +68,7 @@ def mask_regularization(mask: torch.Tensor) -> torch.Tensor:
 
 
 def out_of_view_error(error: torch.Tensor, valid: torch.Tensor, value: float = 1.0) -> torch.Tensor:
-    """Eq. (4)/(8) at pixels whose sample falls outside the source: the largest error, ``value``.
+    """Eq. (4) and Eq. (8) at pixels whose sample falls outside the source: the largest error, ``value``.
 
     Nothing of the source reaches such a pixel, so its reconstruction is as bad as it can be (DSSIM and
     L1 of images in [0, 1] are at most 1). A constant carries no depth or pose gradient, while Eq. (8)
@@ -154,7 +156,7 @@ def mask_processing(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The discriminator's (real, fake) inputs.
 
-    mode "boolean": Eq. (13)-(14), I_t^{M_b} = M_b I_t and Î_s^{M_b} = M_b Î_s;
+    mode "boolean": Eq. (13) I_t^{M_b} = M_b I_t and Eq. (14) Î_s^{M_b} = M_b Î_s, M_b of Eq. (12);
     mode "float":   Eq. (16), M_f = M applied to both (M detached: the GAN must not train MaskNet);
     mode "none":    Eq. (11), the images as they are.
     Gradients reach depth and pose through Î_s only.
@@ -173,17 +175,71 @@ def mask_processing(
 
 
 def generator_adversarial_loss(fake_logits: torch.Tensor) -> torch.Tensor:
-    """Generator side of Eq. (11)/(15)/(17): the non-saturating form -log D(Î_s) (Goodfellow et al.)."""
+    """Generator side of the adversarial objective (Eq. (11), Eq. (15), Eq. (17)): the non-saturating
+    form -log D(Î_s) (Goodfellow et al.)."""
     fake_logits = _f32(fake_logits)
     return F.binary_cross_entropy_with_logits(fake_logits, torch.ones_like(fake_logits))
 
 
 def discriminator_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
-    """Discriminator side of Eq. (11)/(15)/(17): maximise log D(real) + log(1 - D(fake))."""
+    """Discriminator side of the adversarial objective (Eq. (10), and Eq. (11), Eq. (15), Eq. (17)):
+    maximise log D(real) + log(1 - D(fake)), i.e. minimise the binary cross-entropy of both."""
     real_logits, fake_logits = _f32(real_logits), _f32(fake_logits)
     real = F.binary_cross_entropy_with_logits(real_logits, torch.ones_like(real_logits))
     fake = F.binary_cross_entropy_with_logits(fake_logits, torch.zeros_like(fake_logits))
     return real + fake
+
+
+def masked_gan_inputs(
+    target: torch.Tensor,
+    synthesized: torch.Tensor,
+    mask: torch.Tensor | None,
+    mode: str,
+    theta: float,
+    valid: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (real, fake) pair the masked objective compares: :func:`mask_processing` (Eq. (13) and
+    Eq. (14), Eq. (16), or the images as they are for Eq. (11)); ``valid`` (not in the paper,
+    ``disc_valid_mask``) also zeroes out-of-view pixels in both."""
+    real, fake = mask_processing(target, synthesized, mask, mode, theta)
+    if valid is not None:
+        valid = valid.to(fake.dtype)
+        real, fake = real * valid, fake * valid
+    return real, fake
+
+
+def masked_gan_loss(
+    discriminator: Callable[[torch.Tensor], torch.Tensor],
+    target: torch.Tensor,
+    synthesized: torch.Tensor,
+    mask: torch.Tensor | None,
+    mode: str,
+    theta: float,
+    side: str,
+    valid: torch.Tensor | None = None,
+):
+    """The masked adversarial objective, one side at a time:
+
+        L_GAN = min_G max_D E[log D(real)] + E[log(1 - D(fake))]
+
+    on the images as they are (mode "none": Eq. (11)), on the Boolean-masked pair of Eq. (13) and
+    Eq. (14) (mode "boolean": Eq. (15), L^{M_b}_GAN) or on the float-masked pair of Eq. (16) (mode
+    "float": Eq. (17), L^{M_f}_GAN); :func:`masked_gan_inputs` makes the pair.
+
+    ``side="discriminator"``: D's loss on the detached pair (:func:`discriminator_loss`), with one
+    forward over real and fake together; returns ``(loss, real_logits, fake_logits)``.
+    ``side="generator"``: the generator's non-saturating loss on the fake
+    (:func:`generator_adversarial_loss`), gradients reaching depth and pose through Î_s; returns it.
+    """
+    real, fake = masked_gan_inputs(target, synthesized, mask, mode, theta, valid)
+    if side == "discriminator":
+        n = real.shape[0]
+        logits = _f32(discriminator(torch.cat([real.detach(), fake.detach()], 0)))
+        real_logits, fake_logits = logits[:n], logits[n:]
+        return discriminator_loss(real_logits, fake_logits), real_logits, fake_logits
+    if side == "generator":
+        return generator_adversarial_loss(discriminator(fake))
+    raise ValueError(f"side must be 'discriminator' or 'generator', got {side!r}")
 
 
 def basic_loss(rec: torch.Tensor, smooth: torch.Tensor, cfg: Config) -> torch.Tensor:

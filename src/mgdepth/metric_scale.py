@@ -228,7 +228,7 @@ def estimate_scale(depth: np.ndarray, K: np.ndarray, camera_height: float, **fit
 class SequenceScale:
     """Robust running scale of one sequence: the median of the per-frame scales accepted so far.
 
-    One scale is valid for a whole drive because PoseNet's scale-consistency loss (Eq. 6) keeps the
+    One scale is valid for a whole drive because PoseNet's scale-consistency loss (Eq. (6)) keeps the
     depth's scale steady from frame to frame; the median keeps a few bad fits from moving it."""
 
     scales: list[float] = field(default_factory=list)

@@ -7,11 +7,11 @@ import time
 
 import torch
 
+from mgdepth.errors import MgdepthError
+
 
 def resolve_device(name: str = "auto") -> torch.device:
     """'auto' -> cuda if available else cpu; otherwise the named device (checked to exist)."""
-    from mgdepth.errors import MgdepthError
-
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     dev = torch.device(name)

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.io import atomic_write_bytes
+from mgdepth.metric_scale import backproject
 
 
 def depth_to_points(
     depth: np.ndarray, K: np.ndarray, image: np.ndarray, max_depth: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(xyz float32 (N, 3), rgb uint8 (N, 3)) of the pixels with a valid depth."""
-    from mgdepth.metric_scale import backproject
-
     depth = np.asarray(depth, dtype=np.float64)
     image = np.asarray(image)
     if image.shape[:2] != depth.shape or image.ndim != 3 or image.shape[2] != 3:
@@ -69,8 +69,6 @@ def write_point_cloud(
     comment: str | None = None,
 ) -> int:
     """Write the coloured point cloud of ``depth`` to ``path`` (atomically); returns the point count."""
-    from mgdepth.io import atomic_write_bytes
-
     xyz, rgb = depth_to_points(depth, K, image, max_depth)
     atomic_write_bytes(path, ply_bytes(xyz, rgb, comment))
     return len(xyz)

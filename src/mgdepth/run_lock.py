@@ -18,8 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from mgdepth.errors import MgdepthError
-
-LOCK_FILE = ".lock"
+from mgdepth.run_folder import LOCK_FILE
 
 
 def _holder(path: Path) -> str:

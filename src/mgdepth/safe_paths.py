@@ -195,6 +195,7 @@ def _label(dest: str) -> str:
 
 def _as_input(dest: str, path: Path, checkpoint_args: tuple[str, ...]) -> Path:
     # A run folder given as a checkpoint is read through its checkpoints/ only (its other files are outputs).
+    # The name is mgdepth.run_folder.CHECKPOINTS_DIR, spelled here: safe_paths sits below run_folder.
     if dest in checkpoint_args and (path / "checkpoints").is_dir():
         return path / "checkpoints"
     return path

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mgdepth.checkpoint import read_manifest
 from mgdepth.errors import MgdepthError
 
 SHIPPED_MODEL = "world_r18_64x224"
@@ -17,8 +18,6 @@ ASSETS_DIR = Path(__file__).resolve().parent
 
 def shipped_checkpoint() -> Path:
     """The shipped model's checkpoint folder; :class:`MgdepthError` if it is missing or incomplete."""
-    from mgdepth.train.checkpoint import read_manifest
-
     folder = ASSETS_DIR / SHIPPED_MODEL
     if read_manifest(folder) is None:
         state = "is incomplete (no valid manifest.json)" if folder.is_dir() else "is missing"

@@ -48,7 +48,7 @@ def warn_if_shipped(checkpoint: Path, what: str) -> None:
 
 def add_refine_steps_argument(parser: argparse.ArgumentParser) -> None:
     """``--refine-steps`` of the commands that evaluate a trajectory (demo, report)."""
-    from mgdepth.report import REFINE_STEPS
+    from mgdepth.defaults import REFINE_STEPS
 
     parser.add_argument(
         "--refine-steps",

@@ -37,7 +37,10 @@ def _counts(text: str) -> tuple[int, int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mgdepth.demo import DEFAULT_FRAMES, DEFAULT_MINUTES, DEFAULT_SCENES, DEFAULT_TEST_FRAMES
+    from mgdepth.defaults import DEMO_MINUTES as DEFAULT_MINUTES
+    from mgdepth.defaults import DEMO_SCENES as DEFAULT_SCENES
+    from mgdepth.defaults import HELD_OUT_FRAMES as DEFAULT_FRAMES
+    from mgdepth.defaults import HELD_OUT_TEST_FRAMES as DEFAULT_TEST_FRAMES
 
     parser.add_argument(
         "--out", type=Path, default=None, help="run folder (default ./mgdepth-demo-DATE-TIME)"

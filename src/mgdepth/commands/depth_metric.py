@@ -18,7 +18,7 @@ METRIC_UNITS = "metres"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mgdepth.camera_options import add_camera_arguments, add_camera_height_arguments
+    from mgdepth.commands.camera_options import add_camera_arguments, add_camera_height_arguments
 
     add_camera_height_arguments(parser, "depth")
     parser.add_argument(
@@ -51,7 +51,7 @@ class DepthMetric:
     docstring). ``prepare`` runs before the network, ``finish`` after it."""
 
     def __init__(self, args: argparse.Namespace, single_image: bool) -> None:
-        from mgdepth.camera_options import camera_sources_given
+        from mgdepth.commands.camera_options import camera_sources_given
         from mgdepth.metric_scale import check_camera_height
 
         self.args = args
@@ -109,7 +109,11 @@ class DepthMetric:
     # ------------------------------------------------------------------ per frame
 
     def _camera(self, hw: tuple[int, int], source: Path | None):
-        from mgdepth.camera_options import camera_from_args, camera_sources_given, missing_camera_message
+        from mgdepth.commands.camera_options import (
+            camera_from_args,
+            camera_sources_given,
+            missing_camera_message,
+        )
 
         if not self.use_camera:
             return None

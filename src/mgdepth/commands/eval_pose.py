@@ -85,8 +85,8 @@ def format_pose_report(result: dict, pred: Path, gt: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from mgdepth.evaluation.odometry import evaluate_trajectory
-    from mgdepth.evaluation.poses_io import read_trajectory
     from mgdepth.io import atomic_write_json
+    from mgdepth.poses import read_trajectory
 
     gt = read_trajectory(args.gt, args.format)
     pred = read_trajectory(args.pred, args.format)

@@ -234,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
 
     from mgdepth.api import load_model
     from mgdepth.commands import trajectory_metric as tm
-    from mgdepth.evaluation.poses_io import (
+    from mgdepth.poses import (
         read_kitti_times,
         read_trajectory,
         write_kitti_poses,

@@ -3,7 +3,7 @@ lens undistortion of every frame, and a metric trajectory from ``--camera-height
 
 The metric scale is the sequence's robust scale (:class:`mgdepth.metric_scale.SequenceScale`: the
 median of the per-frame road-plane scales of the DepthNet's depth). Depth and PoseNet translation
-share one scale (the view synthesis of Eq. 3 uses both), so the translations are multiplied by it.
+share one scale (the view synthesis of Eq. (3) uses both), so the translations are multiplied by it.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from mgdepth.errors import MgdepthError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mgdepth.camera_options import add_camera_arguments, add_camera_height_arguments
+    from mgdepth.commands.camera_options import add_camera_arguments, add_camera_height_arguments
 
     add_camera_height_arguments(parser, "the trajectory")
     parser.add_argument(
@@ -57,7 +57,7 @@ def check_arguments(args: argparse.Namespace) -> None:
 def camera_frames(args: argparse.Namespace, frames: Iterator[np.ndarray], scene_K, what: str):
     """(frames, camera or None): the camera of the first frame's size from the sources given
     (``scene_K``: a prepared scene's cam.txt); frames undistorted when it has distortion."""
-    from mgdepth.camera_options import camera_from_args, camera_sources_given, missing_camera_message
+    from mgdepth.commands.camera_options import camera_from_args, camera_sources_given, missing_camera_message
     from mgdepth.undistort import undistorter_for
 
     needed = bool(args.refine_steps) or args.camera_height is not None

@@ -16,6 +16,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import METRIC_KEYS, aggregate, evaluate_depth_pair
+from mgdepth.metric_scale import SequenceScale, check_camera_height, estimate_scale
 
 SCOPES = ("sequence", "frame")
 
@@ -32,8 +33,6 @@ class CameraHeightEvaluation:
     """Accumulates the per-image records; :meth:`summary` gives the figures."""
 
     def __init__(self, camera_height: float, scope: str, max_tilt: float, protocol: str) -> None:
-        from mgdepth.metric_scale import SequenceScale, check_camera_height
-
         if scope not in SCOPES:
             raise MgdepthError(f"unknown scale scope {scope!r}; use sequence or frame")
         if not 0.0 < max_tilt < 90.0:
@@ -47,8 +46,6 @@ class CameraHeightEvaluation:
         self.refused: list[dict] = []
 
     def add(self, name: str, pred: np.ndarray, gt: np.ndarray, K: np.ndarray, **protocol_options) -> None:
-        from mgdepth.metric_scale import estimate_scale
-
         seq = sequence_of(name, self.protocol)
         est = estimate_scale(pred, K, self.camera_height, max_tilt_deg=self.max_tilt)
         running = self.sequences.setdefault(seq, self._new_sequence()).add(est)

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mgdepth import baselines
 from mgdepth.data.classes import CLASS_GROUPS
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import (
@@ -82,8 +83,6 @@ def depth_by_class_with_baselines(
 ) -> dict[str, dict[str, dict[str, float]]]:
     """Per class group: the predictions ("model") and, on the same pixels, a constant depth and (given
     the average-layout ``prior``, :func:`mgdepth.baselines.layout_prior`) the layout baseline."""
-    from mgdepth import baselines  # baselines imports evaluation.depth; keep this module light
-
     def score(predictions):
         return evaluate_depth_by_class(predictions, gts, class_maps, max_depth=max_depth)
 

@@ -2,9 +2,10 @@
 
 * Coverage (:mod:`mgdepth.evaluation.mask_coverage`): the fraction of out-of-view, occluded and
   moving-car pixels that MaskNet masks (M <= theta) and of visible static pixels it keeps (M > theta).
-* Discriminator accuracy on its real/fake inputs as trained (Eq. 11, 13-14 or 16), and on the same
-  inputs with the out-of-view border zeroed in both. A discriminator that tells them apart by the
-  border of the warp, not by the reconstruction, loses that accuracy when the border is removed.
+* Discriminator accuracy on its real/fake inputs as trained (Eq. (11), Eq. (13) and Eq. (14), or
+  Eq. (16)), and on the same inputs with the out-of-view border zeroed in both. A discriminator that
+  tells them apart by the border of the warp, not by the reconstruction, loses that accuracy when the
+  border is removed.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Discriminator: the DispNet encoder (Mayer et al. 2016) as a real/fake image classifier (Sec. IV-A).
 
-It sees the Boolean-mask-processed real target and synthesized images (Eq. (13)-(15)) and returns one
-logit per image; the GAN loss (Eq. (15)) applies the sigmoid / BCE.
+It sees the Boolean-mask-processed real target and synthesized images (Eq. (13) and Eq. (14)) and
+returns one logit per image; the masked GAN objective (Eq. (15), :func:`mgdepth.losses.masked_gan_loss`)
+applies the sigmoid / BCE.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from typing import Any
 import torch
 
 from mgdepth.errors import MgdepthError
+from mgdepth.perf import resolve_device
 
 ENV_KEYS = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
 
@@ -81,8 +82,6 @@ def init_distributed(device_name: str = "auto") -> DistContext:
 
 def device_for(ctx: DistContext, device_name: str) -> torch.device:
     """The device of this process: ``cuda:LOCAL_RANK`` under NCCL, else ``cfg.device`` resolved."""
-    from mgdepth.perf import resolve_device
-
     if ctx.enabled and ctx.backend == "nccl":
         return torch.device("cuda", ctx.local_rank)
     return resolve_device(device_name)

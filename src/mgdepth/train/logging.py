@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from mgdepth.io import atomic_write_text
+from mgdepth.run_folder import METRICS_FILE, TENSORBOARD_DIR
+from mgdepth.train.step import adversarial_inputs
 
-METRICS_FILE = "metrics.jsonl"
-TENSORBOARD_DIR = "tensorboard"
 # Loss names shown in the progress bar, in this order, when present.
 PROGRESS_KEYS = ("total", "rec", "smooth", "scale", "mask", "gan", "disc")
 
@@ -245,8 +245,6 @@ def _short(values: dict[str, float]) -> str:
 def training_images(batch: dict, out, cfg) -> dict:
     """The first sample of a batch as pictures: target, predicted disparity, MaskNet mask, synthesised
     target and the discriminator's real/fake inputs after mask processing (Fig. 4/5)."""
-    from mgdepth.train.step import adversarial_inputs
-
     images = {
         "target": batch["tgt"][0],
         "disparity": out.tgt_disps[0][0],

@@ -24,11 +24,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from mgdepth import checkpoint as ckpt
 from mgdepth.config import Config
+from mgdepth.data.prepared import SnippetDataset
 from mgdepth.errors import MgdepthError
-from mgdepth.train import checkpoint as ckpt
+from mgdepth.networks import build_networks
 from mgdepth.train import ddp
 from mgdepth.train.logging import RunLogger, training_images
+from mgdepth.train.step import Precision, make_optimizers, train_step, validation_step
 
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + signal number, as shells report them
 VAL_STREAM = 0x7A1  # separates the validation draw from the training order of the same epoch
@@ -65,8 +68,6 @@ class StopRequest:
 def build_datasets(cfg: Config, data: Path):
     """The training snippets (augmented) and, when the run validates and ``val.txt`` exists, the
     validation snippets of a prepared folder. Both skip unreadable frames when ``skip_bad_frames``."""
-    from mgdepth.data.prepared import SnippetDataset
-
     common = dict(height=cfg.height, width=cfg.width, sequence_length=cfg.sequence_length, seed=cfg.seed,
                   skip_unreadable=cfg.skip_bad_frames, frame_stride=cfg.frame_stride)  # fmt: skip
     train_set = SnippetDataset(data, "train", augment=cfg.augment, **common)
@@ -224,8 +225,6 @@ def _compiled(nets):
 def validate(nets, dataset, cfg: Config, epoch: int, device: torch.device) -> dict[str, float]:
     """Mean of :func:`validation_step` over the epoch's validation batches (depth metrics weighted by the
     number of images with ground truth, the rest by batch size)."""
-    from mgdepth.train.step import validation_step
-
     batches = validation_batches(len(dataset), cfg, epoch)
     loader = _loader(dataset, batches, cfg, device, persistent=False)
     sums: dict[str, float] = {}
@@ -369,9 +368,6 @@ def run_training(
     another checkpoint's weights (``init_modules`` of them, default all) with fresh optimisers.
     ``deadline`` (a :func:`time.monotonic` time) ends the run after the step that reaches it, saving
     ``last`` as ``max_steps`` does (stop reason ``deadline``): a wall-clock budget (``mgdepth demo``)."""
-    from mgdepth.networks import build_networks
-    from mgdepth.train.step import Precision, make_optimizers
-
     run_dir = Path(run_dir)
     ctx = ctx or ddp.DistContext()
     device = ddp.device_for(ctx, cfg.device)
@@ -450,8 +446,6 @@ def _train(
     deadline: float | None,
     validate_start: bool = False,
 ) -> TrainResult:
-    from mgdepth.train.step import train_step
-
     cfg, ctx, progress, logger = run.cfg, run.ctx, run.progress, run.logger
     run_nets = ddp.wrap_networks(run.nets, ctx, device)
     if cfg.compile:

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from mgdepth import losses
 from mgdepth.config import Config
 from mgdepth.data.classes import CLASS_GROUPS
+from mgdepth.evaluation.depth import evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.geometry import (
     depth_consistency_pair,
@@ -104,7 +105,8 @@ def use_valid_mask_in_rec(cfg: Config) -> bool:
 
 
 def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> GeneratorOutput:
-    """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (2)-(9)."""
+    """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (4), Eq. (5),
+    Eq. (6) and Eq. (8)."""
     tgt, srcs, K = batch["tgt"], batch["srcs"], batch["K"].float()
     with_src_depth = cfg.use_scale or cfg.bidirectional
     depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if with_src_depth else tgt
@@ -219,17 +221,22 @@ def _per_pixel_minimum(error, valid, mask, weight, B: int, S: int):
     return best, pick(mask), pick(weight)
 
 
-def adversarial_inputs(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
-    """(real, fake) discriminator inputs, one pair per source view: Eq. (11), (13)-(14) or (16)."""
+def gan_operands(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
+    """(target, synthesized, mask, valid) of the masked adversarial objective, one row per source view
+    (:func:`mgdepth.losses.masked_gan_loss`); ``valid`` is None unless ``disc_valid_mask``."""
     B, S, C, H, W = out.synthesized.shape
     target = batch["tgt"].float().repeat_interleave(S, 0)
-    fake = out.synthesized.flatten(0, 1)
+    synthesized = out.synthesized.flatten(0, 1)
     mask = out.masks[0].flatten(0, 1).unsqueeze(1) if out.masks is not None else None
-    real, fake = losses.mask_processing(target, fake, mask, cfg.mask_processing, cfg.theta)
-    if cfg.disc_valid_mask:
-        valid = out.valid.flatten(0, 1).to(fake.dtype)
-        real, fake = real * valid, fake * valid
-    return real, fake
+    valid = out.valid.flatten(0, 1) if cfg.disc_valid_mask else None
+    return target, synthesized, mask, valid
+
+
+def adversarial_inputs(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
+    """(real, fake) discriminator inputs, one pair per source view: Eq. (11), Eq. (13) and Eq. (14), or
+    Eq. (16) (:func:`mgdepth.losses.masked_gan_inputs`)."""
+    target, synthesized, mask, valid = gan_operands(out, batch, cfg)
+    return losses.masked_gan_inputs(target, synthesized, mask, cfg.mask_processing, cfg.theta, valid)
 
 
 def _accuracy(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> float:
@@ -290,25 +297,31 @@ def train_step(
     gan_on = cfg.use_gan and nets.disc is not None and opts.disc is not None and step >= cfg.gan_warmup_steps
     terms = dict(out.terms)
     if gan_on:
-        real, fake = adversarial_inputs(out, batch, cfg)
-        n = real.shape[0]
-        with precision.autocast():
-            # One forward over real and fake together: one DDP reduction, one pass of the convs.
-            logits = nets.disc(torch.cat([real.detach(), fake.detach()], 0)).float()
-        d_loss = losses.discriminator_loss(logits[:n], logits[n:])
+        # The masked adversarial objective (Eq. (11), Eq. (15) or Eq. (17) by cfg.mask_processing).
+        target, synthesized, mask, valid = gan_operands(out, batch, cfg)
+        operands = (target, synthesized, mask, cfg.mask_processing, cfg.theta)
+
+        def d_forward(x: torch.Tensor) -> torch.Tensor:
+            with precision.autocast():
+                return nets.disc(x).float()
+
+        # One forward over real and fake together: one DDP reduction, one pass of the convs.
+        d_loss, real_logits, fake_logits = losses.masked_gan_loss(
+            d_forward, *operands, "discriminator", valid
+        )
         if all_finite(d_loss):  # agreed across DDP ranks, so no rank waits in a skipped all-reduce
             opts.disc.zero_grad(set_to_none=True)
             precision.backward(d_loss)
             precision.step(opts.disc, nets.disc.parameters(), cfg.grad_clip)
         stats["disc"] = float(d_loss.detach())
-        stats["d_real"] = float(torch.sigmoid(logits[:n].detach()).mean())
-        stats["d_fake"] = float(torch.sigmoid(logits[n:].detach()).mean())
-        stats["d_acc"] = _accuracy(logits[:n].detach(), logits[n:].detach())
+        stats["d_real"] = float(torch.sigmoid(real_logits.detach()).mean())
+        stats["d_fake"] = float(torch.sigmoid(fake_logits.detach()).mean())
+        stats["d_acc"] = _accuracy(real_logits.detach(), fake_logits.detach())
         disc = _unwrap(nets.disc)
         disc.requires_grad_(False)  # the generator's adversarial pass must not touch D's gradients
         try:
             with precision.autocast():
-                terms["gan"] = losses.generator_adversarial_loss(disc(fake))
+                terms["gan"] = losses.masked_gan_loss(disc, *operands, "generator", valid)
         finally:
             disc.requires_grad_(True)
     total = losses.total_generator_loss(terms, cfg)
@@ -361,8 +374,6 @@ def _class_abs_rel(depth, gt, batch) -> dict[str, float]:
 def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[str, float]:
     """Photometric error (Eq. (4) on valid pixels, finest scale) and, with ground truth, the seven
     depth metrics averaged over the batch's images (median-scaled, 1e-3 < gt < 80)."""
-    from mgdepth.evaluation.depth import evaluate_depth_pair
-
     nets.eval()
     out = forward_generator(nets, batch, cfg)
     B, S = out.synthesized.shape[:2]

@@ -1,0 +1,196 @@
+"""Depth predictions to evaluate: saved to and read from files, or made by a checkpoint.
+
+Saved predictions (``--save-predictions`` / ``--predictions``) are an ``.npz`` without pickles:
+``depth`` float32 (N,H,W), ``names`` str (N,), and ``hw`` int32 (N,2), each prediction's own size:
+predictions of different sizes are stored top-left in the (N, max H, max W) array, zero-padded.
+A bare ``.npy`` of N maps in the test set's order holds disparities (monodepth2's
+``--ext_disp_to_eval`` / ``--save_pred_disps`` file) or depths (SC-SfMLearner's ``predictions.npy``).
+"""
+
+from __future__ import annotations
+
+import struct
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mgdepth import api
+from mgdepth.errors import MgdepthError
+from mgdepth.io import atomic_path, check_npz_member
+
+
+def save_predictions(path: Path, names: Sequence[str], depths: Sequence[np.ndarray]) -> None:
+    """Write predictions as a pickle-free npz (see the module docstring), atomically."""
+
+    if len(names) != len(depths) or not depths:
+        raise MgdepthError(f"{len(names)} names for {len(depths)} predictions; nothing saved to {path}")
+    hw = np.array([d.shape for d in depths], dtype=np.int32)
+    stacked = np.zeros((len(depths), int(hw[:, 0].max()), int(hw[:, 1].max())), dtype=np.float32)
+    for i, d in enumerate(depths):
+        stacked[i, : d.shape[0], : d.shape[1]] = d
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, depth=stacked, names=np.asarray(list(names), dtype=str), hw=hw)
+
+
+def _npz_member(path: Path, member: str) -> np.ndarray:
+    """Array ``member`` of an npz; memory-mapped when stored uncompressed (np.savez), so a large
+    prediction file is read one image at a time."""
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            try:
+                info = zf.getinfo(f"{member}.npy")
+            except KeyError as err:
+                raise MgdepthError(f"{path} has no '{member}' array; keys are {zf.namelist()}") from err
+            # The header first: no object, string or absurdly large array, no undecodable member.
+            check_npz_member(zf, info, f"predictions file {path} '{member}'", "biufUO")
+            if info.compress_type != zipfile.ZIP_STORED:
+                with zf.open(info) as f:
+                    return np.lib.format.read_array(f, allow_pickle=False)
+        with open(path, "rb") as f:
+            f.seek(info.header_offset)
+            local = f.read(30)
+            if local[:4] != b"PK\x03\x04":
+                raise MgdepthError(f"{path} is not a valid npz (bad zip header)")
+            name_len, extra_len = struct.unpack("<HH", local[26:30])
+            f.seek(info.header_offset + 30 + name_len + extra_len)
+            version = np.lib.format.read_magic(f)
+            reader = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else np.lib.format.read_array_header_2_0
+            )
+            shape, fortran, dtype = reader(f)
+            offset = f.tell()
+    except (zipfile.BadZipFile, ValueError, OSError) as err:
+        raise MgdepthError(
+            f"predictions file {path} is not a readable npz ({err}); pass a file written by "
+            "--save-predictions."
+        ) from err
+    if dtype.hasobject:
+        raise MgdepthError(
+            f"{path}: '{member}' holds Python objects; only plain arrays are accepted (no pickle)"
+        )
+    if int(np.prod(shape)) == 0:
+        return np.zeros(shape, dtype=dtype)
+    return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape, order="F" if fortran else "C")
+
+
+class PredictionFile:
+    """Read access to a saved-predictions npz: ``names`` and ``depth(i)`` (float32, own size)."""
+
+    def __init__(self, path: Path):
+        if not path.is_file():
+            raise MgdepthError(
+                f"predictions file {path} does not exist; pass a file written by --save-predictions."
+            )
+        self.path = path
+        self.depths = _npz_member(path, "depth")
+        if self.depths.ndim == 4 and self.depths.shape[1] == 1:
+            self.depths = self.depths[:, 0]
+        if self.depths.ndim != 3:
+            raise MgdepthError(f"{path}: 'depth' must be (N,H,W), got shape {self.depths.shape}")
+        names = _npz_member(path, "names")
+        if names.dtype.kind not in ("U", "S") or names.shape != (self.depths.shape[0],):
+            raise MgdepthError(
+                f"{path}: 'names' must be {self.depths.shape[0]} strings, got {names.dtype} {names.shape}"
+            )
+        self.names = [str(n) for n in np.asarray(names).astype(str)]
+        if len(set(self.names)) != len(self.names):
+            raise MgdepthError(f"{path}: 'names' has duplicates; each prediction needs its own name")
+        try:
+            self.hw = np.asarray(_npz_member(path, "hw"), dtype=np.int64)
+        except MgdepthError:
+            self.hw = np.tile(self.depths.shape[1:], (len(self.names), 1))
+        if self.hw.shape != (len(self.names), 2):
+            raise MgdepthError(f"{path}: 'hw' must be ({len(self.names)}, 2), got {self.hw.shape}")
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def depth(self, i: int) -> np.ndarray:
+        h, w = self.hw[i]
+        return np.array(self.depths[i, :h, :w], dtype=np.float32)
+
+
+class ArrayPredictions:
+    """A bare ``.npy`` of N maps (N,H,W or N,1,H,W) in the test set's order, without names:
+    disparities (monodepth2) or depths (SC-SfMLearner). ``depth(i)`` returns depth, 1 / disparity for
+    disparities (resizing 1/depth later is then resizing the disparity, as monodepth2 does)."""
+
+    names = None
+
+    def __init__(self, path: Path, hold: str | None):
+        if hold not in ("disparity", "depth"):
+            raise MgdepthError(
+                f"{path} is an .npy array without names; say what it holds with --predictions-hold "
+                "disparity (monodepth2's --ext_disp_to_eval file) or --predictions-hold depth "
+                "(SC-SfMLearner's predictions.npy)."
+            )
+        if not path.is_file():
+            raise MgdepthError(f"predictions file {path} does not exist.")
+        try:
+            maps = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError, EOFError) as err:
+            raise MgdepthError(
+                f"predictions file {path} is not a readable .npy of plain numbers ({err})."
+            ) from err
+        if maps.ndim == 4 and maps.shape[1] == 1:
+            maps = maps[:, 0]
+        if maps.ndim != 3 or maps.dtype.kind != "f":
+            raise MgdepthError(
+                f"{path} holds {maps.dtype} {maps.shape}; expected N floating-point (H,W) maps (N,H,W)."
+            )
+        self.path, self.hold, self.maps = path, hold, maps
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+    def depth(self, i: int) -> np.ndarray:
+        m = np.array(self.maps[i], dtype=np.float64)
+        if self.hold == "depth":
+            return m
+        if not (m > 0).all():
+            raise MgdepthError(f"{self.path} map {i} has disparities <= 0; cannot invert them to depth.")
+        return 1.0 / m
+
+
+def open_predictions(path: Path, hold: str | None) -> PredictionFile | ArrayPredictions:
+    if path.suffix.lower() == ".npy":
+        return ArrayPredictions(path, hold)
+    if hold is not None:
+        raise MgdepthError(
+            "--predictions-hold is for an .npy array; mgdepth's .npz files hold depth and name each map."
+        )
+    return PredictionFile(path)
+
+
+# --------------------------------------------------------------------------- predicting
+
+
+def load_depth_model(checkpoint: Path, device: str):
+    """The model of ``checkpoint`` (mgdepth.api.load_model) on ``device``."""
+    return api.load_model(checkpoint, device=device)
+
+
+def predict_with_model(model, images: list[np.ndarray], batch_size: int) -> list[np.ndarray]:
+    """Depth (float32, each image's own size) for uint8 RGB images, ``batch_size`` at a time."""
+    if batch_size < 1:
+        raise MgdepthError(f"--batch-size must be at least 1, got {batch_size}")
+    out: list[np.ndarray] = []
+    for start in range(0, len(images), batch_size):
+        batch = images[start : start + batch_size]
+        depths = list(model.predict_depth(batch))
+        if len(depths) != len(batch):
+            raise MgdepthError(f"the model returned {len(depths)} depth maps for {len(batch)} images")
+        out += [np.asarray(d, dtype=np.float32).squeeze() for d in depths]
+    return out
+
+
+def predict_depths(
+    checkpoint: Path, images: list[np.ndarray], device: str, batch_size: int
+) -> list[np.ndarray]:
+    """Load ``checkpoint`` through mgdepth.api and predict every image's depth."""
+    return predict_with_model(load_depth_model(checkpoint, device), images, batch_size)
