@@ -24,9 +24,9 @@ from mgdepth.evaluation.odometry import (
     kitti_odometry_errors,
     kitti_odometry_errors_reference,
 )
-from mgdepth.poses import read_kitti_poses
 from mgdepth.io import atomic_write_json
 from mgdepth.perf import gemm_gflops, peak_rss_mib
+from mgdepth.poses import read_kitti_poses
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "evo"
 

@@ -11,10 +11,11 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from mgdepth.api import chain_relative_poses, combine_snippet_transforms, load_model
+from mgdepth.api import load_model
 from mgdepth.config import resolve_config
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import axis_angle_to_matrix, pose_vec_to_mat
+from mgdepth.trajectory import chain_relative_poses, combine_snippet_transforms
 
 HW = (32, 96)
 

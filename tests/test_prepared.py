@@ -100,7 +100,7 @@ def test_item_shapes_intrinsics_and_depth(root: Path):
     expected = np.array([[22.5, 0.0, 11.5], [0.0, 28 * 2 / 3, 12 * 2 / 3 - 0.5], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(item["K"].numpy(), expected, rtol=1e-6)
     np.testing.assert_allclose(item["K"].numpy(), resize_intrinsics(K_STORED, (H0, W0), (16, 24)), rtol=1e-6)
-    np.testing.assert_allclose((item["K"] @ item["K_inv"]).numpy(), np.eye(3), atol=1e-5)
+    assert "K_inv" not in item  # the warp inverts K itself (mgdepth.geometry.source_coordinates)
     # target of snippet 2 is frame 3, whose depth is 4 m
     assert item["depth"].shape == (1, 16, 24) and bool(item["has_depth"])
     assert torch.all(item["depth"] == 4.0)

@@ -119,7 +119,6 @@ def plane_batch(batch_size: int = 2, height: int = 32, width: int = 64) -> dict[
         "tgt": torch.stack(tgts).float().clamp(0, 1),
         "srcs": torch.stack(srcs).float().clamp(0, 1),
         "K": K.expand(batch_size, 3, 3).clone(),
-        "K_inv": torch.linalg.inv(K).expand(batch_size, 3, 3).clone(),
     }
 
 
@@ -177,7 +176,7 @@ def test_every_table1_preset_runs_a_step(preset):
 
 
 def test_epoch_sampler_skips_exactly_the_consumed_batches_and_shards():
-    from mgdepth.train.loop import EpochBatchSampler
+    from mgdepth.train.batches import EpochBatchSampler
 
     full = EpochBatchSampler(10, batch_size=3, steps=5, seed=7)  # 15 > 10 items: two permutations
     full.set_epoch(2)
@@ -198,7 +197,7 @@ def test_epoch_sampler_skips_exactly_the_consumed_batches_and_shards():
 
 
 def test_steps_per_epoch_refuses_a_dataset_smaller_than_a_batch():
-    from mgdepth.train.loop import steps_per_epoch
+    from mgdepth.train.batches import steps_per_epoch
 
     cfg = tiny_config(batch_size=4)
     assert steps_per_epoch(9, cfg) == 2

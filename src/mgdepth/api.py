@@ -11,7 +11,7 @@ Depth is in the network's own (monocular, relative) scale, unless a camera heigh
 the road plane fitted to each depth map makes it metric (``predict_depth(image, camera_height=1.65,
 intrinsics=K)``; ``predict_metric_depth`` also returns the plane and scale; :mod:`mgdepth.metric_scale`).
 
-Relative poses (see :func:`combine_snippet_transforms`): the PoseNet sees snippets of
+Relative poses (see :func:`mgdepth.trajectory.combine_snippet_transforms`): the PoseNet sees snippets of
 ``sequence_length`` frames with the target in the middle and returns ``T_target->source``. The snippet
 centred at frame i gives ``T_{i->i+1}`` directly (forward estimate); the snippet centred at i+1 gives
 ``T_{i+1->i}``, whose inverse is a second (backward) estimate. ``combine="average"`` (default) averages
@@ -35,16 +35,15 @@ import torch.nn.functional as F
 from mgdepth.checkpoint import load_networks, resolve_checkpoint
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
-from mgdepth.geometry import inverse_warp, pose_vec_to_mat
+from mgdepth.geometry import disparity_to_depth, inverse_warp, pose_vec_to_mat
 from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.losses import boolean_mask, mask_processing
 from mgdepth.metric_scale import NoGroundPlaneError, check_camera_height, estimate_scale
 from mgdepth.networks.fuse import finest_only, prepare_for_inference
 from mgdepth.perf import resolve_device
 from mgdepth.pose_refine import refine_relative_poses
-from mgdepth.poses import average_rigid, rigid_inverse
-
-COMBINE_MODES = ("average", "forward")
+from mgdepth.poses import rigid_inverse
+from mgdepth.trajectory import COMBINE_MODES, chain_relative_poses, combine_snippet_transforms
 
 __all__ = [
     "COMBINE_MODES",
@@ -55,62 +54,6 @@ __all__ = [
     "combine_snippet_transforms",
     "load_model",
 ]
-
-
-# --------------------------------------------------------------------------- pure pose helpers
-
-
-def combine_snippet_transforms(snippets: np.ndarray, combine: str = "average") -> np.ndarray:
-    """Consecutive transforms T_{i->i+1} (N-1,4,4) from the PoseNet outputs of every snippet.
-
-    ``snippets[j]`` (S,4,4) holds ``T_{c->c+k}`` of the snippet centred at ``c = j + S//2`` for the
-    offsets ``k = -S/2..-1, 1..S/2`` in that order (the network's source order), so N = len + S.
-    Pair (i, i+1) is estimated from a snippet centred at c that contains both frames as
-    ``T_{c->i+1} @ inv(T_{c->i})`` (with T_{c->c} = I): c = i is the forward estimate, c = i+1 the
-    inverted backward one. ``average`` averages those two where both exist, ``forward`` prefers c = i;
-    a pair with neither (the ends, and 5-frame snippets) uses the nearest snippet.
-    """
-    if combine not in COMBINE_MODES:
-        raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
-    snippets = np.asarray(snippets, dtype=np.float64)
-    if snippets.ndim != 4 or snippets.shape[2:] != (4, 4) or snippets.shape[1] % 2 or not len(snippets):
-        raise MgdepthError(
-            f"snippet transforms must be (C, S, 4, 4) with S even and C >= 1, got {snippets.shape}"
-        )
-    count, sources = snippets.shape[:2]
-    half = sources // 2
-    n = count + sources  # frames
-    eye = np.tile(np.eye(4), (count, 1, 1))
-    # offsets[c_index][k + half] = T_{c -> c+k} for k = -half..half
-    offsets = np.concatenate([snippets[:, :half], eye[:, None], snippets[:, half:]], axis=1)
-    first, last = half, n - 1 - half  # valid snippet centres
-
-    def estimate(pairs: np.ndarray, centres: np.ndarray) -> np.ndarray:
-        rows = centres - half
-        to_next = offsets[rows, pairs + 1 - centres + half]
-        to_this = offsets[rows, pairs - centres + half]
-        return to_next @ rigid_inverse(to_this)
-
-    pairs = np.arange(n - 1)
-    has_fwd = (pairs >= first) & (pairs <= last)
-    has_bwd = (pairs + 1 >= first) & (pairs + 1 <= last)
-    nearest = np.clip(pairs, first, last)
-    out = estimate(pairs, np.where(has_fwd, pairs, np.where(has_bwd, pairs + 1, nearest)))
-    if combine == "average":
-        both = np.flatnonzero(has_fwd & has_bwd)
-        if both.size:
-            out[both] = average_rigid(out[both], estimate(both, both + 1))
-    return out
-
-
-def chain_relative_poses(relative: np.ndarray) -> np.ndarray:
-    """Camera-to-world poses (N,4,4) from T_{i->i+1} (N-1,4,4): P_0 = I, P_{i+1} = P_i @ inv(T_{i->i+1})."""
-    relative = np.asarray(relative, dtype=np.float64)
-    poses = np.tile(np.eye(4), (len(relative) + 1, 1, 1))
-    steps = rigid_inverse(relative)
-    for i, step in enumerate(steps):
-        poses[i + 1] = poses[i] @ step
-    return poses
 
 
 # --------------------------------------------------------------------------- results
@@ -429,7 +372,7 @@ class DepthPoseModel:
             targets = torch.stack([kept.images[i + 1] for i in pairs]).float() / 255.0
             sources = torch.stack([kept.images[i] for i in pairs]).float() / 255.0
             with torch.inference_mode():
-                depth = 1.0 / self._disparity(targets)
+                depth = disparity_to_depth(self._disparity(targets))
             # The pair's target is frame i+1, so it starts from T_{i+1->i} = inv(T_{i->i+1}).
             T_init = torch.as_tensor(rigid_inverse(relative[start : start + len(pairs)]), device=self.device)
             cfg = self.config
@@ -495,7 +438,7 @@ class DepthPoseModel:
         with torch.inference_mode():
             tgt = self._image_tensor(target)  # (1,3,h,w)
             src = torch.cat([self._image_tensor(s) for s in srcs])  # (S,3,h,w)
-            depth = 1.0 / self._disparity(tgt)  # (1,1,h,w)
+            depth = disparity_to_depth(self._disparity(tgt))  # (1,1,h,w)
             poses, masks = self.pose_net(tgt, src[None])
             T = pose_vec_to_mat(poses[0].float(), self.config.rotation_mode)  # (S,4,4)
             S = src.shape[0]

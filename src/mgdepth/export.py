@@ -29,6 +29,7 @@ from torch import nn
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_path, atomic_write_json
+from mgdepth.networks.depth import MIN_DISP
 from mgdepth.networks.fuse import finest_only, prepare_for_inference
 
 FORMATS = ("onnx", "torchscript")
@@ -138,8 +139,8 @@ def describe(
                     "name": "disparity",
                     "shape": ["batch", 1, height, width],
                     "dtype": "float32",
-                    "meaning": "disparity of the finest scale, in (0.01, 10.01); depth = 1 / disparity, "
-                    "in the network's relative (monocular) scale",
+                    "meaning": f"disparity of the finest scale, in ({MIN_DISP:g}, {cfg.max_disparity:g}); "
+                    "depth = 1 / disparity, in the network's relative (monocular) scale",
                 }
             ],
             "batchnorm": "folded into the convolutions",

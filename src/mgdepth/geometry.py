@@ -17,6 +17,12 @@ import torch.nn.functional as F
 # Intrinsics in numpy (resize, crop, flip) are mgdepth.intrinsics; the batched torch scaling is here.
 
 
+def disparity_to_depth(disparity):
+    """Depth from DepthNet's disparity: ``1 / disparity`` (tensors or arrays; relative scale). The one
+    place the network's output becomes depth."""
+    return 1.0 / disparity
+
+
 def scale_intrinsics_torch(K: torch.Tensor, scale: float) -> torch.Tensor:
     """Batched intrinsics (B,3,3) for an image downsampled by ``scale`` (e.g. 0.5 per pyramid level)."""
     K = K.clone()

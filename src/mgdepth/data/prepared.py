@@ -222,7 +222,7 @@ def read_depth(path: Path, hw: tuple[int, int]) -> np.ndarray:
 class SnippetDataset(torch.utils.data.Dataset):
     """Every run of ``sequence_length`` consecutive frames of every scene in ``root/<split>.txt``.
 
-    Items are dicts of tensors: ``tgt`` (3,H,W) in [0,1], ``srcs`` (S,3,H,W), ``K``/``K_inv`` (3,3) at
+    Items are dicts of tensors: ``tgt`` (3,H,W) in [0,1], ``srcs`` (S,3,H,W), ``K`` (3,3) at
     (H,W), ``depth`` (1,H,W) metres (0 = invalid), ``has_depth`` and ``index``. With ``augment`` the
     snippet is flipped / scaled and cropped / colour-jittered (:mod:`mgdepth.data.augment`), drawn from
     a generator seeded by (seed, epoch, index) so the result does not depend on workers or order.
@@ -375,7 +375,6 @@ class SnippetDataset(torch.utils.data.Dataset):
             "tgt": frames[k],
             "srcs": torch.cat([frames[:k], frames[k + 1 :]], 0),
             "K": torch.from_numpy(K.astype(np.float32)),
-            "K_inv": torch.from_numpy(np.linalg.inv(K).astype(np.float32)),
             "depth": depth_t,
             "has_depth": torch.tensor(depth is not None),
             "classes": classes,

@@ -21,6 +21,9 @@ import numpy as np
 from mgdepth.errors import MgdepthError
 
 METRIC_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+# The papers' column names of METRIC_KEYS, and whether lower (errors) or higher (accuracies) is better.
+METRIC_LABELS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")
+METRIC_BETTER = ("low", "low", "low", "low", "high", "high", "high")
 PROTOCOLS = ("kitti", "make3d", "generic")
 CROPS = ("garg", "eigen", "none")
 
@@ -252,7 +255,7 @@ def scale_statistics(scales: list[float]) -> dict:
 
 def format_depth_table(metrics: dict, name: str = "mgdepth") -> str:
     """The papers' table layout: Abs Rel | Sq Rel | RMSE | RMSE log | d<1.25 | d<1.25^2 | d<1.25^3."""
-    headers = ["Method", "Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³"]
+    headers = ["Method", *METRIC_LABELS]
     values = [name] + [f"{metrics[k]:.3f}" if k in metrics else "-" for k in METRIC_KEYS]
     widths = [max(len(h), len(v)) for h, v in zip(headers, values, strict=True)]
     line = " | ".join(h.rjust(wd) for h, wd in zip(headers, widths, strict=True))

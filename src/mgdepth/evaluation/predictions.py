@@ -18,6 +18,7 @@ import numpy as np
 
 from mgdepth import api
 from mgdepth.errors import MgdepthError
+from mgdepth.geometry import disparity_to_depth
 from mgdepth.io import atomic_path, check_npz_member
 
 
@@ -154,7 +155,7 @@ class ArrayPredictions:
             return m
         if not (m > 0).all():
             raise MgdepthError(f"{self.path} map {i} has disparities <= 0; cannot invert them to depth.")
-        return 1.0 / m
+        return disparity_to_depth(m)
 
 
 def open_predictions(path: Path, hold: str | None) -> PredictionFile | ArrayPredictions:

@@ -16,7 +16,7 @@ import numpy as np
 
 from mgdepth.baselines import BASELINE_LABELS
 from mgdepth.errors import MgdepthError
-from mgdepth.evaluation.depth import format_depth_table
+from mgdepth.evaluation.depth import METRIC_BETTER, METRIC_KEYS, METRIC_LABELS, format_depth_table
 from mgdepth.io import atomic_write_json, atomic_write_text
 from mgdepth.report.figures import (
     _top_disparity,
@@ -32,15 +32,7 @@ from mgdepth.run_folder import REPORT_FILE, SUMMARY_FILE
 DISPLAY_WIDTH = 448  # CSS width of one picture; small network-size images are upscaled
 
 
-DEPTH_COLUMNS = (
-    ("abs_rel", "Abs Rel", "low"),
-    ("sq_rel", "Sq Rel", "low"),
-    ("rmse", "RMSE", "low"),
-    ("rmse_log", "RMSE log", "low"),
-    ("a1", "δ<1.25", "high"),
-    ("a2", "δ<1.25²", "high"),
-    ("a3", "δ<1.25³", "high"),
-)
+DEPTH_COLUMNS = tuple(zip(METRIC_KEYS, METRIC_LABELS, METRIC_BETTER, strict=True))
 TRAJ_COLUMNS = (("t_err", "t_err (%)", "low"), ("r_err", "r_err (°/100 m)", "low"), ("ate", "ATE (m)", "low"))
 
 

@@ -26,15 +26,21 @@ import torch
 
 from mgdepth import checkpoint as ckpt
 from mgdepth.config import Config
-from mgdepth.data.prepared import SnippetDataset
 from mgdepth.errors import MgdepthError
+from mgdepth.evaluation.depth import METRIC_KEYS
 from mgdepth.networks import build_networks
 from mgdepth.train import ddp
+from mgdepth.train.batches import (
+    EpochBatchSampler,
+    _loader,
+    steps_per_epoch,
+    to_device,
+    validation_batches,
+)
 from mgdepth.train.logging import RunLogger, training_images
 from mgdepth.train.step import Precision, make_optimizers, train_step, validation_step
 
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + signal number, as shells report them
-VAL_STREAM = 0x7A1  # separates the validation draw from the training order of the same epoch
 
 
 # --------------------------------------------------------------------------- signals
@@ -63,114 +69,6 @@ class StopRequest:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous.clear()
-
-
-def build_datasets(cfg: Config, data: Path):
-    """The training snippets (augmented) and, when the run validates and ``val.txt`` exists, the
-    validation snippets of a prepared folder. Both skip unreadable frames when ``skip_bad_frames``."""
-    common = dict(height=cfg.height, width=cfg.width, sequence_length=cfg.sequence_length, seed=cfg.seed,
-                  skip_unreadable=cfg.skip_bad_frames, frame_stride=cfg.frame_stride)  # fmt: skip
-    train_set = SnippetDataset(data, "train", augment=cfg.augment, **common)
-    val_set = None
-    if cfg.val_batches > 0 and (Path(data) / "val.txt").is_file():
-        val_set = SnippetDataset(data, "val", augment=False, **common)
-    return train_set, val_set
-
-
-def _worker_init(worker_id: int) -> None:
-    # Workers leave signals to the main process, which stops cleanly and shuts them down; a worker
-    # killed by a group-wide SIGTERM would otherwise abort the step in flight.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-
-
-# --------------------------------------------------------------------------- data order
-
-
-def steps_per_epoch(num_items: int, cfg: Config, world_size: int = 1) -> int:
-    """``cfg.epoch_size`` if set, else one pass over the snippets in whole global batches."""
-    global_batch = cfg.batch_size * world_size
-    if cfg.epoch_size > 0:
-        if num_items < 1:
-            raise MgdepthError("the training split has no snippets; prepare data first.")
-        return cfg.epoch_size
-    steps = num_items // global_batch
-    if steps < 1:
-        raise MgdepthError(
-            f"the training split has {num_items} snippets, fewer than one batch of {global_batch} "
-            f"(batch_size={cfg.batch_size} x {world_size} process(es)); lower batch_size or prepare more "
-            "frames."
-        )
-    return steps
-
-
-class EpochBatchSampler(torch.utils.data.Sampler):
-    """Batches of one epoch for one rank: the epoch's index stream is permutations of the dataset drawn
-    from ``default_rng([seed, epoch])`` (more than one pass when ``epoch_size`` asks for it); global batch
-    ``b`` is stream[b*B*W:(b+1)*B*W] and rank r takes every W-th index of it, as DistributedSampler
-    shards. ``set_epoch(epoch, start)`` skips the first ``start`` batches (resume)."""
-
-    def __init__(
-        self, num_items: int, batch_size: int, steps: int, seed: int, rank: int = 0, world_size: int = 1
-    ) -> None:
-        self.num_items, self.batch_size, self.steps = num_items, batch_size, steps
-        self.seed, self.rank, self.world_size = seed, rank, world_size
-        self.epoch, self.start = 0, 0
-
-    def set_epoch(self, epoch: int, start: int = 0) -> None:
-        self.epoch, self.start = epoch, start
-
-    def epoch_stream(self) -> np.ndarray:
-        rng = np.random.default_rng([self.seed, self.epoch])
-        need = self.steps * self.batch_size * self.world_size
-        parts, have = [], 0
-        while have < need:
-            parts.append(rng.permutation(self.num_items))
-            have += self.num_items
-        return np.concatenate(parts)[:need]
-
-    def __len__(self) -> int:
-        return max(0, self.steps - self.start)
-
-    def __iter__(self) -> Iterator[list[int]]:
-        stream = self.epoch_stream()
-        global_batch = self.batch_size * self.world_size
-        for b in range(self.start, self.steps):
-            chunk = stream[b * global_batch : (b + 1) * global_batch]
-            yield [int(i) for i in chunk[self.rank :: self.world_size]]
-
-
-def validation_batches(num_items: int, cfg: Config, epoch: int) -> list[list[int]]:
-    """``cfg.val_batches`` random batches of the validation split (the paper: 10 per epoch), drawn anew
-    each epoch or, with ``val_draw=fixed``, the same every epoch so that rounds compare like with like."""
-    count = min(num_items, cfg.val_batches * cfg.batch_size)
-    rng = np.random.default_rng([cfg.seed, epoch if cfg.val_draw == "epoch" else 0, VAL_STREAM])
-    chosen = rng.choice(num_items, size=count, replace=False)
-    return [[int(i) for i in chosen[s : s + cfg.batch_size]] for s in range(0, count, cfg.batch_size)]
-
-
-def _loader(dataset, batch_sampler, cfg: Config, device: torch.device, persistent: bool):
-    from torch.utils.data import DataLoader
-
-    workers = cfg.num_workers
-    return DataLoader(
-        dataset,
-        batch_sampler=batch_sampler,
-        num_workers=workers,
-        pin_memory=device.type == "cuda",
-        persistent_workers=persistent and workers > 0,
-        worker_init_fn=_worker_init if workers > 0 else None,
-        generator=torch.Generator(),  # keeps the loader's base-seed draw off the global RNG (exact resume)
-    )
-
-
-def to_device(
-    batch: dict[str, torch.Tensor], device: torch.device, channels_last: bool
-) -> dict[str, torch.Tensor]:
-    out = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-    if channels_last:
-        out["tgt"] = out["tgt"].contiguous(memory_format=torch.channels_last)
-    return out
 
 
 # --------------------------------------------------------------------------- runtime settings
@@ -229,7 +127,7 @@ def validate(nets, dataset, cfg: Config, epoch: int, device: torch.device) -> di
     loader = _loader(dataset, batches, cfg, device, persistent=False)
     sums: dict[str, float] = {}
     weights: dict[str, float] = {}
-    depth_keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+    depth_keys = METRIC_KEYS
     for batch in loader:
         result = validation_step(nets, to_device(batch, device, cfg.channels_last), cfg)
         n_images = float(batch["tgt"].shape[0])
@@ -436,6 +334,94 @@ def _validation_round(run: _Run, val_set, epoch: int, device: torch.device) -> l
     return names
 
 
+@dataclass
+class _Window:
+    """The steps since the last logged record, for its images-per-second figure."""
+
+    start: float = dataclasses.field(default_factory=time.perf_counter)
+    steps: int = 0
+
+    def rate(self, images_per_step: int) -> float:
+        """Images a second over the window, which then starts again."""
+        seconds = max(time.perf_counter() - self.start, 1e-9)
+        rate = self.steps * images_per_step / seconds
+        self.start, self.steps = time.perf_counter(), 0
+        return rate
+
+
+def _skipped_step(run: _Run, epoch: int, result, buffers, saved_buffers) -> None:
+    """A step with a non-finite loss or gradient: its buffer updates undone and counted; past
+    ``max_bad_steps`` the run saves ``last`` and stops."""
+    cfg, progress = run.cfg, run.progress
+    with torch.no_grad():
+        for live, saved in zip(buffers, saved_buffers, strict=True):
+            live.copy_(saved)
+    progress.bad_steps += 1
+    run.logger.skipped(progress.step, epoch, result.losses, progress.bad_steps, cfg.max_bad_steps)
+    if progress.bad_steps > cfg.max_bad_steps:
+        run.save([ckpt.LAST])
+        raise MgdepthError(
+            f"training stopped at step {progress.step}: {progress.bad_steps} steps had a "
+            f"non-finite loss or gradient (max_bad_steps={cfg.max_bad_steps}); "
+            f"last losses "
+            f"{result.losses}. Lower lr, set grad_clip=1 or amp=none, or check the data; "
+            f"'last' holds the weights before the failure."
+        )
+
+
+def _after_step(run: _Run, epoch: int, batch, result, keep: bool, window: _Window) -> None:
+    """The bookkeeping of a step: its log line, the scalars every ``log_every`` steps, the images."""
+    cfg, progress, logger = run.cfg, run.progress, run.logger
+    logger.step(progress.step, epoch, result.losses, progress.bad_steps)
+    if cfg.log_every and progress.step % cfg.log_every == 0:
+        rate = window.rate(cfg.batch_size * run.ctx.world_size)
+        lr = run.opts.gen.param_groups[0]["lr"]
+        logger.train_scalars(progress.step, epoch, result.losses, lr, rate, progress.bad_steps)
+    if keep and result.output is not None:
+        logger.images(progress.step, training_images(batch, result.output, cfg))
+
+
+def _stop_after_step(
+    run: _Run, stopper: StopRequest, deadline: float | None, device
+) -> tuple[str | None, int]:
+    """The one stop policy, asked after every step: (reason, signal number) or (None, 0). A signal on
+    any rank, then ``max_steps``, then the deadline (any rank past it stops them all, at the same step)."""
+    signum = ddp.max_int(run.ctx, stopper.signum or 0, device)
+    if signum:
+        return "signal", signum
+    if run.cfg.max_steps and run.progress.step >= run.cfg.max_steps:
+        return "max_steps", 0
+    if deadline is not None and ddp.max_int(run.ctx, int(time.monotonic() >= deadline), device):
+        return "deadline", 0
+    return None, 0
+
+
+def _train_epoch(run: _Run, run_nets, loader, epoch: int, device, stopper, deadline, window: _Window):
+    """The remaining steps of ``epoch``: (stop reason or None, signal number, step of the last save or
+    None)."""
+    cfg, ctx, progress = run.cfg, run.ctx, run.progress
+    buffers = _buffers(run.nets)
+    saved = None
+    for batch in loader:
+        batch = to_device(batch, device, cfg.channels_last)
+        keep = ctx.is_main and cfg.image_log_every > 0 and (progress.step + 1) % cfg.image_log_every == 0
+        saved_buffers = _snapshot(buffers)
+        result = train_step(run_nets, run.opts, batch, cfg, progress.step, run.precision, keep_output=keep)
+        progress.step += 1
+        progress.batch_in_epoch += 1
+        window.steps += 1
+        if result.skipped:
+            _skipped_step(run, epoch, result, buffers, saved_buffers)
+        _after_step(run, epoch, batch, result, keep, window)
+        reason, signum = _stop_after_step(run, stopper, deadline, device)
+        if reason is not None:
+            return reason, signum, saved
+        if cfg.checkpoint_every and progress.step % cfg.checkpoint_every == 0:
+            run.save([ckpt.LAST])
+            saved = progress.step
+    return None, 0, saved
+
+
 def _train(
     run: _Run,
     train_set,
@@ -466,8 +452,7 @@ def _train(
             f"resumed at step {progress.step} (epoch {progress.epoch}, batch {progress.batch_in_epoch})."
         )
     stop_reason, saved_step, signum = "finished", -1, 0
-    buffers = _buffers(run.nets)
-    window_start, window_steps = time.perf_counter(), 0
+    window = _Window()
     with StopRequest() as stopper, _workers_closed_after(loader):
         for epoch in range(progress.epoch, cfg.epochs):
             progress.epoch = epoch
@@ -480,66 +465,11 @@ def _train(
                     set_epoch(epoch)
                 sampler.set_epoch(epoch, progress.batch_in_epoch)
                 loader.generator.manual_seed(cfg.seed * 100_003 + epoch)
-                for batch in loader:
-                    batch = to_device(batch, device, cfg.channels_last)
-                    keep = (
-                        ctx.is_main
-                        and cfg.image_log_every > 0
-                        and (progress.step + 1) % cfg.image_log_every == 0
-                    )
-                    saved_buffers = _snapshot(buffers)
-                    result = train_step(
-                        run_nets, run.opts, batch, cfg, progress.step, run.precision, keep_output=keep
-                    )
-                    progress.step += 1
-                    progress.batch_in_epoch += 1
-                    window_steps += 1
-                    if result.skipped:
-                        with torch.no_grad():
-                            for live, saved in zip(buffers, saved_buffers, strict=True):
-                                live.copy_(saved)
-                        progress.bad_steps += 1
-                        logger.skipped(
-                            progress.step, epoch, result.losses, progress.bad_steps, cfg.max_bad_steps
-                        )
-                        if progress.bad_steps > cfg.max_bad_steps:
-                            run.save([ckpt.LAST])
-                            raise MgdepthError(
-                                f"training stopped at step {progress.step}: {progress.bad_steps} steps had a "
-                                f"non-finite loss or gradient (max_bad_steps={cfg.max_bad_steps}); "
-                                f"last losses "
-                                f"{result.losses}. Lower lr, set grad_clip=1 or amp=none, or check the data; "
-                                f"'last' holds the weights before the failure."
-                            )
-                    logger.step(progress.step, epoch, result.losses, progress.bad_steps)
-                    if cfg.log_every and progress.step % cfg.log_every == 0:
-                        seconds = max(time.perf_counter() - window_start, 1e-9)
-                        rate = window_steps * cfg.batch_size * ctx.world_size / seconds
-                        logger.train_scalars(
-                            progress.step,
-                            epoch,
-                            result.losses,
-                            run.opts.gen.param_groups[0]["lr"],
-                            rate,
-                            progress.bad_steps,
-                        )
-                        window_start, window_steps = time.perf_counter(), 0
-                    if keep and result.output is not None:
-                        logger.images(progress.step, training_images(batch, result.output, cfg))
-                    signum = ddp.max_int(ctx, stopper.signum or 0, device)
-                    if signum:
-                        stop_reason = "signal"
-                        break
-                    if cfg.max_steps and progress.step >= cfg.max_steps:
-                        stop_reason = "max_steps"
-                        break
-                    # All ranks stop at the same step: any rank past the deadline stops them all.
-                    if deadline is not None and ddp.max_int(ctx, int(time.monotonic() >= deadline), device):
-                        stop_reason = "deadline"
-                        break
-                    if cfg.checkpoint_every and progress.step % cfg.checkpoint_every == 0:
-                        run.save([ckpt.LAST])
-                        saved_step = progress.step
+                reason, signum, saved = _train_epoch(
+                    run, run_nets, loader, epoch, device, stopper, deadline, window
+                )
+                stop_reason = reason or stop_reason
+                saved_step = saved if saved is not None else saved_step
             if progress.batch_in_epoch >= spe and stop_reason != "signal":
                 names = _validation_round(run, val_set, epoch, device) if has_val else [ckpt.LAST]
                 progress.epoch, progress.batch_in_epoch = epoch + 1, 0

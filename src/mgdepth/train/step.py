@@ -17,10 +17,11 @@ import torch.nn.functional as F
 from mgdepth import losses
 from mgdepth.config import Config
 from mgdepth.data.classes import CLASS_GROUPS
-from mgdepth.evaluation.depth import evaluate_depth_pair
+from mgdepth.evaluation.depth import METRIC_KEYS, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.geometry import (
     depth_consistency_pair,
+    disparity_to_depth,
     invert_pose,
     pose_vec_to_mat,
     sample,
@@ -145,7 +146,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         tgt_s = _resize(tgt, (h, w)).float()
         srcs_s = _resize(srcs.flatten(0, 1), (h, w)).float()
         K_s = scale_intrinsics_torch(K, w / W).repeat_interleave(S, 0)
-        depth_t = (1.0 / disp_t).repeat_interleave(S, 0)
+        depth_t = disparity_to_depth(disp_t).repeat_interleave(S, 0)
         coords = source_coordinates(depth_t, T, K_s)
         grid, _, valid = coords
         synth = sample(srcs_s, grid)
@@ -176,19 +177,19 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         smooth_t = (
             smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 0] if with_src_depth else smooth_disp
         )
-        smooth_map = smooth_t if cfg.smooth_target == "disparity" else 1.0 / smooth_t
+        smooth_map = smooth_t if cfg.smooth_target == "disparity" else disparity_to_depth(smooth_t)
         smooth_img = _resize(tgt, smooth_t.shape[-2:]).float()
         # Eq. (5), with GeoNet's per-scale decay
         smooth = losses.smoothness_loss(smooth_map, smooth_img, cfg.smooth_order) / (2**s)
         if cfg.bidirectional:
             # Not in the paper (SC-SfMLearner): each source is also reconstructed from the target with
             # its own depth, so every frame DepthNet sees is supervised, at the cost of a warp.
-            depth_src = 1.0 / disp_s
+            depth_src = disparity_to_depth(disp_s)
             grid_r, _, valid_r = source_coordinates(depth_src, T_inv, K_s)
             error_r = losses.reconstruction_error(srcs_s, sample(tgt_rep, grid_r), cfg.alpha3)
             rec = 0.5 * (rec + losses.reconstruction_loss(error_r, valid_r))
             smooth_src = smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 1:].flatten(0, 1)
-            smooth_src = smooth_src if cfg.smooth_target == "disparity" else 1.0 / smooth_src
+            smooth_src = smooth_src if cfg.smooth_target == "disparity" else disparity_to_depth(smooth_src)
             src_img = _resize(srcs.flatten(0, 1), smooth_src.shape[-2:]).float()
             smooth_r = losses.smoothness_loss(smooth_src, src_img, cfg.smooth_order) / (2**s)
             smooth = 0.5 * (smooth + smooth_r)
@@ -196,7 +197,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         sums["smooth"] = sums.get("smooth", 0) + smooth
         if cfg.use_scale:
             d_ts, d_ss, v_scale = depth_consistency_pair(
-                depth_t, 1.0 / disp_s, T, K_s, coords=coords
+                depth_t, disparity_to_depth(disp_s), T, K_s, coords=coords
             )  # Eq. (7)
             sums["scale"] = sums.get("scale", 0) + losses.scale_consistency_loss(  # Eq. (6)
                 d_ts, d_ss, v_scale, cfg.alpha4, cfg.scale_depth_norm
@@ -384,7 +385,7 @@ def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[s
     if cfg.use_gan and getattr(nets, "disc", None) is not None:
         result.update(discriminator_accuracy(nets.disc, out, batch, cfg))
     if "depth" in batch and "has_depth" in batch and bool(batch["has_depth"].any()):
-        depth = (1.0 / out.tgt_disps[0]).cpu().numpy()[:, 0]
+        depth = disparity_to_depth(out.tgt_disps[0]).cpu().numpy()[:, 0]
         gt = batch["depth"].cpu().numpy()[:, 0]
         per_image = [
             evaluate_depth_pair(depth[i], gt[i], protocol="generic")
@@ -392,7 +393,7 @@ def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[s
             if bool(batch["has_depth"][i]) and (gt[i] > 1e-3).any()
         ]
         if per_image:
-            for key in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"):
+            for key in METRIC_KEYS:
                 result[key] = float(sum(m[key] for m in per_image) / len(per_image))
             result["depth_images"] = len(per_image)
         result.update(_class_abs_rel(depth, gt, batch))
