@@ -81,3 +81,12 @@ def pytest_sessionfinish(session, exitstatus):
 def pytest_unconfigure(config):
     # Arms a watchdog for interpreter shutdown; a normal exit takes well under a second.
     faulthandler.dump_traceback_later(EXIT_GRACE_S, exit=True)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    """A run folder with an untrained tiny checkpoint (``checkpoints/last``; tests.helpers.save_tiny_run),
+    one per test module."""
+    from tests.helpers import save_tiny_run
+
+    return save_tiny_run(tmp_path_factory.mktemp("api") / "run")

@@ -4,59 +4,23 @@ them, MaskNet outputs with Eq. (12)-(14), and the errors for bad checkpoints and
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
 from mgdepth.api import load_model
-from mgdepth.config import resolve_config
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import axis_angle_to_matrix, pose_vec_to_mat
 from mgdepth.trajectory import chain_relative_poses, combine_snippet_transforms
-
-HW = (32, 96)
-
-
-def tiny_config(**overrides):
-    values = {"height": HW[0], "width": HW[1], "use_gan": False, "num_scales": 2, **overrides}
-    return resolve_config("cpu-small", values)
-
-
-def build_tiny_networks(cfg, seed: int = 0):
-    """Real networks of ``cfg`` with non-trivial BN statistics and a pose head scaled up, so depth
-    varies over the image and the poses are far from identity (random init gives ~1e-5)."""
-    from mgdepth.networks import build_networks
-
-    torch.manual_seed(seed)
-    nets = build_networks(cfg)
-    gen = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for m in nets.depth.modules():
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_mean.copy_(0.1 * torch.randn(m.num_features, generator=gen))
-                m.running_var.copy_(0.5 + torch.rand(m.num_features, generator=gen))
-                m.weight.copy_(0.5 + torch.rand(m.num_features, generator=gen))
-        nets.pose.pose_pred.weight.mul_(300.0)
-        nets.pose.pose_pred.bias.copy_(0.2 * torch.randn(nets.pose.pose_pred.bias.shape, generator=gen))
-    return nets.eval()
-
-
-def save_tiny_run(run_dir: Path, cfg=None, nets=None) -> Path:
-    """A run folder holding checkpoints/last, written with the project's checkpoint writer."""
-    from mgdepth.checkpoint import Progress, save_checkpoint
-
-    cfg = cfg or tiny_config()
-    nets = nets or build_tiny_networks(cfg)
-    save_checkpoint(run_dir / "checkpoints" / "last", nets, cfg, Progress(step=3))
-    return run_dir
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
-    return save_tiny_run(tmp_path_factory.mktemp("api") / "run")
+from tests.helpers import (
+    HW,
+    build_tiny_networks,
+    random_trajectory,
+    save_tiny_run,
+    smooth_image,
+    tiny_model_config,
+)
 
 
 @pytest.fixture(scope="module")
@@ -70,17 +34,6 @@ def reference(tiny_run):
     from mgdepth.checkpoint import load_networks
 
     return load_networks(tiny_run)
-
-
-def smooth_image(hw: tuple[int, int], seed: int) -> np.ndarray:
-    """A structured uint8 RGB image (gradients + a few blobs), different for each seed."""
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0 : hw[0], 0 : hw[1]] / np.array(hw, dtype=np.float64).reshape(2, 1, 1)
-    chans = []
-    for c in range(3):
-        a, b, p = rng.uniform(1, 6, 3)
-        chans.append(0.5 + 0.5 * np.sin(a * xx * 6.28 + b * yy * 3.14 + p + c))
-    return (np.stack(chans, -1) * 255).astype(np.uint8)
 
 
 def reference_depth(nets, image: np.ndarray) -> np.ndarray:
@@ -148,18 +101,6 @@ def test_bad_depth_inputs_are_refused(model):
 
 
 # --------------------------------------------------------------------------- combining snippet poses
-
-
-def random_trajectory(n: int, seed: int) -> np.ndarray:
-    """Camera-to-world poses with real rotation and translation between frames."""
-    rng = np.random.default_rng(seed)
-    poses = [np.eye(4)]
-    for _ in range(n - 1):
-        step = np.eye(4)
-        step[:3, :3] = axis_angle_to_matrix(torch.from_numpy(rng.normal(0, 0.1, 3))).numpy()
-        step[:3, 3] = rng.normal(0, 1.0, 3)
-        poses.append(poses[-1] @ step)
-    return np.stack(poses)
 
 
 def exact_snippets(poses: np.ndarray, length: int) -> np.ndarray:
@@ -280,7 +221,7 @@ def network_tensor(image: np.ndarray) -> torch.Tensor:
 
 
 def test_predict_masks_needs_a_masknet(tmp_path):
-    cfg = tiny_config(use_mask=False, mask_processing="none")
+    cfg = tiny_model_config(use_mask=False, mask_processing="none")
     model = load_model(save_tiny_run(tmp_path / "nomask", cfg), device="cpu")
     with pytest.raises(MgdepthError, match="without the MaskNet"):
         model.predict_masks(smooth_image(HW, 0), [smooth_image(HW, 1), smooth_image(HW, 2)], np.eye(3))
@@ -292,9 +233,10 @@ def test_predict_masks_needs_a_masknet(tmp_path):
 def test_checkpoint_of_another_architecture_is_refused(tmp_path):
     from mgdepth.checkpoint import Progress, save_checkpoint
 
-    nets = build_tiny_networks(tiny_config())  # resnet18 tensors ...
+    nets = build_tiny_networks(tiny_model_config())  # resnet18 tensors ...
     folder = tmp_path / "mixed"
-    save_checkpoint(folder, nets, tiny_config(depth_encoder="resnet50"), Progress())  # ... resnet50 config
+    cfg50 = tiny_model_config(depth_encoder="resnet50")
+    save_checkpoint(folder, nets, cfg50, Progress())  # ... resnet50 config
     with pytest.raises(MgdepthError) as err:
         load_model(folder, device="cpu")
     message = str(err.value)

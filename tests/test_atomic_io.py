@@ -237,8 +237,7 @@ def test_atomic_files_get_the_umask_mode_not_mkstemps_0600(tmp_path, umask, mode
 
 
 def test_checkpoint_files_get_the_umask_mode(tmp_path):
-    from tests.test_checkpoint import small_nets
-    from tests.test_train_loop import tiny_config
+    from tests.helpers import small_nets, tiny_config
 
     previous = os.umask(0o027)
     try:
@@ -258,7 +257,7 @@ def test_checkpoint_files_get_the_umask_mode(tmp_path):
 def real_run(tmp_path_factory):
     """A checkpoint of the real (tiny) networks, as training writes it: weights + training state."""
     from mgdepth.networks import build_networks
-    from tests.test_train_loop import tiny_config
+    from tests.helpers import tiny_config
 
     torch.manual_seed(0)
     cfg = tiny_config(num_scales=1)

@@ -11,40 +11,17 @@ import subprocess
 import sys
 import textwrap
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from torch import nn
 
 from mgdepth import checkpoint as ckpt
 from mgdepth.errors import MgdepthError
-from tests.test_train_loop import plane_batch, tiny_config
+from tests.helpers import plane_batch, small_nets, tiny_config
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@dataclass
-class SmallNets:
-    """Stand-in with the Networks interface the checkpoint code uses (fast to save many times)."""
-
-    depth: nn.Module
-    pose: nn.Module
-    disc: nn.Module | None = None
-
-    def modules(self) -> dict[str, nn.Module]:
-        out = {"depth": self.depth, "pose": self.pose}
-        if self.disc is not None:
-            out["disc"] = self.disc
-        return out
-
-
-def small_nets(width: int = 4) -> SmallNets:
-    return SmallNets(
-        nn.Sequential(nn.Conv2d(3, width, 3), nn.BatchNorm2d(width)), nn.Linear(width, 6), nn.Linear(3, 1)
-    )
 
 
 def trained_nets(cfg):
@@ -271,8 +248,8 @@ _SAVER = textwrap.dedent(
     import sys, torch
     from torch import nn
     sys.path.insert(0, {repo!r})
-    from tests.test_checkpoint import SmallNets
-    from tests.test_train_loop import tiny_config
+    from tests.helpers import SmallNets
+    from tests.helpers import tiny_config
     from mgdepth import checkpoint as ckpt
     nets = SmallNets(nn.Linear(1024, 2048), nn.Linear(2048, 1024))  # ~16 MB a save
     cfg = tiny_config()

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.test_train_loop import TINY, plane_batch, tiny_config, write_tiny_dataset
+from tests.helpers import TINY, plane_batch, tiny_config, write_tiny_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS = 3

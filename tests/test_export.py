@@ -14,14 +14,14 @@ import torch
 from mgdepth.cli import main
 from mgdepth.errors import MgdepthError
 from mgdepth.export import export_networks, max_relative_difference, run_exported
-from tests.test_api import build_tiny_networks, save_tiny_run, tiny_config
+from tests.helpers import build_tiny_networks, save_tiny_run, tiny_model_config
 
 RTOL = 1e-4
 
 
 @pytest.fixture(scope="module")
 def nets_cfg():
-    cfg = tiny_config()
+    cfg = tiny_model_config()
     return build_tiny_networks(cfg, seed=2), cfg
 
 
@@ -82,7 +82,7 @@ def test_exported_graphs_match_pytorch(nets_cfg, tmp_path, fmt):
 
 @pytest.mark.slow
 def test_export_command(tmp_path, capsys):
-    run_dir = save_tiny_run(tmp_path / "run", nets=build_tiny_networks(tiny_config(), seed=4))
+    run_dir = save_tiny_run(tmp_path / "run", nets=build_tiny_networks(tiny_model_config(), seed=4))
     out = tmp_path / "ts"
     rc = main(["export", "--checkpoint", str(run_dir), "--format", "torchscript", "--out", str(out),
                "--networks", "pose", "--height", "64", "--width", "64"])
@@ -101,7 +101,7 @@ def test_export_command(tmp_path, capsys):
 
 
 def test_pose_masks_need_a_masknet(tmp_path):
-    cfg = tiny_config(use_mask=False, mask_processing="none")
+    cfg = tiny_model_config(use_mask=False, mask_processing="none")
     with pytest.raises(MgdepthError, match="no MaskNet"):
         export_networks(build_tiny_networks(cfg), cfg, tmp_path, "onnx", networks=("pose",), with_masks=True)
     with pytest.raises(MgdepthError, match="does not exist"):

@@ -21,7 +21,7 @@ import pytest
 import torch
 
 from mgdepth import checkpoint as ckpt
-from tests.test_train_loop import write_tiny_dataset
+from tests.helpers import write_tiny_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 CYCLES = int(os.environ.get("MGDEPTH_KILL_CYCLES", "3"))

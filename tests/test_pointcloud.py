@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mgdepth.cli import main
-from tests.test_api import save_tiny_run, smooth_image
+from tests.helpers import save_tiny_run, smooth_image
 
 PLY_TYPES = {"float": "<f4", "float32": "<f4", "double": "<f8", "uchar": "u1", "uint8": "u1", "int": "<i4"}
 

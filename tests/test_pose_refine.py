@@ -113,7 +113,7 @@ def test_time_estimate_is_positive_and_grows_with_the_work():
 
 
 def _frames(n: int, hw=(32, 96)) -> list[np.ndarray]:
-    from tests.test_api import smooth_image
+    from tests.helpers import smooth_image
 
     base = smooth_image((hw[0], hw[1] + 2 * n), 1)
     return [np.ascontiguousarray(base[:, i : i + hw[1]]) for i in range(n)]
@@ -121,7 +121,7 @@ def _frames(n: int, hw=(32, 96)) -> list[np.ndarray]:
 
 def test_api_refinement_needs_intrinsics_and_moves_the_poses(tmp_path):
     from mgdepth.api import load_model
-    from tests.test_api import save_tiny_run
+    from tests.helpers import save_tiny_run
 
     model = load_model(save_tiny_run(tmp_path / "run"), device="cpu")
     frames = _frames(5)

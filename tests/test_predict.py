@@ -15,7 +15,7 @@ from mgdepth.cli import main
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.io import read_image
 from mgdepth.poses import read_kitti_poses, read_tum_trajectory
-from tests.test_api import random_trajectory, save_tiny_run, smooth_image
+from tests.helpers import random_trajectory, save_tiny_run, smooth_image
 
 VIDEO_FRAMES = 5
 VIDEO_FPS = 10

@@ -21,7 +21,7 @@ SECTIONS = ("metrics", "depth", "masks", "trajectory", "training", "details")
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
+def report_run(tmp_path_factory):
     """A run folder holding an untrained 32x96 checkpoint and a short training log, plus held-out data."""
     from mgdepth.checkpoint import Progress, save_checkpoint
     from mgdepth.config import resolve_config
@@ -49,10 +49,10 @@ def _images(page: str) -> list[str]:
     return re.findall(r'<img[^>]* src="([^"]+)"', page)
 
 
-def test_report_command_writes_self_contained_html_and_metrics(tiny_run, tmp_path):
+def test_report_command_writes_self_contained_html_and_metrics(report_run, tmp_path):
     from PIL import Image
 
-    run, data = tiny_run
+    run, data = report_run
     out = tmp_path / "r.html"
     assert cli.main(["report", str(run), "--data", str(data), "--out", str(out), "--no-progress"]) == 0
     page = out.read_text(encoding="utf-8")
@@ -92,8 +92,8 @@ def test_report_command_writes_self_contained_html_and_metrics(tiny_run, tmp_pat
     assert json.loads(embedded.group(1))["depth"]["model"] == metrics["depth"]["model"]
 
 
-def test_report_uses_the_runs_own_data(tiny_run, tmp_path):
-    run, data = tiny_run
+def test_report_uses_the_runs_own_data(report_run, tmp_path):
+    run, data = report_run
     assert run_data(run) is None  # no run.json yet
     (run / "run.json").write_text(json.dumps({"data": str(data), "world": False}), encoding="utf-8")
     try:
@@ -104,8 +104,8 @@ def test_report_uses_the_runs_own_data(tiny_run, tmp_path):
         (run / "run.json").unlink()
 
 
-def test_report_errors_name_the_fix(tiny_run, tmp_path):
-    run, _ = tiny_run
+def test_report_errors_name_the_fix(report_run, tmp_path):
+    run, _ = report_run
     with pytest.raises(MgdepthError, match=r"must end in \.html"):
         report_paths(run, tmp_path / "r.txt")
     assert report_paths(run, None) == (run / "report.html", run / "metrics.json")
@@ -113,8 +113,8 @@ def test_report_errors_name_the_fix(tiny_run, tmp_path):
     assert cli.main(["report", str(run), "--data", str(tmp_path)]) == 2  # no test scenes there
 
 
-def test_training_log_reader_skips_events_and_broken_lines(tiny_run):
-    train, val = read_training_log(tiny_run[0])
+def test_training_log_reader_skips_events_and_broken_lines(report_run):
+    train, val = read_training_log(report_run[0])
     assert [r["step"] for r in train] == [5, 10, 15, 20]
     assert [r["step"] for r in val] == [20]
 
@@ -171,8 +171,8 @@ def test_running_mean_of_the_loss_curves_skips_nan():
     assert np.allclose(out, [1.0, 1.5, 2.5, 3.0, 5.0])
 
 
-def test_report_refine_steps_zero_leaves_only_posenet_and_negative_is_refused(tiny_run, tmp_path):
-    run, data = tiny_run
+def test_report_refine_steps_zero_leaves_only_posenet_and_negative_is_refused(report_run, tmp_path):
+    run, data = report_run
     out = tmp_path / "plain.html"
     argv = ["report", str(run), "--data", str(data), "--out", str(out), "--no-progress"]
     assert cli.main([*argv, "--refine-steps", "0"]) == 0
@@ -199,11 +199,11 @@ def _prepared_without(root, what: str):
     return root
 
 
-def test_report_says_when_the_runs_data_cannot_be_scored(tiny_run, tmp_path, capsys, monkeypatch):
+def test_report_says_when_the_runs_data_cannot_be_scored(report_run, tmp_path, capsys, monkeypatch):
     import mgdepth.report.protocol
     from mgdepth.report import eval_data_in, run_data_problem
 
-    run, data = tiny_run
+    run, data = report_run
     # The held-out world the report falls back to: the fixture's, already rendered (saves 30 s).
     monkeypatch.setattr(mgdepth.report.protocol, "held_out_data", lambda *a, **k: eval_data_in(data, "world"))
     assert run_data_problem(run) is None  # no run.json: nothing to explain

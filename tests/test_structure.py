@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import ast
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -19,6 +17,13 @@ PACKAGE = SRC / "mgdepth"
 CLI_LAYER = ("mgdepth.cli", "mgdepth.__main__", "mgdepth.commands")
 # Only these may import the training package: training itself, the demo (which fine-tunes) and the CLI.
 MAY_IMPORT_TRAIN = ("mgdepth.train", "mgdepth.demo", *CLI_LAYER)
+# The two bottom layers (docs/architecture.md): base modules import only each other; the data layer
+# imports base and data only.
+BASE = (
+    "mgdepth.config", "mgdepth.poses", "mgdepth.intrinsics", "mgdepth.undistort", "mgdepth.io",
+    "mgdepth.safe_paths", "mgdepth.limits", "mgdepth.errors", "mgdepth.defaults", "mgdepth.perf",
+)  # fmt: skip
+DATA = ("mgdepth.data", "mgdepth.intrinsics_sources")
 
 
 def _module_name(path: Path) -> str:
@@ -88,6 +93,19 @@ def test_inference_does_not_depend_on_training():
     assert not upward, "edges into mgdepth.train from outside it:\n" + "\n".join(upward)
 
 
+def test_the_data_and_base_layers_import_nothing_above_them():
+    upward = [
+        f"{src}:{line} imports {dst}"
+        for src, dst, line, _ in _edges()
+        if dst != "mgdepth"
+        and (
+            (_within(src, BASE) and not _within(dst, BASE))
+            or (_within(src, DATA) and not _within(dst, DATA + BASE))
+        )
+    ]
+    assert not upward, "edges out of the bottom layers:\n" + "\n".join(upward)
+
+
 def test_function_local_imports_only_in_the_command_line_layer():
     local = [
         f"{src}:{line} imports {dst} inside a function"
@@ -123,12 +141,6 @@ def test_module_imports_have_no_cycles():
     for node in sorted(graph):
         if node not in state and (cycle := visit(node)):
             pytest.fail("import cycle: " + " -> ".join(cycle))
-
-
-def test_help_stays_torch_free():
-    code = "import sys; from mgdepth.cli import build_parser; build_parser(); print('torch' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False", "building the parser (mgdepth --help) imported torch"
 
 
 # --------------------------------------------------------------------------- the paper's equations

@@ -16,24 +16,10 @@ import pytest
 import torch
 
 from mgdepth.config import TABLE1_PRESETS, resolve_config
-from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
+from tests.helpers import plane_batch, tiny_config, tiny_train_args, write_tiny_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-# Tiny, CPU-only, deterministic settings shared by the tests of this package.
-TINY = dict(
-    height=32,
-    width=64,
-    depth_encoder="resnet18",
-    batch_size=2,
-    disc_base_channels=8,
-    num_workers=0,
-    log_every=1,
-    image_log_every=0,
-    val_batches=1,
-    device="cpu",
-    deterministic=True,
-)
 
 
 @pytest.fixture(autouse=True)
@@ -43,49 +29,6 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-def tiny_config(preset: str = "bmp", **overrides):
-    return resolve_config(preset, {**TINY, **overrides})
-
-
-def _texture(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
-    """Smooth random colour texture (sum of a few sinusoids), wide enough to pan across."""
-    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
-    img = np.zeros((h, w, 3))
-    for c in range(3):
-        for _ in range(4):
-            fx, fy, ph = rng.uniform(0.05, 0.4), rng.uniform(0.05, 0.4), rng.uniform(0, 2 * np.pi)
-            img[..., c] += np.sin(fx * x + fy * y + ph)
-    img = (img - img.min()) / (img.max() - img.min())
-    return (img * 255).astype(np.uint8)
-
-
-def write_tiny_dataset(
-    root: Path,
-    train_scenes: int = 2,
-    frames: int = 6,
-    val_scenes: int = 1,
-    seed: int = 0,
-    static: bool = False,
-    height: int = 40,
-    width: int = 80,
-) -> Path:
-    """Prepared-format scenes of a panning random texture with constant depth (so metrics exist)."""
-    rng = np.random.default_rng(seed)
-    K = np.array([[0.6 * width, 0, width / 2], [0, 0.6 * width, height / 2], [0, 0, 1]])
-    names = {"train": [f"tr{i}" for i in range(train_scenes)], "val": [f"va{i}" for i in range(val_scenes)]}
-    for scene in names["train"] + names["val"]:
-        if static:
-            flat = np.full((height, width, 3), 128, np.uint8)
-            images = [flat] * frames
-        else:
-            big = _texture(rng, height, width + 3 * frames)
-            images = [np.ascontiguousarray(big[:, 3 * i : 3 * i + width]) for i in range(frames)]
-        depth = np.full((height, width), 10.0, np.float32)
-        write_scene(root, scene, (Frame(img, depth=depth) for img in images), K)
-    write_split_files(root, names)
-    return root
 
 
 def datasets(root: Path, cfg):
@@ -100,26 +43,6 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
     from mgdepth.checkpoint import read_weights
 
     return read_weights(path)[0]
-
-
-def plane_batch(batch_size: int = 2, height: int = 32, width: int = 64) -> dict[str, torch.Tensor]:
-    """A fixed batch with real geometry: a textured plane seen from a target and two moved sources."""
-    from tests.plane_scene import two_views
-
-    tgts, srcs = [], []
-    for b in range(batch_size):
-        views = [
-            two_views(height, width, motion=(s * (0.3 + 0.1 * b), 0.0, s * 0.2, 0, s * 0.01, 0))
-            for s in (-1.0, 1.0)
-        ]
-        tgts.append(views[0]["img_t"][0])
-        srcs.append(torch.stack([v["img_s"][0] for v in views]))
-    K = views[0]["K"][0].float()
-    return {
-        "tgt": torch.stack(tgts).float().clamp(0, 1),
-        "srcs": torch.stack(srcs).float().clamp(0, 1),
-        "K": K.expand(batch_size, 3, 3).clone(),
-    }
 
 
 # --------------------------------------------------------------------------- the step on its own
@@ -309,10 +232,6 @@ def _cli(*args: str, env_extra: dict | None = None, **kw) -> subprocess.Complete
     )
 
 
-def _tiny_args() -> list[str]:
-    return [f"{k}={v}" for k, v in TINY.items()]
-
-
 @pytest.mark.parametrize(
     ("override", "named"),
     [
@@ -360,7 +279,7 @@ def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
         "--out",
         str(run),
         "--no-progress",
-        *_tiny_args(),
+        *tiny_train_args(),
         "epochs=1",
         "epoch_size=2",
         "image_log_every=2",
@@ -404,7 +323,7 @@ def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
         "--no-progress",
         "--init-from",
         str(run),
-        *_tiny_args(),
+        *tiny_train_args(),
         "epochs=1",
         "epoch_size=1",
         "num_scales=2",
@@ -452,7 +371,7 @@ def test_sigterm_to_the_process_group_saves_a_loadable_last_and_exits_143(tmp_pa
     command = [sys.executable, "-m", "mgdepth.cli", "train", "--data", str(data), "--out", str(run)]
     command += [
         "--no-progress",
-        *_tiny_args(),
+        *tiny_train_args(),
         "epochs=1000",
         "num_scales=1",
         "val_batches=0",
@@ -543,8 +462,7 @@ def test_fine_tuning_validates_the_start_so_best_is_never_worse(tmp_path):
 
 
 def test_fixed_validation_draw_keeps_the_same_batches_every_epoch():
-    from mgdepth.config import resolve_config
-    from mgdepth.train.loop import validation_batches
+    from mgdepth.train.batches import validation_batches
 
     fresh = resolve_config("cpu-small", ["val_batches=3"])
     fixed = resolve_config("cpu-small", ["val_batches=3", "val_draw=fixed"])

@@ -22,7 +22,7 @@ from mgdepth.evaluation.depth import evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.geometry import mat_to_pose_vec
 from mgdepth.networks import build_networks
-from mgdepth.train.loop import build_datasets
+from mgdepth.train.batches import build_datasets
 from mgdepth.train.step import Precision, make_optimizers, train_step
 
 

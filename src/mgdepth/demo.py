@@ -46,7 +46,8 @@ from mgdepth.run_folder import (
     write_run_files,
 )
 from mgdepth.run_lock import run_folder_lock
-from mgdepth.train.loop import build_datasets, run_training
+from mgdepth.train.batches import build_datasets
+from mgdepth.train.loop import run_training
 
 DEFAULT_MINUTES = DEMO_MINUTES
 DEFAULT_SCENES = DEMO_SCENES  # train, val, test

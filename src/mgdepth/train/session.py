@@ -24,7 +24,8 @@ from mgdepth.run_folder import (
 )
 from mgdepth.run_lock import run_folder_lock
 from mgdepth.train import ddp
-from mgdepth.train.loop import TrainResult, build_datasets, run_training
+from mgdepth.train.batches import build_datasets
+from mgdepth.train.loop import TrainResult, run_training
 
 
 def resume_config(run_dir: Path, overrides: list[str]) -> Config:
