@@ -41,6 +41,7 @@ def _register_checkpoint_rows() -> None:
                 "exit 2, names the manifest entry; the victim file outside is untouched",
                 escape,
                 klass="checkpoint",
+                module=__name__,
             )
         )
 
