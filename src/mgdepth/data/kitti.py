@@ -169,7 +169,8 @@ def load_gt_depths_npz(path: str | os.PathLike, allow_pickle: bool = False) -> l
     try:
         check_npz_members(path, "ground-truth file", "biufO")  # objects: refused below, with the reason
         npz = np.load(path, allow_pickle=allow_pickle)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, NotImplementedError) as err:
+        # NotImplementedError: zipfile's answer to a central directory claiming a newer zip version.
         raise MgdepthError(
             f"ground-truth file {path} is not a readable .npz ({err}); regenerate it."
         ) from err

@@ -65,7 +65,7 @@ def _npz_member(path: Path, member: str) -> np.ndarray:
             )
             shape, fortran, dtype = reader(f)
             offset = f.tell()
-    except (zipfile.BadZipFile, ValueError, OSError) as err:
+    except (zipfile.BadZipFile, ValueError, OSError, NotImplementedError) as err:  # a newer zip version
         raise MgdepthError(
             f"predictions file {path} is not a readable npz ({err}); pass a file written by "
             "--save-predictions."
