@@ -16,24 +16,10 @@ import pytest
 import torch
 
 from mgdepth.config import TABLE1_PRESETS, resolve_config
-from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
+from tests.helpers import plane_batch, tiny_config, tiny_train_args, write_tiny_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-# Tiny, CPU-only, deterministic settings shared by the tests of this package.
-TINY = dict(
-    height=32,
-    width=64,
-    depth_encoder="resnet18",
-    batch_size=2,
-    disc_base_channels=8,
-    num_workers=0,
-    log_every=1,
-    image_log_every=0,
-    val_batches=1,
-    device="cpu",
-    deterministic=True,
-)
 
 
 @pytest.fixture(autouse=True)
@@ -45,49 +31,6 @@ def _one_thread():
     torch.set_num_threads(threads)
 
 
-def tiny_config(preset: str = "bmp", **overrides):
-    return resolve_config(preset, {**TINY, **overrides})
-
-
-def _texture(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
-    """Smooth random colour texture (sum of a few sinusoids), wide enough to pan across."""
-    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
-    img = np.zeros((h, w, 3))
-    for c in range(3):
-        for _ in range(4):
-            fx, fy, ph = rng.uniform(0.05, 0.4), rng.uniform(0.05, 0.4), rng.uniform(0, 2 * np.pi)
-            img[..., c] += np.sin(fx * x + fy * y + ph)
-    img = (img - img.min()) / (img.max() - img.min())
-    return (img * 255).astype(np.uint8)
-
-
-def write_tiny_dataset(
-    root: Path,
-    train_scenes: int = 2,
-    frames: int = 6,
-    val_scenes: int = 1,
-    seed: int = 0,
-    static: bool = False,
-    height: int = 40,
-    width: int = 80,
-) -> Path:
-    """Prepared-format scenes of a panning random texture with constant depth (so metrics exist)."""
-    rng = np.random.default_rng(seed)
-    K = np.array([[0.6 * width, 0, width / 2], [0, 0.6 * width, height / 2], [0, 0, 1]])
-    names = {"train": [f"tr{i}" for i in range(train_scenes)], "val": [f"va{i}" for i in range(val_scenes)]}
-    for scene in names["train"] + names["val"]:
-        if static:
-            flat = np.full((height, width, 3), 128, np.uint8)
-            images = [flat] * frames
-        else:
-            big = _texture(rng, height, width + 3 * frames)
-            images = [np.ascontiguousarray(big[:, 3 * i : 3 * i + width]) for i in range(frames)]
-        depth = np.full((height, width), 10.0, np.float32)
-        write_scene(root, scene, (Frame(img, depth=depth) for img in images), K)
-    write_split_files(root, names)
-    return root
-
-
 def datasets(root: Path, cfg):
     from mgdepth.data.prepared import SnippetDataset
 
@@ -97,30 +40,9 @@ def datasets(root: Path, cfg):
 
 
 def weights(path: Path) -> dict[str, torch.Tensor]:
-    from mgdepth.train.checkpoint import read_weights
+    from mgdepth.checkpoint import read_weights
 
     return read_weights(path)[0]
-
-
-def plane_batch(batch_size: int = 2, height: int = 32, width: int = 64) -> dict[str, torch.Tensor]:
-    """A fixed batch with real geometry: a textured plane seen from a target and two moved sources."""
-    from tests.plane_scene import two_views
-
-    tgts, srcs = [], []
-    for b in range(batch_size):
-        views = [
-            two_views(height, width, motion=(s * (0.3 + 0.1 * b), 0.0, s * 0.2, 0, s * 0.01, 0))
-            for s in (-1.0, 1.0)
-        ]
-        tgts.append(views[0]["img_t"][0])
-        srcs.append(torch.stack([v["img_s"][0] for v in views]))
-    K = views[0]["K"][0].float()
-    return {
-        "tgt": torch.stack(tgts).float().clamp(0, 1),
-        "srcs": torch.stack(srcs).float().clamp(0, 1),
-        "K": K.expand(batch_size, 3, 3).clone(),
-        "K_inv": torch.linalg.inv(K).expand(batch_size, 3, 3).clone(),
-    }
 
 
 # --------------------------------------------------------------------------- the step on its own
@@ -177,7 +99,7 @@ def test_every_table1_preset_runs_a_step(preset):
 
 
 def test_epoch_sampler_skips_exactly_the_consumed_batches_and_shards():
-    from mgdepth.train.loop import EpochBatchSampler
+    from mgdepth.train.batches import EpochBatchSampler
 
     full = EpochBatchSampler(10, batch_size=3, steps=5, seed=7)  # 15 > 10 items: two permutations
     full.set_epoch(2)
@@ -198,7 +120,7 @@ def test_epoch_sampler_skips_exactly_the_consumed_batches_and_shards():
 
 
 def test_steps_per_epoch_refuses_a_dataset_smaller_than_a_batch():
-    from mgdepth.train.loop import steps_per_epoch
+    from mgdepth.train.batches import steps_per_epoch
 
     cfg = tiny_config(batch_size=4)
     assert steps_per_epoch(9, cfg) == 2
@@ -257,7 +179,7 @@ class _NaNDataset(torch.utils.data.Dataset):
 
 
 def test_nan_guard_counts_skipped_steps_and_stops_with_a_clear_error(tmp_path):
-    from mgdepth.train.checkpoint import load_networks
+    from mgdepth.checkpoint import load_networks
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data", frames=5)
@@ -274,7 +196,7 @@ def test_nan_guard_counts_skipped_steps_and_stops_with_a_clear_error(tmp_path):
 
 
 def test_static_textureless_frames_do_not_crash(tmp_path):
-    from mgdepth.train.checkpoint import load_networks
+    from mgdepth.checkpoint import load_networks
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data", frames=4, static=True)
@@ -310,10 +232,6 @@ def _cli(*args: str, env_extra: dict | None = None, **kw) -> subprocess.Complete
     )
 
 
-def _tiny_args() -> list[str]:
-    return [f"{k}={v}" for k, v in TINY.items()]
-
-
 @pytest.mark.parametrize(
     ("override", "named"),
     [
@@ -346,9 +264,9 @@ def test_cli_lists_presets_and_keys(capsys):
 
 @pytest.mark.slow
 def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
+    from mgdepth.checkpoint import load_networks, read_weights
     from mgdepth.cli import main
     from mgdepth.config import load_config_file
-    from mgdepth.train.checkpoint import load_networks, read_weights
 
     data = write_tiny_dataset(tmp_path / "data")
     run = tmp_path / "run"
@@ -361,7 +279,7 @@ def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
         "--out",
         str(run),
         "--no-progress",
-        *_tiny_args(),
+        *tiny_train_args(),
         "epochs=1",
         "epoch_size=2",
         "image_log_every=2",
@@ -405,7 +323,7 @@ def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
         "--no-progress",
         "--init-from",
         str(run),
-        *_tiny_args(),
+        *tiny_train_args(),
         "epochs=1",
         "epoch_size=1",
         "num_scales=2",
@@ -446,14 +364,14 @@ def test_stop_request_flags_the_first_signal_and_interrupts_on_the_second():
 @pytest.mark.slow
 def test_sigterm_to_the_process_group_saves_a_loadable_last_and_exits_143(tmp_path):
     """As a scheduler stops a job: SIGTERM to the trainer and its DataLoader worker."""
-    from mgdepth.train.checkpoint import load_networks, load_training_state, resolve_checkpoint
+    from mgdepth.checkpoint import load_networks, load_training_state, resolve_checkpoint
 
     data = write_tiny_dataset(tmp_path / "data")
     run = tmp_path / "run"
     command = [sys.executable, "-m", "mgdepth.cli", "train", "--data", str(data), "--out", str(run)]
     command += [
         "--no-progress",
-        *_tiny_args(),
+        *tiny_train_args(),
         "epochs=1000",
         "num_scales=1",
         "val_batches=0",
@@ -489,8 +407,8 @@ def test_sigterm_to_the_process_group_saves_a_loadable_last_and_exits_143(tmp_pa
 
 
 def test_init_from_takes_the_networks_both_sides_have(tmp_path, capsys):
+    from mgdepth import checkpoint as ckpt
     from mgdepth.networks import build_networks
-    from mgdepth.train import checkpoint as ckpt
     from mgdepth.train.ddp import DistContext
     from mgdepth.train.loop import _init_weights
 
@@ -512,7 +430,7 @@ def test_init_from_takes_the_networks_both_sides_have(tmp_path, capsys):
 
 
 def test_resume_applies_an_overridden_learning_rate(tmp_path):
-    from mgdepth.train.checkpoint import load_training_state
+    from mgdepth.checkpoint import load_training_state
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data")
@@ -527,7 +445,7 @@ def test_resume_applies_an_overridden_learning_rate(tmp_path):
 
 
 def test_fine_tuning_validates_the_start_so_best_is_never_worse(tmp_path):
-    from mgdepth.train.checkpoint import read_manifest
+    from mgdepth.checkpoint import read_manifest
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data")
@@ -544,8 +462,7 @@ def test_fine_tuning_validates_the_start_so_best_is_never_worse(tmp_path):
 
 
 def test_fixed_validation_draw_keeps_the_same_batches_every_epoch():
-    from mgdepth.config import resolve_config
-    from mgdepth.train.loop import validation_batches
+    from mgdepth.train.batches import validation_batches
 
     fresh = resolve_config("cpu-small", ["val_batches=3"])
     fixed = resolve_config("cpu-small", ["val_batches=3", "val_draw=fixed"])

@@ -11,7 +11,7 @@ Depth is in the network's own (monocular, relative) scale, unless a camera heigh
 the road plane fitted to each depth map makes it metric (``predict_depth(image, camera_height=1.65,
 intrinsics=K)``; ``predict_metric_depth`` also returns the plane and scale; :mod:`mgdepth.metric_scale`).
 
-Relative poses (see :func:`combine_snippet_transforms`): the PoseNet sees snippets of
+Relative poses (see :func:`mgdepth.trajectory.combine_snippet_transforms`): the PoseNet sees snippets of
 ``sequence_length`` frames with the target in the middle and returns ``T_target->source``. The snippet
 centred at frame i gives ``T_{i->i+1}`` directly (forward estimate); the snippet centred at i+1 gives
 ``T_{i+1->i}``, whose inverse is a second (backward) estimate. ``combine="average"`` (default) averages
@@ -32,10 +32,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from mgdepth.checkpoint import load_networks, resolve_checkpoint
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
-
-COMBINE_MODES = ("average", "forward")
+from mgdepth.geometry import disparity_to_depth, inverse_warp, pose_vec_to_mat
+from mgdepth.intrinsics import resize_intrinsics
+from mgdepth.losses import boolean_mask, mask_processing
+from mgdepth.metric_scale import NoGroundPlaneError, check_camera_height, estimate_scale
+from mgdepth.networks.fuse import finest_only, prepare_for_inference
+from mgdepth.perf import resolve_device
+from mgdepth.pose_refine import refine_relative_poses
+from mgdepth.poses import rigid_inverse
+from mgdepth.trajectory import COMBINE_MODES, chain_relative_poses, combine_snippet_transforms
 
 __all__ = [
     "COMBINE_MODES",
@@ -46,85 +54,6 @@ __all__ = [
     "combine_snippet_transforms",
     "load_model",
 ]
-
-
-# --------------------------------------------------------------------------- pure pose helpers
-
-
-def _rigid_inverse(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms (..., 4, 4) via R^T."""
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _average_rigid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Midpoint of two sets of rigid transforms (n,4,4): mean translation, quaternion midpoint (the
-    normalised sum of sign-aligned unit quaternions is the slerp midpoint)."""
-    from mgdepth.evaluation.poses_io import matrix_to_quaternion, quaternion_to_matrix
-
-    qa, qb = matrix_to_quaternion(a[:, :3, :3]), matrix_to_quaternion(b[:, :3, :3])
-    qb = np.where((qa * qb).sum(-1, keepdims=True) < 0, -qb, qb)
-    out = np.tile(np.eye(4), (a.shape[0], 1, 1))
-    out[:, :3, :3] = quaternion_to_matrix(qa + qb)
-    out[:, :3, 3] = 0.5 * (a[:, :3, 3] + b[:, :3, 3])
-    return out
-
-
-def combine_snippet_transforms(snippets: np.ndarray, combine: str = "average") -> np.ndarray:
-    """Consecutive transforms T_{i->i+1} (N-1,4,4) from the PoseNet outputs of every snippet.
-
-    ``snippets[j]`` (S,4,4) holds ``T_{c->c+k}`` of the snippet centred at ``c = j + S//2`` for the
-    offsets ``k = -S/2..-1, 1..S/2`` in that order (the network's source order), so N = len + S.
-    Pair (i, i+1) is estimated from a snippet centred at c that contains both frames as
-    ``T_{c->i+1} @ inv(T_{c->i})`` (with T_{c->c} = I): c = i is the forward estimate, c = i+1 the
-    inverted backward one. ``average`` averages those two where both exist, ``forward`` prefers c = i;
-    a pair with neither (the ends, and 5-frame snippets) uses the nearest snippet.
-    """
-    if combine not in COMBINE_MODES:
-        raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
-    snippets = np.asarray(snippets, dtype=np.float64)
-    if snippets.ndim != 4 or snippets.shape[2:] != (4, 4) or snippets.shape[1] % 2 or not len(snippets):
-        raise MgdepthError(
-            f"snippet transforms must be (C, S, 4, 4) with S even and C >= 1, got {snippets.shape}"
-        )
-    count, sources = snippets.shape[:2]
-    half = sources // 2
-    n = count + sources  # frames
-    eye = np.tile(np.eye(4), (count, 1, 1))
-    # offsets[c_index][k + half] = T_{c -> c+k} for k = -half..half
-    offsets = np.concatenate([snippets[:, :half], eye[:, None], snippets[:, half:]], axis=1)
-    first, last = half, n - 1 - half  # valid snippet centres
-
-    def estimate(pairs: np.ndarray, centres: np.ndarray) -> np.ndarray:
-        rows = centres - half
-        to_next = offsets[rows, pairs + 1 - centres + half]
-        to_this = offsets[rows, pairs - centres + half]
-        return to_next @ _rigid_inverse(to_this)
-
-    pairs = np.arange(n - 1)
-    has_fwd = (pairs >= first) & (pairs <= last)
-    has_bwd = (pairs + 1 >= first) & (pairs + 1 <= last)
-    nearest = np.clip(pairs, first, last)
-    out = estimate(pairs, np.where(has_fwd, pairs, np.where(has_bwd, pairs + 1, nearest)))
-    if combine == "average":
-        both = np.flatnonzero(has_fwd & has_bwd)
-        if both.size:
-            out[both] = _average_rigid(out[both], estimate(both, both + 1))
-    return out
-
-
-def chain_relative_poses(relative: np.ndarray) -> np.ndarray:
-    """Camera-to-world poses (N,4,4) from T_{i->i+1} (N-1,4,4): P_0 = I, P_{i+1} = P_i @ inv(T_{i->i+1})."""
-    relative = np.asarray(relative, dtype=np.float64)
-    poses = np.tile(np.eye(4), (len(relative) + 1, 1, 1))
-    steps = _rigid_inverse(relative)
-    for i, step in enumerate(steps):
-        poses[i + 1] = poses[i] @ step
-    return poses
 
 
 # --------------------------------------------------------------------------- results
@@ -142,7 +71,7 @@ class MaskPrediction:
     poses: np.ndarray  # (S,4,4) float64 T_target->source
     masks: np.ndarray  # MaskNet M at the finest scale (S,h,w), float32 in (0,1)
     boolean_masks: np.ndarray  # M_b, Eq. (12): M > theta (S,h,w) bool
-    synthesized: np.ndarray  # Î_s, inverse warp of each source (Eq. 3) (S,h,w,3)
+    synthesized: np.ndarray  # Î_s, inverse warp of each source (Eq. (3)) (S,h,w,3)
     valid: np.ndarray  # geometric validity of Î_s (inside the source, in front) (S,h,w) bool
     masked_target: np.ndarray  # I_t^{M_b} = M_b I_t, Eq. (13) (S,h,w,3): the discriminator's real input
     masked_synthesized: np.ndarray  # Î_s^{M_b} = M_b Î_s, Eq. (14) (S,h,w,3): its fake input
@@ -210,8 +139,6 @@ class DepthPoseModel:
     """
 
     def __init__(self, nets, config: Config, device: torch.device, checkpoint: Path | None = None) -> None:
-        from mgdepth.networks.fuse import finest_only, prepare_for_inference
-
         self.config = config
         self.device = device
         self.checkpoint = checkpoint
@@ -302,8 +229,6 @@ class DepthPoseModel:
             single = not isinstance(results, list)
             for i, r in enumerate([results] if single else results):
                 if not r.ok:
-                    from mgdepth.metric_scale import NoGroundPlaneError
-
                     raise NoGroundPlaneError(f"image {i}: {r.reason}")
             return results.depth if single else [r.depth for r in results]
         if intrinsics is not None:
@@ -329,8 +254,6 @@ class DepthPoseModel:
         sits ``camera_height`` metres above it (:mod:`mgdepth.metric_scale`; ``fit_options`` go to
         its ``fit_ground_plane``). ``intrinsics``: 3x3 at the images' size, or a list, one per image.
         For a whole sequence, :class:`mgdepth.metric_scale.SequenceScale` gives one robust scale."""
-        from mgdepth.metric_scale import check_camera_height, estimate_scale
-
         camera_height = check_camera_height(camera_height)
         if intrinsics is None:
             raise MgdepthError(
@@ -358,8 +281,6 @@ class DepthPoseModel:
 
     def _run_pose(self, snippets: list[torch.Tensor]) -> np.ndarray:
         """(B, L, 3, h, w) snippets -> (B, S, 4, 4) float64 T_target->source."""
-        from mgdepth.geometry import pose_vec_to_mat
-
         batch = torch.stack(snippets)
         half = self.sequence_length // 2
         target = batch[:, half]
@@ -442,9 +363,6 @@ class DepthPoseModel:
         self, relative: np.ndarray, kept: _KeptFrames, K: np.ndarray, steps: int, batch_size: int
     ) -> np.ndarray:
         """Photometric refinement of every T_{i->i+1}, in chunks of ``2 * batch_size`` pairs."""
-        from mgdepth.geometry import resize_intrinsics
-        from mgdepth.pose_refine import refine_relative_poses
-
         K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
         K_net = torch.as_tensor(K_net, dtype=torch.float32, device=self.device)
         out = relative.copy()
@@ -454,14 +372,14 @@ class DepthPoseModel:
             targets = torch.stack([kept.images[i + 1] for i in pairs]).float() / 255.0
             sources = torch.stack([kept.images[i] for i in pairs]).float() / 255.0
             with torch.inference_mode():
-                depth = 1.0 / self._disparity(targets)
+                depth = disparity_to_depth(self._disparity(targets))
             # The pair's target is frame i+1, so it starts from T_{i+1->i} = inv(T_{i->i+1}).
-            T_init = torch.as_tensor(_rigid_inverse(relative[start : start + len(pairs)]), device=self.device)
+            T_init = torch.as_tensor(rigid_inverse(relative[start : start + len(pairs)]), device=self.device)
             cfg = self.config
             refined = refine_relative_poses(
                 targets, sources, depth, T_init.float(), K_net, steps, cfg.alpha3, cfg.rotation_mode
             )
-            out[start : start + len(pairs)] = _rigid_inverse(refined.double().cpu().numpy())
+            out[start : start + len(pairs)] = rigid_inverse(refined.double().cpu().numpy())
         return out
 
     def predict_trajectory(
@@ -494,12 +412,10 @@ class DepthPoseModel:
     def predict_masks(
         self, target: np.ndarray, sources: Sequence[np.ndarray], intrinsics: np.ndarray
     ) -> MaskPrediction:
-        """MaskNet masks, synthesized views Î_s and the Boolean-masked real/fake pair (Eq. 12-14) for
-        one snippet: ``target`` and ``sources`` (``sequence_length - 1`` frames in temporal order, the
-        target being the middle frame) uint8 HxWx3 of one size; ``intrinsics`` 3x3 at that size."""
-        from mgdepth.geometry import inverse_warp, pose_vec_to_mat, resize_intrinsics
-        from mgdepth.losses import boolean_mask, mask_processing
-
+        """MaskNet masks, synthesized views Î_s and the Boolean-masked real/fake pair (Eq. (12),
+        Eq. (13) and Eq. (14)) for one snippet: ``target`` and ``sources`` (``sequence_length - 1``
+        frames in temporal order, the target being the middle frame) uint8 HxWx3 of one size;
+        ``intrinsics`` 3x3 at that size."""
         if not self.config.use_mask or not self.pose_net.with_mask:
             raise MgdepthError(
                 f"checkpoint {self.checkpoint} was trained without the MaskNet (use_mask=false); "
@@ -522,7 +438,7 @@ class DepthPoseModel:
         with torch.inference_mode():
             tgt = self._image_tensor(target)  # (1,3,h,w)
             src = torch.cat([self._image_tensor(s) for s in srcs])  # (S,3,h,w)
-            depth = 1.0 / self._disparity(tgt)  # (1,1,h,w)
+            depth = disparity_to_depth(self._disparity(tgt))  # (1,1,h,w)
             poses, masks = self.pose_net(tgt, src[None])
             T = pose_vec_to_mat(poses[0].float(), self.config.rotation_mode)  # (S,4,4)
             S = src.shape[0]
@@ -530,7 +446,8 @@ class DepthPoseModel:
             synth, valid = inverse_warp(src, depth.expand(S, 1, *hw), T, K_t)  # Eq. (3)
             mask = masks[0][0].float().unsqueeze(1)  # finest scale, (S,1,h,w)
             tgt_rep = tgt.expand(S, 3, *hw)
-            real_b, fake_b = mask_processing(tgt_rep, synth, mask, "boolean", self.config.theta)  # (13)-(14)
+            # Eq. (13), Eq. (14)
+            real_b, fake_b = mask_processing(tgt_rep, synth, mask, "boolean", self.config.theta)
             real_f, _ = mask_processing(tgt_rep, synth, mask, "float", self.config.theta)  # Eq. (16)
             m_b = boolean_mask(mask, self.config.theta)  # Eq. (12)
 
@@ -556,9 +473,6 @@ class DepthPoseModel:
 def load_model(checkpoint: str | Path, device: str | torch.device = "auto") -> DepthPoseModel:
     """Load a run folder (its best checkpoint, else its last), a checkpoint folder or a
     ``.safetensors`` file onto ``device`` ("auto" = CUDA when available, else CPU)."""
-    from mgdepth.perf import resolve_device
-    from mgdepth.train.checkpoint import load_networks, resolve_checkpoint
-
     dev = resolve_device(str(device)) if not isinstance(device, torch.device) else device
     resolved = resolve_checkpoint(checkpoint)
     nets, cfg = load_networks(resolved, device=dev)

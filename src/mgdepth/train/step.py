@@ -17,9 +17,11 @@ import torch.nn.functional as F
 from mgdepth import losses
 from mgdepth.config import Config
 from mgdepth.data.classes import CLASS_GROUPS
+from mgdepth.evaluation.depth import METRIC_KEYS, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.geometry import (
     depth_consistency_pair,
+    disparity_to_depth,
     invert_pose,
     pose_vec_to_mat,
     sample,
@@ -106,7 +108,8 @@ def use_valid_mask_in_rec(cfg: Config) -> bool:
 
 
 def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> GeneratorOutput:
-    """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (2)-(9)."""
+    """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (4), Eq. (5),
+    Eq. (6) and Eq. (8)."""
     tgt, srcs, K = batch["tgt"], batch["srcs"], batch["K"].float()
     with_src_depth = cfg.use_scale or cfg.bidirectional or cfg.self_discovered_mask
     depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if with_src_depth else tgt
@@ -148,7 +151,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         srcs_s = _resize(srcs.flatten(0, 1), (h, w)).float()
         tgt_p, srcs_p = _photometric(tgt_s, cfg), _photometric(srcs_s, cfg)
         K_s = scale_intrinsics_torch(K, w / W).repeat_interleave(S, 0)
-        depth_t = (1.0 / disp_t).repeat_interleave(S, 0)
+        depth_t = disparity_to_depth(disp_t).repeat_interleave(S, 0)
         coords = source_coordinates(depth_t, T, K_s)
         grid, _, valid = coords
         synth = sample(srcs_p, grid)
@@ -156,7 +159,9 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         error = losses.reconstruction_error(tgt_rep, synth, cfg.alpha3, l1_clip)  # Eq. (4)
         consistency = None
         if cfg.use_scale or cfg.self_discovered_mask:
-            consistency = depth_consistency_pair(depth_t, 1.0 / disp_s, T, K_s, coords=coords)  # Eq. (7)
+            consistency = depth_consistency_pair(  # Eq. (7)
+                depth_t, disparity_to_depth(disp_s), T, K_s, coords=coords
+            )
         if cfg.self_discovered_mask:
             # Not in the paper (SC-SfMLearner's with_mask): pixels whose two depths disagree (moving
             # objects, occlusions) weigh less in Eq. (4); not detached, as SC-SfMLearner.
@@ -186,19 +191,19 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         smooth_t = (
             smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 0] if with_src_depth else smooth_disp
         )
-        smooth_map = smooth_t if cfg.smooth_target == "disparity" else 1.0 / smooth_t
+        smooth_map = smooth_t if cfg.smooth_target == "disparity" else disparity_to_depth(smooth_t)
         smooth_img = _photometric(_resize(tgt, smooth_t.shape[-2:]).float(), cfg)
         # Eq. (5), with GeoNet's per-scale decay
         smooth = losses.smoothness_loss(smooth_map, smooth_img, cfg.smooth_order) / (2**s)
         if cfg.bidirectional:
             # Not in the paper (SC-SfMLearner): each source is also reconstructed from the target with
             # its own depth, so every frame DepthNet sees is supervised, at the cost of a warp.
-            depth_src = 1.0 / disp_s
+            depth_src = disparity_to_depth(disp_s)
             grid_r, _, valid_r = source_coordinates(depth_src, T_inv, K_s)
             error_r = losses.reconstruction_error(srcs_p, sample(tgt_rep, grid_r), cfg.alpha3, l1_clip)
             rec = 0.5 * (rec + losses.reconstruction_loss(error_r, valid_r))
             smooth_src = smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 1:].flatten(0, 1)
-            smooth_src = smooth_src if cfg.smooth_target == "disparity" else 1.0 / smooth_src
+            smooth_src = smooth_src if cfg.smooth_target == "disparity" else disparity_to_depth(smooth_src)
             src_img = _photometric(_resize(srcs.flatten(0, 1), smooth_src.shape[-2:]).float(), cfg)
             smooth_r = losses.smoothness_loss(smooth_src, src_img, cfg.smooth_order) / (2**s)
             smooth = 0.5 * (smooth + smooth_r)
@@ -240,17 +245,22 @@ def _per_pixel_minimum(error, valid, mask, weight, B: int, S: int):
     return best, pick(mask), pick(weight)
 
 
-def adversarial_inputs(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
-    """(real, fake) discriminator inputs, one pair per source view: Eq. (11), (13)-(14) or (16)."""
+def gan_operands(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
+    """(target, synthesized, mask, valid) of the masked adversarial objective, one row per source view
+    (:func:`mgdepth.losses.masked_gan_loss`); ``valid`` is None unless ``disc_valid_mask``."""
     B, S, C, H, W = out.synthesized.shape
     target = batch["tgt"].float().repeat_interleave(S, 0)
-    fake = out.synthesized.flatten(0, 1)
+    synthesized = out.synthesized.flatten(0, 1)
     mask = out.masks[0].flatten(0, 1).unsqueeze(1) if out.masks is not None else None
-    real, fake = losses.mask_processing(target, fake, mask, cfg.mask_processing, cfg.theta)
-    if cfg.disc_valid_mask:
-        valid = out.valid.flatten(0, 1).to(fake.dtype)
-        real, fake = real * valid, fake * valid
-    return real, fake
+    valid = out.valid.flatten(0, 1) if cfg.disc_valid_mask else None
+    return target, synthesized, mask, valid
+
+
+def adversarial_inputs(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
+    """(real, fake) discriminator inputs, one pair per source view: Eq. (11), Eq. (13) and Eq. (14), or
+    Eq. (16) (:func:`mgdepth.losses.masked_gan_inputs`)."""
+    target, synthesized, mask, valid = gan_operands(out, batch, cfg)
+    return losses.masked_gan_inputs(target, synthesized, mask, cfg.mask_processing, cfg.theta, valid)
 
 
 def _accuracy(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> float:
@@ -311,25 +321,31 @@ def train_step(
     gan_on = cfg.use_gan and nets.disc is not None and opts.disc is not None and step >= cfg.gan_warmup_steps
     terms = dict(out.terms)
     if gan_on:
-        real, fake = adversarial_inputs(out, batch, cfg)
-        n = real.shape[0]
-        with precision.autocast():
-            # One forward over real and fake together: one DDP reduction, one pass of the convs.
-            logits = nets.disc(torch.cat([real.detach(), fake.detach()], 0)).float()
-        d_loss = losses.discriminator_loss(logits[:n], logits[n:])
+        # The masked adversarial objective (Eq. (11), Eq. (15) or Eq. (17) by cfg.mask_processing).
+        target, synthesized, mask, valid = gan_operands(out, batch, cfg)
+        operands = (target, synthesized, mask, cfg.mask_processing, cfg.theta)
+
+        def d_forward(x: torch.Tensor) -> torch.Tensor:
+            with precision.autocast():
+                return nets.disc(x).float()
+
+        # One forward over real and fake together: one DDP reduction, one pass of the convs.
+        d_loss, real_logits, fake_logits = losses.masked_gan_loss(
+            d_forward, *operands, "discriminator", valid
+        )
         if all_finite(d_loss):  # agreed across DDP ranks, so no rank waits in a skipped all-reduce
             opts.disc.zero_grad(set_to_none=True)
             precision.backward(d_loss)
             precision.step(opts.disc, nets.disc.parameters(), cfg.grad_clip)
         stats["disc"] = float(d_loss.detach())
-        stats["d_real"] = float(torch.sigmoid(logits[:n].detach()).mean())
-        stats["d_fake"] = float(torch.sigmoid(logits[n:].detach()).mean())
-        stats["d_acc"] = _accuracy(logits[:n].detach(), logits[n:].detach())
+        stats["d_real"] = float(torch.sigmoid(real_logits.detach()).mean())
+        stats["d_fake"] = float(torch.sigmoid(fake_logits.detach()).mean())
+        stats["d_acc"] = _accuracy(real_logits.detach(), fake_logits.detach())
         disc = _unwrap(nets.disc)
         disc.requires_grad_(False)  # the generator's adversarial pass must not touch D's gradients
         try:
             with precision.autocast():
-                terms["gan"] = losses.generator_adversarial_loss(disc(fake))
+                terms["gan"] = losses.masked_gan_loss(disc, *operands, "generator", valid)
         finally:
             disc.requires_grad_(True)
     total = losses.total_generator_loss(terms, cfg)
@@ -382,8 +398,6 @@ def _class_abs_rel(depth, gt, batch) -> dict[str, float]:
 def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[str, float]:
     """Photometric error (Eq. (4) on valid pixels, finest scale) and, with ground truth, the seven
     depth metrics averaged over the batch's images (median-scaled, 1e-3 < gt < 80)."""
-    from mgdepth.evaluation.depth import evaluate_depth_pair
-
     nets.eval()
     out = forward_generator(nets, batch, cfg)
     B, S = out.synthesized.shape[:2]
@@ -394,7 +408,7 @@ def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[s
     if cfg.use_gan and getattr(nets, "disc", None) is not None:
         result.update(discriminator_accuracy(nets.disc, out, batch, cfg))
     if "depth" in batch and "has_depth" in batch and bool(batch["has_depth"].any()):
-        depth = (1.0 / out.tgt_disps[0]).cpu().numpy()[:, 0]
+        depth = disparity_to_depth(out.tgt_disps[0]).cpu().numpy()[:, 0]
         gt = batch["depth"].cpu().numpy()[:, 0]
         per_image = [
             evaluate_depth_pair(depth[i], gt[i], protocol="generic")
@@ -402,7 +416,7 @@ def validation_step(nets, batch: dict[str, torch.Tensor], cfg: Config) -> dict[s
             if bool(batch["has_depth"][i]) and (gt[i] > 1e-3).any()
         ]
         if per_image:
-            for key in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"):
+            for key in METRIC_KEYS:
                 result[key] = float(sum(m[key] for m in per_image) / len(per_image))
             result["depth_images"] = len(per_image)
         result.update(_class_abs_rel(depth, gt, batch))
