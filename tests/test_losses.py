@@ -137,8 +137,8 @@ def test_no_loss_pushes_the_depth_scale():
     d_ts, d_ss, valid = depth_consistency_pair(v["depth_t"], 1.2 * v["depth_s"], v["T_t2s"], v["K"])
     loss = losses.scale_consistency_loss(alpha * d_ts, alpha * d_ss, valid, 0.2)
     (grad,) = torch.autograd.grad(loss, alpha)
-    assert float(loss) > 0.01
-    assert abs(float(grad)) < 1e-6 * float(loss)
+    assert float(loss.detach()) > 0.01
+    assert abs(float(grad)) < 1e-6 * float(loss.detach())
     torch.manual_seed(0)
     disp = torch.rand(1, 1, 16, 16, dtype=torch.float64) + 0.5
     s = losses.smoothness_loss(alpha * disp, torch.rand(1, 3, 16, 16, dtype=torch.float64))
