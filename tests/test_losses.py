@@ -143,7 +143,7 @@ def test_no_loss_pushes_the_depth_scale():
     disp = torch.rand(1, 1, 16, 16, dtype=torch.float64) + 0.5
     s = losses.smoothness_loss(alpha * disp, torch.rand(1, 3, 16, 16, dtype=torch.float64))
     (grad_s,) = torch.autograd.grad(s, alpha)
-    assert abs(float(grad_s)) < 1e-6 * float(s)
+    assert abs(float(grad_s)) < 1e-6 * float(s.detach())
 
 
 def test_self_discovered_mask_is_sc_sfmlearners_weight():

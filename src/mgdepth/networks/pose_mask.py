@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from mgdepth.errors import MgdepthError
-from mgdepth.networks.resnet import check_image_batch
+from mgdepth.networks.resnet import check_snippet
 
 ENCODER_CHANNELS = (16, 32, 64, 128, 256)
 ENCODER_KERNELS = (7, 5, 3, 3, 3)
@@ -87,21 +87,9 @@ class PoseMaskNet(nn.Module):
         with torch.no_grad():
             self.pose_pred.weight.mul_(0.1)
 
-    def _check(self, target: torch.Tensor, sources: torch.Tensor) -> None:
-        check_image_batch(target, "PoseMaskNet target", 3)
-        if torch.jit.is_tracing():
-            return
-        b, _, h, w = target.shape
-        want = (b, self.num_sources, 3, h, w)
-        if sources.dim() != 5 or tuple(sources.shape) != want:
-            raise MgdepthError(
-                f"PoseMaskNet sources must have shape {want} (batch, num_sources, 3, H, W like the "
-                f"target), got {tuple(sources.shape)}; set sequence_length = num_sources + 1"
-            )
-
     def forward(self, target: torch.Tensor,
                 sources: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
-        self._check(target, sources)
+        check_snippet(target, sources, self.num_sources, "PoseMaskNet")
         b, s = sources.shape[0], sources.shape[1]
         x = torch.cat([target, sources.flatten(1, 2)], dim=1)
         x = (x - 0.5) / 0.5  # SfMLearner's input normalisation

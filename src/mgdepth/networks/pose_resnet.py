@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mgdepth.errors import MgdepthError
-from mgdepth.networks.resnet import ResNetEncoder, check_image_batch
+from mgdepth.networks.resnet import ResNetEncoder, check_snippet
 
 POSE_SCALING = 0.01  # monodepth2 / SC-SfMLearner scale the mean pose prediction by 0.01
 MAX_SCALES = 4
@@ -70,21 +70,9 @@ class PoseResNet(nn.Module):
                 nn.Conv2d(MASK_DECODER_CHANNELS[s], 1, 3, padding=1) for s in range(num_scales)
             )
 
-    def _check(self, target: torch.Tensor, sources: torch.Tensor) -> None:
-        check_image_batch(target, "PoseResNet target", 3)
-        if torch.jit.is_tracing():
-            return
-        b, _, h, w = target.shape
-        want = (b, self.num_sources, 3, h, w)
-        if sources.dim() != 5 or tuple(sources.shape) != want:
-            raise MgdepthError(
-                f"PoseResNet sources must have shape {want} (batch, num_sources, 3, H, W like the "
-                f"target), got {tuple(sources.shape)}; set sequence_length = num_sources + 1"
-            )
-
     def forward(self, target: torch.Tensor,
                 sources: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
-        self._check(target, sources)
+        check_snippet(target, sources, self.num_sources, "PoseResNet")
         b, s = sources.shape[0], sources.shape[1]
         pairs = torch.cat([target.unsqueeze(1).expand_as(sources), sources], dim=2).flatten(0, 1)
         feats = self.encoder((pairs - INPUT_MEAN) / INPUT_STD)  # strides 2, 4, 8, 16, 32

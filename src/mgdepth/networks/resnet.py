@@ -152,3 +152,17 @@ def check_image_batch(x: torch.Tensor, name: str, channels: int, multiple: int =
                 f"{_nearest_multiples(value, multiple)} (resize or crop the images, or set "
                 f"{label} in the config)"
             )
+
+
+def check_snippet(target: torch.Tensor, sources: torch.Tensor, num_sources: int, name: str) -> None:
+    """Raise MgdepthError unless ``target`` is (B,3,H,W) and ``sources`` is (B, num_sources, 3, H, W)."""
+    check_image_batch(target, f"{name} target", 3)
+    if torch.jit.is_tracing():
+        return
+    b, _, h, w = target.shape
+    want = (b, num_sources, 3, h, w)
+    if sources.dim() != 5 or tuple(sources.shape) != want:
+        raise MgdepthError(
+            f"{name} sources must have shape {want} (batch, num_sources, 3, H, W like the "
+            f"target), got {tuple(sources.shape)}; set sequence_length = num_sources + 1"
+        )
