@@ -18,12 +18,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from mgdepth.errors import MgdepthError
-from mgdepth.networks.resnet import ResNetEncoder, check_snippet
+from mgdepth.networks.resnet import SC_MEAN, SC_STD, ResNetEncoder, check_snippet
 
 POSE_SCALING = 0.01  # monodepth2 / SC-SfMLearner scale the mean pose prediction by 0.01
 MAX_SCALES = 4
 MASK_DECODER_CHANNELS = (16, 32, 64, 128, 256)  # finest first, monodepth2's decoder widths
-INPUT_MEAN, INPUT_STD = 0.45, 0.225  # SC-SfMLearner's / monodepth2's input normalisation
 
 
 class PoseResNet(nn.Module):
@@ -75,7 +74,7 @@ class PoseResNet(nn.Module):
         check_snippet(target, sources, self.num_sources, "PoseResNet")
         b, s = sources.shape[0], sources.shape[1]
         pairs = torch.cat([target.unsqueeze(1).expand_as(sources), sources], dim=2).flatten(0, 1)
-        feats = self.encoder((pairs - INPUT_MEAN) / INPUT_STD)  # strides 2, 4, 8, 16, 32
+        feats = self.encoder((pairs - SC_MEAN) / SC_STD)  # strides 2, 4, 8, 16, 32
         poses = POSE_SCALING * self.pose_decoder(feats[4]).mean(dim=(2, 3)).view(b, s, 6)
         if self.up_convs is None or self.fuse_convs is None or self.mask_heads is None:
             return poses, None

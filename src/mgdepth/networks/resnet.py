@@ -12,6 +12,9 @@ from torch import nn
 
 from mgdepth.errors import MgdepthError
 
+# SC-SfMLearner's (and monodepth2's) image normalisation: (x - 0.45) / 0.225 on images in [0, 1].
+SC_MEAN, SC_STD = 0.45, 0.225
+
 
 def conv3x3(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)

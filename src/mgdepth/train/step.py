@@ -28,9 +28,8 @@ from mgdepth.geometry import (
     scale_intrinsics_torch,
     source_coordinates,
 )
+from mgdepth.networks.resnet import SC_MEAN, SC_STD
 from mgdepth.train.ddp import all_finite
-
-PHOTOMETRIC_MEAN, PHOTOMETRIC_STD = 0.45, 0.225  # SC-SfMLearner's input normalisation
 
 
 @dataclass
@@ -152,6 +151,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         tgt_p, srcs_p = _photometric(tgt_s, cfg), _photometric(srcs_s, cfg)
         K_s = scale_intrinsics_torch(K, w / W).repeat_interleave(S, 0)
         depth_t = disparity_to_depth(disp_t).repeat_interleave(S, 0)
+        depth_s = disparity_to_depth(disp_s) if with_src_depth else None
         coords = source_coordinates(depth_t, T, K_s)
         grid, _, valid = coords
         synth = sample(srcs_p, grid)
@@ -159,9 +159,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         error = losses.reconstruction_error(tgt_rep, synth, cfg.alpha3, l1_clip)  # Eq. (4)
         consistency = None
         if cfg.use_scale or cfg.self_discovered_mask:
-            consistency = depth_consistency_pair(  # Eq. (7)
-                depth_t, disparity_to_depth(disp_s), T, K_s, coords=coords
-            )
+            consistency = depth_consistency_pair(depth_t, depth_s, T, K_s, coords=coords)  # Eq. (7)
         if cfg.self_discovered_mask:
             # Not in the paper (SC-SfMLearner's with_mask): pixels whose two depths disagree (moving
             # objects, occlusions) weigh less in Eq. (4); not detached, as SC-SfMLearner.
@@ -198,8 +196,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         if cfg.bidirectional:
             # Not in the paper (SC-SfMLearner): each source is also reconstructed from the target with
             # its own depth, so every frame DepthNet sees is supervised, at the cost of a warp.
-            depth_src = disparity_to_depth(disp_s)
-            grid_r, _, valid_r = source_coordinates(depth_src, T_inv, K_s)
+            grid_r, _, valid_r = source_coordinates(depth_s, T_inv, K_s)
             error_r = losses.reconstruction_error(srcs_p, sample(tgt_rep, grid_r), cfg.alpha3, l1_clip)
             rec = 0.5 * (rec + losses.reconstruction_loss(error_r, valid_r))
             smooth_src = smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 1:].flatten(0, 1)
@@ -216,7 +213,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             )
         if s == 0:
             # Î_s in [0, 1] for the discriminator and the figures, whatever space the loss used.
-            synth_unit = synth if srcs_p is srcs_s else sample(srcs_s, grid)
+            synth_unit = synth if cfg.photometric_space == "unit" else sample(srcs_s, grid)
             synthesized = synth_unit.reshape(B, S, C, h, w)
             valid0 = valid.reshape(B, S, 1, h, w)
     terms = {k: v / cfg.num_scales for k, v in sums.items()}
@@ -228,7 +225,7 @@ def _photometric(image: torch.Tensor, cfg: Config) -> torch.Tensor:
     SC-SfMLearner's normalised (x - 0.45) / 0.225, where SSIM's fixed constants weigh 20x less against
     the local variances, so low-contrast texture drives the loss (docs/method.md)."""
     if cfg.photometric_space == "normalized":
-        return (image - PHOTOMETRIC_MEAN) / PHOTOMETRIC_STD
+        return (image - SC_MEAN) / SC_STD
     return image
 
 
