@@ -62,6 +62,36 @@ def test_non_finite_loss_skips_the_update():
     assert torch.equal(before, next(nets.depth.parameters()))
 
 
+def test_a_non_finite_gradient_under_a_finite_loss_skips_the_update():
+    cfg = resolve_config("basic", ["depth_encoder=resnet18", "height=32", "width=64"])
+    nets = build_networks(cfg)
+    opts = make_optimizers(nets, cfg)
+    for value in (float("inf"), float("nan")):
+        last = list(nets.pose.parameters())[-1]
+        hook = last.register_hook(lambda g, value=value: torch.full_like(g, value))
+        before = [p.detach().clone() for p in nets.generator_parameters()]
+        result = train_step(nets, opts, _batch(1, 2, 32, 64), cfg, step=0)
+        hook.remove()
+        assert result.skipped and all(torch.isfinite(torch.tensor(v)) for v in result.losses.values())
+        assert all(torch.equal(a, b) for a, b in zip(before, nets.generator_parameters(), strict=True))
+
+
+def test_fused_adam_takes_the_papers_adam_step_on_cpu():
+    cfg = resolve_config("bmp", ["depth_encoder=resnet18", "height=32", "width=64", "lr=1e-3"])
+    nets = build_networks(cfg)
+    opts = make_optimizers(nets, cfg)
+    assert opts.gen.param_groups[0]["fused"] and opts.disc.param_groups[0]["fused"]
+    p = next(nets.depth.parameters())
+    before, grad = p.detach().clone(), torch.randn_like(p)
+    for q in nets.generator_parameters():
+        q.grad = torch.zeros_like(q)
+    p.grad = grad.clone()
+    opts.gen.step()
+    # Adam's first step by hand: m = (1-b1) g, v = (1-b2) g^2, bias-corrected to g and g^2
+    expected = before - 1e-3 * grad / (grad.abs() + 1e-8)
+    assert torch.allclose(p.detach(), expected, atol=1e-6)
+
+
 def test_geometry_and_losses_stay_float32_under_bf16_autocast():
     """Only the networks may run in bf16: warping with bf16 pixel coordinates is off by about a pixel."""
     from mgdepth.train.step import _generator_terms

@@ -444,6 +444,38 @@ def test_resume_applies_an_overridden_learning_rate(tmp_path):
     assert [g["lr"] for g in state["optimizers"]["disc"]["param_groups"]] == [3e-3]
 
 
+def test_learning_rates_drop_once_at_lr_drop_step():
+    from mgdepth.train.step import learning_rates
+
+    cfg = tiny_config(lr=2e-4, disc_lr=1e-4, lr_drop_step=3, lr_drop_factor=0.25)
+    assert [learning_rates(cfg, step) for step in (0, 2)] == [(2e-4, 1e-4)] * 2
+    assert [learning_rates(cfg, step) for step in (3, 10_000)] == [(5e-5, 2.5e-5)] * 2
+    constant = tiny_config(lr=2e-4, disc_lr=1e-4)  # lr_drop_step=0: the paper's constant rate
+    assert learning_rates(constant, 10**6) == (2e-4, 1e-4)
+    with pytest.raises(MgdepthError, match="lr_drop_factor"):
+        tiny_config(lr_drop_factor=0.0)
+
+
+def test_training_and_resume_follow_the_lr_drop(tmp_path):
+    from mgdepth.checkpoint import load_training_state
+    from mgdepth.train.loop import run_training
+
+    data = write_tiny_dataset(tmp_path / "data")
+    cfg = tiny_config(epochs=1, epoch_size=4, num_scales=1, max_steps=1, log_every=1, lr_drop_step=2)
+    train, val = datasets(data, cfg)
+    first = run_training(cfg, tmp_path / "run", train, val, progress_bar=False)
+    state = load_training_state(first.last)
+    assert [g["lr"] for g in state["optimizers"]["gen"]["param_groups"]] == [cfg.lr]
+    more = cfg.__class__(**{**cfg.to_dict(), "max_steps": 3})
+    done = run_training(more, tmp_path / "run", train, val, resume=True, progress_bar=False)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    logged = {x["step"]: x["lr"] for x in lines if x["split"] == "train"}
+    # the lr logged at step n is the one step n ran with (steps 1 and 2 before the drop, step 3 after it)
+    assert logged == {1: cfg.lr, 2: cfg.lr, 3: pytest.approx(cfg.lr * cfg.lr_drop_factor)}
+    state = load_training_state(done.last)
+    assert state["optimizers"]["disc"]["param_groups"][0]["lr"] == pytest.approx(cfg.disc_lr * 0.25)
+
+
 def test_fine_tuning_validates_the_start_so_best_is_never_worse(tmp_path):
     from mgdepth.checkpoint import read_manifest
     from mgdepth.train.loop import run_training

@@ -157,6 +157,11 @@ class Config:
     # ---- optimisation (Section IV-A)
     lr: float = key(2e-4, "Adam learning rate of DepthNet and PoseNet/MaskNet")
     disc_lr: float = key(2e-4, "Adam learning rate of the discriminator")
+    lr_drop_step: int = key(
+        0, "from this step on both learning rates are multiplied by lr_drop_factor; 0 = constant (paper)",
+        resume_safe=True,
+    )
+    lr_drop_factor: float = key(0.25, "what lr_drop_step multiplies both learning rates by", resume_safe=True)
     adam_beta1: float = key(0.9, "Adam beta1")
     adam_beta2: float = key(0.999, "Adam beta2")
     weight_decay: float = key(0.0, "Adam weight decay")
@@ -209,6 +214,7 @@ class Config:
             "grad_clip",
         ):
             need(getattr(self, key) >= 0 and getattr(self, key) == getattr(self, key), key, "must be >= 0")
+        need(0.0 < self.lr_drop_factor <= 1.0, "lr_drop_factor", "must be in (0, 1]")
         for key in ("alpha3", "alpha4", "theta"):
             need(0.0 <= getattr(self, key) <= 1.0, key, "must be in [0, 1]")
         for key in ("adam_beta1", "adam_beta2"):
@@ -230,6 +236,7 @@ class Config:
             "checkpoint_every",
             "gan_warmup_steps",
             "max_bad_steps",
+            "lr_drop_step",
             "log_every",
             "image_log_every",
         ):

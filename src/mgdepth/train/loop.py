@@ -38,7 +38,13 @@ from mgdepth.train.batches import (
     validation_batches,
 )
 from mgdepth.train.logging import RunLogger, training_images
-from mgdepth.train.step import Precision, make_optimizers, train_step, validation_step
+from mgdepth.train.step import (
+    Precision,
+    make_optimizers,
+    set_learning_rates,
+    train_step,
+    validation_step,
+)
 
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + signal number, as shells report them
 
@@ -406,6 +412,7 @@ def _train_epoch(run: _Run, run_nets, loader, epoch: int, device, stopper, deadl
         batch = to_device(batch, device, cfg.channels_last)
         keep = ctx.is_main and cfg.image_log_every > 0 and (progress.step + 1) % cfg.image_log_every == 0
         saved_buffers = _snapshot(buffers)
+        set_learning_rates(run.opts, cfg, progress.step)
         result = train_step(run_nets, run.opts, batch, cfg, progress.step, run.precision, keep_output=keep)
         progress.step += 1
         progress.batch_in_epoch += 1

@@ -38,16 +38,45 @@ class Optimizers:
     disc: torch.optim.Optimizer | None
 
 
+FUSED_ADAM_DEVICES = ("cpu", "cuda")
+
+
+def _adam(params, lr: float, cfg: Config) -> torch.optim.Adam:
+    """Adam; the fused kernel where torch has one for the parameters' device (the same update as the
+    per-parameter loop, about 4x faster on CPU: docs/performance.md)."""
+    params = list(params)
+    fused = bool(params) and all(p.device.type in FUSED_ADAM_DEVICES for p in params)
+    return torch.optim.Adam(
+        params,
+        lr=lr,
+        betas=(cfg.adam_beta1, cfg.adam_beta2),
+        weight_decay=cfg.weight_decay,
+        fused=fused or None,
+    )
+
+
 def make_optimizers(nets, cfg: Config) -> Optimizers:
-    """Adam for generator (DepthNet + PoseNet/MaskNet) and discriminator, Section IV-A."""
-    betas = (cfg.adam_beta1, cfg.adam_beta2)
-    gen = torch.optim.Adam(nets.generator_parameters(), lr=cfg.lr, betas=betas, weight_decay=cfg.weight_decay)
-    disc = None
-    if nets.disc is not None:
-        disc = torch.optim.Adam(
-            nets.disc.parameters(), lr=cfg.disc_lr, betas=betas, weight_decay=cfg.weight_decay
-        )
+    """Adam for generator (DepthNet + PoseNet/MaskNet) and discriminator, Section IV-A. Build it after
+    the networks are on their device (the fused kernel is chosen by it)."""
+    gen = _adam(nets.generator_parameters(), cfg.lr, cfg)
+    disc = None if nets.disc is None else _adam(nets.disc.parameters(), cfg.disc_lr, cfg)
     return Optimizers(gen=gen, disc=disc)
+
+
+def learning_rates(cfg: Config, step: int) -> tuple[float, float]:
+    """(generator, discriminator) learning rate for the step that follows ``step`` steps: constant as in
+    the paper, or multiplied by ``lr_drop_factor`` from ``lr_drop_step`` on (one step drop, not in the
+    paper: docs/method.md)."""
+    factor = cfg.lr_drop_factor if cfg.lr_drop_step and step >= cfg.lr_drop_step else 1.0
+    return cfg.lr * factor, cfg.disc_lr * factor
+
+
+def set_learning_rates(opts: Optimizers, cfg: Config, step: int) -> None:
+    """Write :func:`learning_rates` into every parameter group (also right after a resume)."""
+    gen_lr, disc_lr = learning_rates(cfg, step)
+    for opt, lr in ((opts.gen, gen_lr), (opts.disc, disc_lr)):
+        for group in opt.param_groups if opt is not None else []:
+            group["lr"] = lr
 
 
 @dataclass
@@ -288,9 +317,11 @@ def _unwrap(module: torch.nn.Module) -> torch.nn.Module:
 
 
 def _grads_finite(params: list[torch.nn.Parameter]) -> bool:
-    """One device sync (and, under DDP, one all-reduce) for every gradient together."""
-    flags = [torch.isfinite(p.grad).all() for p in params if p.grad is not None]
-    return all_finite(torch.stack(flags)) if flags else True
+    """One device sync (and, under DDP, one all-reduce) for every gradient together. A NaN or Inf makes
+    the total norm NaN or Inf; the foreach norm reads each gradient once (10x faster on CPU than an
+    isfinite per tensor). Gradients so large that their norm overflows float32 count as non-finite."""
+    grads = [p.grad for p in params if p.grad is not None]
+    return all_finite(torch.nn.utils.get_total_norm(grads)) if grads else True
 
 
 @dataclass
