@@ -9,6 +9,7 @@ from mgdepth.config import resolve_config
 from mgdepth.data.classes import CAR, GROUND, MOVING_CAR, OBJECT, SKY, group_masks, read_class_map
 from mgdepth.data.prepared import load_scene
 from mgdepth.data.world import render_sequence, render_world_dataset
+from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
 from mgdepth.train.step import GeneratorOutput, discriminator_accuracy
@@ -45,6 +46,25 @@ def test_depth_per_class_matches_a_hand_computed_case():
     assert two["objects"]["n_pixels"] == 4 and two["objects"]["abs_rel"] == pytest.approx(1.0)
     masks = group_masks(classes)
     assert masks["car"].sum() == 2 and masks["objects"].sum() == 3
+
+
+def test_depth_per_distance_matches_a_hand_computed_case():
+    from mgdepth.evaluation.depth_classes import evaluate_depth_by_distance
+
+    gt = np.array([[3.0, 8.0, 12.0], [30.0, 90.0, 0.0]])  # 90 m is beyond the 80 m cap, 0 invalid
+    pred = np.array([[6.0, 8.0, 12.0], [15.0, 1.0, 5.0]])  # median(3,8,12,30)=10 / median(6,8,12,15)=10
+    out = evaluate_depth_by_distance([pred], [gt], edges=(0, 5, 10, 20, 40))
+    # scale 1: 0-5 m predicted 6 for 3 (twice too far), 20-40 m 15 for 30 (half); 5-20 m exact
+    assert list(out) == ["0-5 m", "5-10 m", "10-20 m", "20-40 m"]
+    assert out["0-5 m"]["abs_rel"] == pytest.approx(1.0)
+    assert out["0-5 m"]["median_ratio"] == pytest.approx(2.0)
+    assert out["5-10 m"]["abs_rel"] == pytest.approx(0.0)
+    assert out["10-20 m"]["median_ratio"] == pytest.approx(1.0)
+    assert out["20-40 m"]["median_ratio"] == pytest.approx(0.5) and out["20-40 m"]["n_pixels"] == 1
+    empty = evaluate_depth_by_distance([pred], [gt], edges=(40, 60))  # only the capped 90 m pixel is there
+    assert empty == {}
+    with pytest.raises(MgdepthError, match="rise"):
+        evaluate_depth_by_distance([pred], [gt], edges=(10, 5))
 
 
 def test_pixel_categories_of_a_sideways_move_in_front_of_a_wall():
@@ -195,3 +215,9 @@ def test_eval_depth_breaks_depth_down_by_class_beside_the_baselines(tmp_path):
     # the baselines are scored on exactly the model's pixels
     for group, metrics in by_class["model"].items():
         assert by_class["constant"][group]["n_pixels"] == metrics["n_pixels"]
+    by_distance = json.loads(out.read_text())["by_distance"]
+    assert set(by_distance) == {"model", "constant", "layout"} and "5-10 m" in by_distance["model"]
+    pixels = sum(m["n_pixels"] for m in by_distance["model"].values())
+    # the bands cover every valid pixel once, as the disjoint classes do
+    disjoint = ("ground", "building", "car", "pole/tree/other")
+    assert pixels == sum(by_class["model"][g]["n_pixels"] for g in disjoint if g in by_class["model"])

@@ -68,6 +68,9 @@ def test_report_command_writes_self_contained_html_and_metrics(report_run, tmp_p
     summary = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))
     by_class = summary["depth"]["by_class"]
     assert set(by_class["model"]) >= {"ground", "objects"} and "layout" in by_class
+    assert "Depth per true distance" in page
+    by_distance = summary["depth"]["by_distance"]
+    assert "layout" in by_distance and all(m["median_ratio"] > 0 for m in by_distance["model"].values())
     coverage = summary["masknet"]["coverage"]
     assert set(coverage) == {"out_of_view", "occluded", "moving", "visible_static"}
     assert 0.0 <= coverage["visible_static"]["kept"] <= 1.0

@@ -15,7 +15,7 @@ import argparse
 import itertools
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -218,12 +218,15 @@ def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return 1.0 / (resize_bilinear(1.0 / (pred + 1e-6), hw) + 1e-6)
 
 
-def _depth_by_class(inputs, data: Path, max_depth: float) -> dict[str, dict[str, dict[str, float]]]:
-    """Per class group: the predictions beside a constant depth and, when the folder has a training
-    split with depth, the average-layout prior of its training frames."""
+def _depth_breakdowns(inputs, data: Path, max_depth: float) -> dict[str, dict[str, Any]]:
+    """Per class group and per true-distance band: the predictions beside a constant depth and, when
+    the folder has a training split with depth, the average-layout prior of its training frames."""
     from mgdepth import baselines
     from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
-    from mgdepth.evaluation.depth_classes import depth_by_class_with_baselines
+    from mgdepth.evaluation.depth_classes import (
+        depth_by_class_with_baselines,
+        depth_by_distance_with_baselines,
+    )
     from mgdepth.io import resolve_under
 
     prior = None
@@ -238,7 +241,11 @@ def _depth_by_class(inputs, data: Path, max_depth: float) -> dict[str, dict[str,
             prior = baselines.layout_prior(depths, max_depth=max_depth)
     except MgdepthError:
         pass  # no usable training split: the layout column is left out
-    return depth_by_class_with_baselines(*inputs, prior=prior, max_depth=max_depth)
+    preds, gts, _ = inputs
+    return {
+        "by_class": depth_by_class_with_baselines(*inputs, prior=prior, max_depth=max_depth),
+        "by_distance": depth_by_distance_with_baselines(preds, gts, prior=prior, max_depth=max_depth),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -262,7 +269,8 @@ def run(args: argparse.Namespace) -> int:
     max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
     samples = build_samples(args)
     per_image, kept_names, kept_depths = [], [], []
-    # Per-class breakdown (generic protocol, data with class maps): the arrays are kept for it.
+    # Per-class and per-distance breakdown (generic protocol, data with class maps, i.e. small prepared
+    # worlds): the arrays are kept for it.
     by_class_inputs: tuple[list, list, list] | None = None
     if args.protocol == "generic" and median_scaling and all(s.load_classes is not None for s in samples):
         by_class_inputs = ([], [], [])
@@ -310,10 +318,11 @@ def run(args: argparse.Namespace) -> int:
         med, spread = scales["median"], scales["std_over_median"]
         print(f"median scaling ratios: median {med:.3f}, std/median {spread:.3f}")
     print(f"{len(per_image)} images")
-    by_class = None
+    breakdowns = {}
     if by_class_inputs is not None:
-        by_class = _depth_by_class(by_class_inputs, args.data, max_depth)
-        print(format_class_table(by_class))
+        breakdowns = _depth_breakdowns(by_class_inputs, args.data, max_depth)
+        print(format_class_table(breakdowns["by_class"]))
+        print(format_class_table(breakdowns["by_distance"], label="true distance"))
     if args.json:
         atomic_write_json(
             args.json,
@@ -332,7 +341,7 @@ def run(args: argparse.Namespace) -> int:
                 "scale_ratios": scales,
                 "data": str(args.data),
                 "source": str(args.checkpoint or args.predictions),
-                **({"by_class": by_class} if by_class is not None else {}),
+                **breakdowns,
                 "per_image": per_image,
             },
         )

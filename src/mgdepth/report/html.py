@@ -132,6 +132,7 @@ def _metrics_section(ev: Evaluation) -> str:
         "per-pixel median depth of the training frames (the street's average layout), so beating the "
         "latter means depth is read from each image's geometry.</p>"
         + _class_table(ev)
+        + _distance_table(ev)
         + f"<h3>Trajectory: sequence {_esc(ev.sequence)}, {len(ev.gt_poses)} frames, {length:.0f} m</h3>"
         + _table(TRAJ_COLUMNS, traj_rows)
         + '<p class="caption">KITTI drift t_err and r_err (scale-aligned, sub-sequences of 100–800 m) '
@@ -151,28 +152,59 @@ def _metrics_section(ev: Evaluation) -> str:
 
 def _class_table(ev: Evaluation) -> str:
     """Abs Rel and δ<1.25 of the model and the baselines on the pixels of each class group."""
-    if not ev.depth_by_class:
+    return _group_table(
+        ev.depth_by_class,
+        "Depth per class (pixels pooled over the test frames)",
+        "class",
+        "Each image median-scaled on all its pixels as above, then its pixels split by the world's class "
+        "map. A layout prior does well on the ground; cars, poles and trees (\"objects\") are where depth "
+        "must be read from the image.",
+    )
+
+
+def _distance_table(ev: Evaluation) -> str:
+    """The same per band of true distance."""
+    return _group_table(
+        ev.depth_by_distance,
+        "Depth per true distance (pixels pooled over the test frames)",
+        "distance",
+        "Each image median-scaled on all its pixels, then its pixels split by their true distance. "
+        "pred/gt is the median of scaled prediction over truth: above 1 a band is predicted too far "
+        "against the rest of its image (e.g. near objects merged into the background), below 1 too near.",
+    )
+
+
+def _group_table(by_source, title: str, label: str, caption: str) -> str:
+    if not by_source:
         return ""
     sources = [("mgdepth", "model"), ("constant depth", "constant"), ("average layout", "layout")]
-    sources = [(label, key) for label, key in sources if key in ev.depth_by_class]
-    groups = list(ev.depth_by_class["model"])
-    head = "".join(f"<th>{_esc(label)} Abs Rel</th><th>δ&lt;1.25</th>" for label, _ in sources)
+    sources = [(name, key) for name, key in sources if key in by_source]
+    head = "".join(f"<th>{_esc(name)} Abs Rel</th><th>δ&lt;1.25</th>" for name, _ in sources)
     body = []
-    for g in groups:
+    for g, model in by_source["model"].items():
         cells = []
         for _, key in sources:
-            m = ev.depth_by_class[key].get(g, {})
+            m = by_source[key].get(g, {})
             cells.append(f"<td>{_fmt(m.get('abs_rel'))}</td><td>{_fmt(m.get('a1'))}</td>")
-        n = ev.depth_by_class["model"][g]["n_pixels"]
-        body.append(f"<tr><td>{_esc(g)}</td><td>{n}</td>{''.join(cells)}</tr>")
+        ratio = _fmt(model.get("median_ratio"))
+        body.append(f"<tr><td>{_esc(g)}</td><td>{model['n_pixels']}</td><td>{ratio}</td>{''.join(cells)}</tr>")
     return (
-        "<h3>Depth per class (pixels pooled over the test frames)</h3>"
-        f"<table><thead><tr><th>class</th><th>pixels</th>{head}</tr></thead><tbody>{''.join(body)}"
-        "</tbody></table>"
-        '<p class="caption">Each image median-scaled on all its pixels as above, then its pixels split by '
-        "the world's class map. A layout prior does well on the ground; cars, poles and trees "
-        "(\"objects\") are where depth must be read from the image.</p>"
+        f"<h3>{_esc(title)}</h3>"
+        f"<table><thead><tr><th>{_esc(label)}</th><th>pixels</th><th>mgdepth pred/gt</th>{head}</tr></thead>"
+        f"<tbody>{''.join(body)}</tbody></table>"
+        f'<p class="caption">{_esc(caption)}</p>'
     )
+
+
+def _group_lines(title: str, by_source, width: int) -> str:
+    """Plain-text abs rel per group for the model and the baselines, and the model's pred/gt."""
+    keys = [k for k in ("model", "constant", "layout") if k in by_source]
+    row = [f"{title:<{width}}"] + [f"{k.replace('model', 'mgdepth'):>9}" for k in keys] + [f"{'pred/gt':>8}"]
+    out = [" ".join(row)]
+    for g, model in by_source["model"].items():
+        vals = [f"{_fmt(by_source[k].get(g, {}).get('abs_rel')):>9}" for k in keys]
+        out.append(" ".join([f"{g:<{width}}", *vals, f"{_fmt(model.get('median_ratio')):>8}"]))
+    return "\n".join(out)
 
 
 def _masknet_tables(ev: Evaluation) -> str:
@@ -414,15 +446,10 @@ def format_summary(ev: Evaluation) -> str:
             f"{label:<{width}} {_fmt(t['t_err'], 2):>8} {_fmt(t['r_err'], 2):>13} {_fmt(t['ate'], 2):>8}"
         )
     text = "\n".join(lines) + "\n\n" + "\n".join(traj)
-    if ev.depth_by_class:
-        bc = ev.depth_by_class
-        keys = [k for k in ("model", "constant", "layout") if k in bc]
-        row = [f"{'abs rel per class':<{width}}"] + [f"{k.replace('model', 'mgdepth'):>9}" for k in keys]
-        out = [" ".join(row)]
-        for g in bc["model"]:
-            vals = [f"{_fmt(bc[k].get(g, {}).get('abs_rel')):>9}" for k in keys]
-            out.append(" ".join([f"{g:<{width}}", *vals]))
-        text += "\n\n" + "\n".join(out)
+    breakdowns = (("abs rel per class", ev.depth_by_class), ("abs rel per distance", ev.depth_by_distance))
+    for title, groups in breakdowns:
+        if groups:
+            text += "\n\n" + _group_lines(title, groups, width)
     if ev.masknet is not None:
         c, d = ev.masknet.coverage, ev.masknet.discriminator
         text += (

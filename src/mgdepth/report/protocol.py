@@ -30,7 +30,7 @@ from mgdepth.data.world import held_out_seed, render_held_out_world
 from mgdepth.defaults import REFINE_STEPS
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import aggregate, evaluate_depth_pair
-from mgdepth.evaluation.depth_classes import depth_by_class_with_baselines
+from mgdepth.evaluation.depth_classes import depth_by_class_with_baselines, depth_by_distance_with_baselines
 from mgdepth.evaluation.masknet import evaluate_masknet
 from mgdepth.evaluation.odometry import anchor, evaluate_trajectory
 from mgdepth.io import read_image, resolve_under
@@ -197,6 +197,7 @@ class Evaluation:
     notes: list[str] = field(default_factory=list)
     refine_steps: int = 0  # steps of the "refined" trajectory row; 0 = no such row
     depth_by_class: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # model/... -> group
+    depth_by_distance: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # ... -> band
     masknet: Any | None = None  # mgdepth.evaluation.masknet.MaskNetEvaluation, with true geometry
 
     def summary(self) -> dict[str, Any]:
@@ -215,10 +216,12 @@ class Evaluation:
                 **{name: {k: _finite_or_none(v) for k, v in m.items()} for name, m in self.depth.items()},
                 "by_class": {
                     "protocol": "each image median-scaled on all its pixels, errors pooled per class group",
-                    **{
-                        name: {g: {k: _finite_or_none(v) for k, v in m.items()} for g, m in groups.items()}
-                        for name, groups in self.depth_by_class.items()
-                    },
+                    **_groups_summary(self.depth_by_class),
+                },
+                "by_distance": {
+                    "protocol": "each image median-scaled on all its pixels, errors pooled per band of true "
+                    "distance; median_ratio = median(scaled prediction / gt)",
+                    **_groups_summary(self.depth_by_distance),
                 },
             },
             "masknet": None
@@ -296,6 +299,8 @@ def evaluate(
     else:
         notes.append("average-layout baseline skipped: no training frames with depth of one size")
     depth = {"model": aggregate(per_image), **baselines.evaluate_depth_baselines(test.depths, prior)}
+    stage("depth per distance")
+    depth_by_distance = depth_by_distance_with_baselines(preds, test.depths, prior)
     depth_by_class = {}
     if test.classes and all(c is not None for c in test.classes):
         stage("depth per class")
@@ -381,8 +386,16 @@ def evaluate(
         notes=notes,
         refine_steps=refine_steps,
         depth_by_class=depth_by_class,
+        depth_by_distance=depth_by_distance,
         masknet=masknet,
     )
+
+
+def _groups_summary(by_source: dict[str, dict[str, dict[str, float]]]) -> dict[str, Any]:
+    return {
+        name: {g: {k: _finite_or_none(v) for k, v in m.items()} for g, m in groups.items()}
+        for name, groups in by_source.items()
+    }
 
 
 def evaluate_run(
