@@ -444,6 +444,18 @@ def test_resume_applies_an_overridden_learning_rate(tmp_path):
     assert [g["lr"] for g in state["optimizers"]["disc"]["param_groups"]] == [3e-3]
 
 
+def test_training_snippets_carry_no_ground_truth_but_validation_does(tmp_path):
+    from mgdepth.train.batches import build_datasets
+
+    data = write_tiny_dataset(tmp_path / "data")
+    cfg = tiny_config(augment=False)
+    train, val = build_datasets(cfg, data)
+    assert not bool(train[0]["has_depth"]) and float(train[0]["depth"].abs().sum()) == 0.0
+    assert bool(val[0]["has_depth"]) and float(val[0]["depth"].mean()) == pytest.approx(10.0)
+    probe, _ = build_datasets(cfg, data, train_depth=True)
+    assert bool(probe[0]["has_depth"])
+
+
 def test_learning_rates_drop_once_at_lr_drop_step():
     from mgdepth.train.step import learning_rates
 

@@ -80,7 +80,7 @@ def main() -> None:
     args = parser.parse_args()
     cfg = resolve_config(args.config, ["augment=false", *args.overrides])  # a flip would change the pose
     torch.manual_seed(cfg.seed)
-    train, val = build_datasets(cfg, args.data)
+    train, val = build_datasets(cfg, args.data, train_depth=True)
     train_eval = train  # not augmented here, so it yields ground truth and classes
     nets = build_networks(cfg)
     oracle = None

@@ -18,12 +18,14 @@ from mgdepth.errors import MgdepthError
 VAL_STREAM = 0x7A1  # separates the validation draw from the training order of the same epoch
 
 
-def build_datasets(cfg: Config, data: Path):
+def build_datasets(cfg: Config, data: Path, train_depth: bool = False):
     """The training snippets (augmented) and, when the run validates and ``val.txt`` exists, the
-    validation snippets of a prepared folder. Both skip unreadable frames when ``skip_bad_frames``."""
+    validation snippets of a prepared folder. Both skip unreadable frames when ``skip_bad_frames``.
+    Training never reads ground truth (the method is self-supervised); ``train_depth`` loads it for
+    probes that compare against it."""
     common = dict(height=cfg.height, width=cfg.width, sequence_length=cfg.sequence_length, seed=cfg.seed,
                   skip_unreadable=cfg.skip_bad_frames, frame_stride=cfg.frame_stride)  # fmt: skip
-    train_set = SnippetDataset(data, "train", augment=cfg.augment, **common)
+    train_set = SnippetDataset(data, "train", augment=cfg.augment, with_depth=train_depth, **common)
     val_set = None
     if cfg.val_batches > 0 and (Path(data) / "val.txt").is_file():
         val_set = SnippetDataset(data, "val", augment=False, **common)
