@@ -1,0 +1,92 @@
+"""Does the photometric objective prefer a model's depth or the true depth, per pixel group?
+
+Eq. (4) (SSIM+L1, alpha3 = 0.85) of every test target against its two neighbours, warped with the TRUE
+relative poses, once with the true depth and once with the model's median-scaled depth; pixels count
+where both warps land inside the source. Where the model's depth scores higher (worse) than the truth,
+its error there is a failure to reach the objective's optimum, not the objective's preference.
+
+    python tools/photometric_at_truth.py --checkpoint RUN --data world64c [--every 8] [--space normalized]
+
+Needs a prepared folder with poses, depth and class maps (the built-in world). Diagnostic, not a metric.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from mgdepth.api import load_model
+from mgdepth.data.classes import BUILDING, CAR, GROUND, MOVING_CAR, OBJECT, read_class_map
+from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
+from mgdepth.geometry import sample, source_coordinates
+from mgdepth.io import read_image, resolve_under
+from mgdepth.losses import reconstruction_error
+from mgdepth.networks.resnet import SC_MEAN, SC_STD
+
+GROUPS = {
+    "near 0-5 m": lambda gt, cls: (gt > 0) & (gt < 5),
+    "car (parked)": lambda gt, cls: cls == CAR,
+    "pole/tree": lambda gt, cls: cls == OBJECT,
+    "ground": lambda gt, cls: cls == GROUND,
+    "building": lambda gt, cls: cls == BUILDING,
+    "all static": lambda gt, cls: (gt > 0) & (cls != MOVING_CAR),
+}
+SKY_DEPTH_M = 1000.0  # sky has no depth in the world; far enough that its warp is the rotation alone
+
+
+def image_tensor(image: np.ndarray, space: str) -> torch.Tensor:
+    x = torch.from_numpy(np.array(image)).permute(2, 0, 1).float()[None] / 255.0
+    return (x - SC_MEAN) / SC_STD if space == "normalized" else x
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--every", type=int, default=8, help="every N-th target frame")
+    p.add_argument("--space", choices=("normalized", "unit"), default="normalized")
+    args = p.parse_args()
+    model = load_model(args.checkpoint, device="cpu")
+    l1_clip = 1.0 if args.space == "normalized" else None
+    sums = {k: {"true": [], "model": [], "pixels": 0, "out_of_view": 0} for k in GROUPS}
+    for name in read_split(args.data, "test"):
+        scene = load_scene(resolve_under(args.data, name), name)
+        K = torch.as_tensor(scene.intrinsics, dtype=torch.float32)[None]
+        for t in range(1, len(scene.frames) - 1, args.every):
+            hw = image_size(scene.frames[t])
+            images = {j: read_image(scene.frames[j]) for j in (t - 1, t, t + 1)}
+            gt = read_depth(scene.depth_paths[t], hw)
+            cls = read_class_map(scene.class_paths[t], hw)
+            pred = model.predict_depth(images[t])
+            valid = (gt > 1e-3) & (gt < 80)
+            pred = pred * np.median(gt[valid]) / np.median(pred[valid])
+            errors = {}
+            for which, depth in (("true", np.where(gt > 0, gt, SKY_DEPTH_M)), ("model", pred)):
+                d = torch.as_tensor(depth, dtype=torch.float32)[None, None]
+                errors[which] = []
+                for j in (t - 1, t + 1):
+                    T = torch.as_tensor(np.linalg.inv(scene.poses[j]) @ scene.poses[t], dtype=torch.float32)
+                    grid, _, inside = source_coordinates(d, T[None], K)
+                    synth = sample(image_tensor(images[j], args.space), grid)
+                    e = reconstruction_error(image_tensor(images[t], args.space), synth, 0.85, l1_clip)
+                    errors[which].append((e[0, 0].numpy(), inside[0, 0].numpy() > 0))
+            for group, select in GROUPS.items():
+                pixels = select(gt, cls)
+                for s in range(2):
+                    both = pixels & errors["true"][s][1] & errors["model"][s][1]
+                    sums[group]["true"].append(errors["true"][s][0][both])
+                    sums[group]["model"].append(errors["model"][s][0][both])
+                    sums[group]["pixels"] += int(pixels.sum())
+                    sums[group]["out_of_view"] += int((pixels & ~errors["true"][s][1]).sum())
+    print(f"{'group':<14} {'Eq.(4) true':>11} {'model':>7} {'model lower':>11} {'out of view':>11}")
+    for group, s in sums.items():
+        true, mine = np.concatenate(s["true"]), np.concatenate(s["model"])
+        oov = s["out_of_view"] / max(s["pixels"], 1)
+        lower = (mine < true).mean()
+        print(f"{group:<14} {true.mean():>11.4f} {mine.mean():>7.4f} {lower:>11.2f} {oov:>11.2f}")
+
+
+if __name__ == "__main__":
+    main()
