@@ -223,10 +223,7 @@ def _depth_breakdowns(inputs, data: Path, max_depth: float) -> dict[str, dict[st
     the folder has a training split with depth, the average-layout prior of its training frames."""
     from mgdepth import baselines
     from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
-    from mgdepth.evaluation.depth_classes import (
-        depth_by_class_with_baselines,
-        depth_by_distance_with_baselines,
-    )
+    from mgdepth.evaluation.depth_classes import depth_breakdowns_with_baselines
     from mgdepth.io import resolve_under
 
     prior = None
@@ -241,11 +238,7 @@ def _depth_breakdowns(inputs, data: Path, max_depth: float) -> dict[str, dict[st
             prior = baselines.layout_prior(depths, max_depth=max_depth)
     except MgdepthError:
         pass  # no usable training split: the layout column is left out
-    preds, gts, _ = inputs
-    return {
-        "by_class": depth_by_class_with_baselines(*inputs, prior=prior, max_depth=max_depth),
-        "by_distance": depth_by_distance_with_baselines(preds, gts, prior=prior, max_depth=max_depth),
-    }
+    return depth_breakdowns_with_baselines(*inputs, prior=prior, max_depth=max_depth)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -12,7 +12,7 @@ which a median-scaled abs rel alone does not say.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -44,6 +44,10 @@ def scaled_prediction(
     return np.clip(pred * scale, min_depth, max_depth), valid
 
 
+Pooled = dict[str, tuple[list[np.ndarray], list[np.ndarray]]]  # group -> (gt pixels, scaled pred pixels)
+Selector = Callable[[int, np.ndarray], dict[str, np.ndarray]]  # (image index, gt) -> group -> pixel mask
+
+
 def evaluate_depth_by_class(
     preds: Sequence[np.ndarray],
     gts: Sequence[np.ndarray],
@@ -52,25 +56,11 @@ def evaluate_depth_by_class(
     min_depth: float = DEFAULT_MIN_DEPTH,
     max_depth: float | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Seven metrics and ``n_pixels`` per class group, over every image; groups with no valid pixel
-    are left out. ``class_maps`` are (H,W) class ids at the gt size."""
+    """Seven metrics, ``n_pixels`` and ``median_ratio`` per class group, over every image; groups with
+    no valid pixel are left out. ``class_maps`` are (H,W) class ids at the gt size."""
     groups = CLASS_GROUPS if groups is None else groups
-    if not (len(preds) == len(gts) == len(class_maps)):
-        raise MgdepthError(
-            f"{len(preds)} predictions, {len(gts)} gts and {len(class_maps)} class maps differ"
-        )
-    pooled: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {g: ([], []) for g in groups}
-    for pred, gt, cls in zip(preds, gts, class_maps, strict=True):
-        cls = np.asarray(cls)
-        if cls.shape != np.shape(gt):
-            raise MgdepthError(f"class map {cls.shape} and ground truth {np.shape(gt)} differ in size")
-        scaled, valid = scaled_prediction(pred, gt, min_depth, max_depth)
-        for name, ids in groups.items():
-            sel = valid & np.isin(cls, ids)
-            if sel.any():
-                pooled[name][0].append(np.asarray(gt, dtype=np.float64)[sel])
-                pooled[name][1].append(scaled[sel])
-    return _pooled_metrics(pooled)
+    select = _class_selector(class_maps, groups, len(preds), len(gts))
+    return _score_groups(preds, gts, list(groups), select, min_depth, max_depth)
 
 
 DISTANCE_EDGES_M = (0.0, 5.0, 10.0, 20.0, 40.0, 80.0)
@@ -90,28 +80,89 @@ def evaluate_depth_by_distance(
 ) -> dict[str, dict[str, float]]:
     """Seven metrics, ``n_pixels`` and ``median_ratio`` per band ``edges[i] <= gt < edges[i+1]`` of
     true distance (metres), over every image; empty bands are left out."""
+    if len(preds) != len(gts):
+        raise MgdepthError(f"{len(preds)} predictions and {len(gts)} gts differ")
+    names, select = _distance_selector(edges)
+    return _score_groups(preds, gts, names, select, min_depth, max_depth)
+
+
+def depth_breakdowns_with_baselines(
+    preds: Sequence[np.ndarray],
+    gts: Sequence[np.ndarray],
+    class_maps: Sequence[np.ndarray] | None = None,
+    prior: np.ndarray | None = None,
+    max_depth: float | None = None,
+) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
+    """``{"by_class": ..., "by_distance": ...}``, each ``source -> group -> metrics`` for the predictions
+    ("model"), a constant depth and (given the average-layout ``prior``,
+    :func:`mgdepth.baselines.layout_prior`) the layout baseline, all on the same pixels. ``by_class`` is
+    empty without class maps. Each source's images are median-scaled once for both breakdowns."""
+    band_names, by_band = _distance_selector(DISTANCE_EDGES_M)
+    class_names: list[str] = []
+    by_class_map: Selector | None = None
+    if class_maps is not None:
+        class_names = list(CLASS_GROUPS)
+        by_class_map = _class_selector(class_maps, CLASS_GROUPS, len(preds), len(gts))
+
+    def select(i: int, gt: np.ndarray) -> dict[str, np.ndarray]:
+        return {**(by_class_map(i, gt) if by_class_map else {}), **by_band(i, gt)}
+
+    sources = {"model": preds, "constant": [baselines.constant_depth(g.shape) for g in gts]}
+    if prior is not None:
+        sources["layout"] = [baselines.fit_prior(prior, g.shape) for g in gts]
+    out: dict[str, dict[str, dict[str, dict[str, float]]]] = {"by_class": {}, "by_distance": {}}
+    for source, predictions in sources.items():
+        scores = _score_groups(predictions, gts, class_names + band_names, select, max_depth=max_depth)
+        if class_maps is not None:
+            out["by_class"][source] = {g: m for g, m in scores.items() if g in class_names}
+        out["by_distance"][source] = {g: m for g, m in scores.items() if g in band_names}
+    return out
+
+
+def _class_selector(class_maps, groups: dict[str, tuple[int, ...]], n_preds: int, n_gts: int) -> Selector:
+    if not (n_preds == n_gts == len(class_maps)):
+        raise MgdepthError(f"{n_preds} predictions, {n_gts} gts and {len(class_maps)} class maps differ")
+
+    def select(i: int, gt: np.ndarray) -> dict[str, np.ndarray]:
+        cls = np.asarray(class_maps[i])
+        if cls.shape != gt.shape:
+            raise MgdepthError(f"class map {cls.shape} and ground truth {gt.shape} differ in size")
+        return {name: np.isin(cls, ids) for name, ids in groups.items()}
+
+    return select
+
+
+def _distance_selector(edges: Sequence[float]) -> tuple[list[str], Selector]:
     edges = [float(e) for e in edges]
     if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
         raise MgdepthError(f"distance edges must rise and be at least two, got {edges}")
-    if len(preds) != len(gts):
-        raise MgdepthError(f"{len(preds)} predictions and {len(gts)} gts differ")
-    names = [distance_group(a, b) for a, b in zip(edges, edges[1:], strict=False)]
-    pooled: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {n: ([], []) for n in names}
-    for pred, gt in zip(preds, gts, strict=True):
+    bands = list(zip(edges, edges[1:], strict=False))
+    names = [distance_group(a, b) for a, b in bands]
+
+    def select(i: int, gt: np.ndarray) -> dict[str, np.ndarray]:
+        return {name: (gt >= low) & (gt < high) for name, (low, high) in zip(names, bands, strict=True)}
+
+    return names, select
+
+
+def _score_groups(
+    preds: Sequence[np.ndarray],
+    gts: Sequence[np.ndarray],
+    names: list[str],
+    select: Selector,
+    min_depth: float = DEFAULT_MIN_DEPTH,
+    max_depth: float | None = None,
+) -> dict[str, dict[str, float]]:
+    """Median-scale each image once, pool the valid pixels of every selected group over all images."""
+    pooled: Pooled = {name: ([], []) for name in names}
+    for i, (pred, gt) in enumerate(zip(preds, gts, strict=True)):
         scaled, valid = scaled_prediction(pred, gt, min_depth, max_depth)
         gt = np.asarray(gt, dtype=np.float64)
-        for name, low, high in zip(names, edges, edges[1:], strict=False):
-            sel = valid & (gt >= low) & (gt < high)
+        for name, pixels in select(i, gt).items():
+            sel = valid & pixels
             if sel.any():
                 pooled[name][0].append(gt[sel])
                 pooled[name][1].append(scaled[sel])
-    return _pooled_metrics(pooled)
-
-
-Pooled = dict[str, tuple[list[np.ndarray], list[np.ndarray]]]  # group -> (gt pixels, scaled pred pixels)
-
-
-def _pooled_metrics(pooled: Pooled) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for name, (g, p) in pooled.items():
         if g:
@@ -121,42 +172,6 @@ def _pooled_metrics(pooled: Pooled) -> dict[str, dict[str, float]]:
                 "median_ratio": float(np.median(pred_v / gt_v)),
                 "n_pixels": int(gt_v.size),
             }
-    return out
-
-
-def depth_by_class_with_baselines(
-    preds: Sequence[np.ndarray],
-    gts: Sequence[np.ndarray],
-    class_maps: Sequence[np.ndarray],
-    prior: np.ndarray | None = None,
-    max_depth: float | None = None,
-) -> dict[str, dict[str, dict[str, float]]]:
-    """Per class group: the predictions ("model") and, on the same pixels, a constant depth and (given
-    the average-layout ``prior``, :func:`mgdepth.baselines.layout_prior`) the layout baseline."""
-    def score(predictions):
-        return evaluate_depth_by_class(predictions, gts, class_maps, max_depth=max_depth)
-
-    return _with_baselines(score, preds, gts, prior)
-
-
-def depth_by_distance_with_baselines(
-    preds: Sequence[np.ndarray],
-    gts: Sequence[np.ndarray],
-    prior: np.ndarray | None = None,
-    max_depth: float | None = None,
-) -> dict[str, dict[str, dict[str, float]]]:
-    """Per distance band (:data:`DISTANCE_EDGES_M`): the predictions ("model") and the baselines on the
-    same pixels, as :func:`depth_by_class_with_baselines`."""
-    def score(predictions):
-        return evaluate_depth_by_distance(predictions, gts, max_depth=max_depth)
-
-    return _with_baselines(score, preds, gts, prior)
-
-
-def _with_baselines(score, preds, gts, prior) -> dict[str, dict[str, dict[str, float]]]:
-    out = {"model": score(preds), "constant": score([baselines.constant_depth(g.shape) for g in gts])}
-    if prior is not None:
-        out["layout"] = score([baselines.fit_prior(prior, g.shape) for g in gts])
     return out
 
 

@@ -30,7 +30,7 @@ from mgdepth.data.world import held_out_seed, render_held_out_world
 from mgdepth.defaults import REFINE_STEPS
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import aggregate, evaluate_depth_pair
-from mgdepth.evaluation.depth_classes import depth_by_class_with_baselines, depth_by_distance_with_baselines
+from mgdepth.evaluation.depth_classes import depth_breakdowns_with_baselines
 from mgdepth.evaluation.masknet import evaluate_masknet
 from mgdepth.evaluation.odometry import anchor, evaluate_trajectory
 from mgdepth.io import read_image, resolve_under
@@ -299,15 +299,13 @@ def evaluate(
     else:
         notes.append("average-layout baseline skipped: no training frames with depth of one size")
     depth = {"model": aggregate(per_image), **baselines.evaluate_depth_baselines(test.depths, prior)}
-    stage("depth per distance")
-    depth_by_distance = depth_by_distance_with_baselines(preds, test.depths, prior)
-    depth_by_class = {}
-    if test.classes and all(c is not None for c in test.classes):
-        stage("depth per class")
-
-        depth_by_class = depth_by_class_with_baselines(preds, test.depths, test.classes, prior)
-    else:
+    stage("depth per class and distance")
+    with_classes = bool(test.classes) and all(c is not None for c in test.classes)
+    if not with_classes:
         notes.append("no class maps in the test data: depth is not broken down by class")
+    breakdowns = depth_breakdowns_with_baselines(
+        preds, test.depths, test.classes if with_classes else None, prior
+    )
     picks = np.unique(np.linspace(0, len(preds) - 1, min(EXAMPLE_FRAMES, len(preds))).round().astype(int))
     examples = [
         (test.names[i], test.images[i], preds[i] * per_image[i]["scale"], test.depths[i]) for i in picks
@@ -385,8 +383,8 @@ def evaluate(
         seconds=time.monotonic() - start,
         notes=notes,
         refine_steps=refine_steps,
-        depth_by_class=depth_by_class,
-        depth_by_distance=depth_by_distance,
+        depth_by_class=breakdowns["by_class"],
+        depth_by_distance=breakdowns["by_distance"],
         masknet=masknet,
     )
 

@@ -219,7 +219,8 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 0] if with_src_depth else smooth_disp
         )
         smooth_map = smooth_t if cfg.smooth_target == "disparity" else disparity_to_depth(smooth_t)
-        smooth_img = _photometric(_resize(tgt, smooth_t.shape[-2:]).float(), cfg)
+        smooth_hw = smooth_t.shape[-2:]
+        smooth_img = tgt_p if smooth_hw == (h, w) else _photometric(_resize(tgt, smooth_hw).float(), cfg)
         # Eq. (5), with GeoNet's per-scale decay
         smooth = losses.smoothness_loss(smooth_map, smooth_img, cfg.smooth_order) / (2**s)
         if cfg.bidirectional:
