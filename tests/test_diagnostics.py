@@ -67,6 +67,46 @@ def test_depth_per_distance_matches_a_hand_computed_case():
         evaluate_depth_by_distance([pred], [gt], edges=(10, 5))
 
 
+def _street_with_objects():
+    """A wall 20 m away; a car (10 m, 4x6 px), a pole (8 m, 6x2 px), a far car (18 m, contrast 1.11
+    below the 1.25 threshold) and a 2-px speck of car that is too small to count."""
+    gt = np.full((24, 40), 20.0)
+    cls = np.full((24, 40), GROUND)
+    gt[10:14, 4:10], cls[10:14, 4:10] = 10.0, CAR
+    gt[8:14, 20:22], cls[8:14, 20:22] = 8.0, OBJECT
+    gt[10:14, 30:36], cls[10:14, 30:36] = 18.0, CAR
+    gt[2, 2:4], cls[2, 2:4] = 10.0, CAR
+    gt[0:2, :], cls[0:2, :] = 0.0, SKY  # no depth: never part of a ring
+    return gt, cls
+
+
+def test_object_contrast_scores_each_instance_against_its_surround():
+    from mgdepth.evaluation.object_contrast import evaluate_object_contrast, object_instances
+
+    gt, cls = _street_with_objects()
+    assert [int(m.sum()) for m in object_instances(cls, (CAR,), min_pixels=1)] == [24, 24, 2]
+    exact = evaluate_object_contrast([gt * 0.1], [gt], [cls])  # any scale: contrast is a ratio
+    assert exact["car"]["n_objects"] == 1  # the far car (1.11) and the speck (2 px) do not count
+    assert exact["car"]["true_contrast"] == pytest.approx(2.0)
+    assert exact["car"]["recovered"] == pytest.approx(1.0) and exact["car"]["visible"] == 1.0
+    assert exact["pole/tree/other"]["true_contrast"] == pytest.approx(2.5)
+    assert "moving car" not in exact
+    blurred = evaluate_object_contrast([np.full_like(gt, 5.0)], [gt], [cls])
+    assert blurred["car"]["recovered"] == pytest.approx(0.0) and blurred["car"]["visible"] == 0.0
+    half = gt.copy()
+    half[10:14, 4:10] = 20.0 / 2**0.45  # 0.45 of the car's log-depth step: just not visible
+    half[8:14, 20:22] = 20.0 / 2.5**0.55  # 0.55 of the pole's: visible
+    out = evaluate_object_contrast([half], [gt], [cls])
+    assert out["car"]["recovered"] == pytest.approx(0.45) and out["car"]["visible"] == 0.0
+    pole = out["pole/tree/other"]
+    assert pole["recovered"] == pytest.approx(0.55) and pole["visible"] == 1.0
+    behind = gt.copy()
+    behind[10:14, 4:10] = 40.0  # predicted behind the wall: a negative step
+    assert evaluate_object_contrast([behind], [gt], [cls])["car"]["recovered"] == pytest.approx(-1.0)
+    with pytest.raises(MgdepthError, match="differ"):
+        evaluate_object_contrast([gt], [gt], [])
+
+
 def test_pixel_categories_of_a_sideways_move_in_front_of_a_wall():
     H, W, f = 20, 60, 100.0
     K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
@@ -221,3 +261,8 @@ def test_eval_depth_breaks_depth_down_by_class_beside_the_baselines(tmp_path):
     # the bands cover every valid pixel once, as the disjoint classes do
     disjoint = ("ground", "building", "car", "pole/tree/other")
     assert pixels == sum(by_class["model"][g]["n_pixels"] for g in disjoint if g in by_class["model"])
+    contrast = json.loads(out.read_text())["object_contrast"]
+    assert set(contrast) == {"model", "constant", "layout"}
+    for groups in contrast.values():
+        assert all(0.0 <= m["visible"] <= 1.0 and m["n_objects"] > 0 for m in groups.values())
+    assert all(m["recovered"] == 0.0 for m in contrast["constant"].values())

@@ -71,6 +71,9 @@ def test_report_command_writes_self_contained_html_and_metrics(report_run, tmp_p
     assert "Depth per true distance" in page
     by_distance = summary["depth"]["by_distance"]
     assert "layout" in by_distance and all(m["median_ratio"] > 0 for m in by_distance["model"].values())
+    contrast = summary["depth"]["object_contrast"]
+    assert "protocol" in contrast and all(0.0 <= m["visible"] <= 1.0 for m in contrast["model"].values())
+    assert "Objects as objects" in page
     coverage = summary["masknet"]["coverage"]
     assert set(coverage) == {"out_of_view", "occluded", "moving", "visible_static"}
     assert 0.0 <= coverage["visible_static"]["kept"] <= 1.0

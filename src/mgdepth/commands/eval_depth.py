@@ -250,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
         scale_statistics,
     )
     from mgdepth.evaluation.depth_classes import format_class_table
+    from mgdepth.evaluation.object_contrast import format_contrast_table
     from mgdepth.evaluation.predictions import save_predictions
     from mgdepth.io import atomic_write_json
 
@@ -316,6 +317,9 @@ def run(args: argparse.Namespace) -> int:
         breakdowns = _depth_breakdowns(by_class_inputs, args.data, max_depth)
         print(format_class_table(breakdowns["by_class"]))
         print(format_class_table(breakdowns["by_distance"], label="true distance"))
+        if breakdowns["object_contrast"].get("model"):
+            print("objects against their surround: visible = recovers >= half the true depth step")
+            print(format_contrast_table(breakdowns["object_contrast"]))
     if args.json:
         atomic_write_json(
             args.json,

@@ -26,6 +26,7 @@ from mgdepth.evaluation.depth import (
     evaluate_depth_pair,
     resize_bilinear,
 )
+from mgdepth.evaluation.object_contrast import evaluate_object_contrast
 
 
 def scaled_prediction(
@@ -93,10 +94,11 @@ def depth_breakdowns_with_baselines(
     prior: np.ndarray | None = None,
     max_depth: float | None = None,
 ) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
-    """``{"by_class": ..., "by_distance": ...}``, each ``source -> group -> metrics`` for the predictions
-    ("model"), a constant depth and (given the average-layout ``prior``,
-    :func:`mgdepth.baselines.layout_prior`) the layout baseline, all on the same pixels. ``by_class`` is
-    empty without class maps. Each source's images are median-scaled once for both breakdowns."""
+    """``{"by_class": ..., "by_distance": ..., "object_contrast": ...}``, each ``source -> group ->
+    metrics`` for the predictions ("model"), a constant depth and (given the average-layout ``prior``,
+    :func:`mgdepth.baselines.layout_prior`) the layout baseline, all on the same pixels. ``by_class`` and
+    ``object_contrast`` (:mod:`mgdepth.evaluation.object_contrast`) are empty without class maps. Each
+    source's images are median-scaled once for both pixel breakdowns."""
     band_names, by_band = _distance_selector(DISTANCE_EDGES_M)
     class_names: list[str] = []
     by_class_map: Selector | None = None
@@ -110,11 +112,18 @@ def depth_breakdowns_with_baselines(
     sources = {"model": preds, "constant": [baselines.constant_depth(g.shape) for g in gts]}
     if prior is not None:
         sources["layout"] = [baselines.fit_prior(prior, g.shape) for g in gts]
-    out: dict[str, dict[str, dict[str, dict[str, float]]]] = {"by_class": {}, "by_distance": {}}
+    out: dict[str, dict[str, dict[str, dict[str, float]]]] = {
+        "by_class": {},
+        "by_distance": {},
+        "object_contrast": {},
+    }
     for source, predictions in sources.items():
         scores = _score_groups(predictions, gts, class_names + band_names, select, max_depth=max_depth)
         if class_maps is not None:
             out["by_class"][source] = {g: m for g, m in scores.items() if g in class_names}
+            out["object_contrast"][source] = evaluate_object_contrast(
+                predictions, gts, class_maps, max_depth=max_depth
+            )
         out["by_distance"][source] = {g: m for g, m in scores.items() if g in band_names}
     return out
 

@@ -133,6 +133,7 @@ def _metrics_section(ev: Evaluation) -> str:
         "latter means depth is read from each image's geometry.</p>"
         + _class_table(ev)
         + _distance_table(ev)
+        + _contrast_table(ev)
         + f"<h3>Trajectory: sequence {_esc(ev.sequence)}, {len(ev.gt_poses)} frames, {length:.0f} m</h3>"
         + _table(TRAJ_COLUMNS, traj_rows)
         + '<p class="caption">KITTI drift t_err and r_err (scale-aligned, sub-sequences of 100–800 m) '
@@ -171,6 +172,36 @@ def _distance_table(ev: Evaluation) -> str:
         "Each image median-scaled on all its pixels, then its pixels split by their true distance. "
         "pred/gt is the median of scaled prediction over truth: above 1 a band is predicted too far "
         "against the rest of its image (e.g. near objects merged into the background), below 1 too near.",
+    )
+
+
+def _contrast_table(ev: Evaluation) -> str:
+    """Per object group: how many objects stand out of their surround in the predicted depth."""
+    by_source = ev.object_contrast
+    if not by_source or not by_source.get("model"):
+        return ""
+    sources = [("mgdepth", "model"), ("constant depth", "constant"), ("average layout", "layout")]
+    sources = [(name, key) for name, key in sources if key in by_source]
+    head = "".join(f"<th>{_esc(name)} visible</th><th>step</th>" for name, _ in sources)
+    body = []
+    for g, model in by_source["model"].items():
+        cells = []
+        for _, key in sources:
+            m = by_source[key].get(g, {})
+            cells.append(f"<td>{_fmt(m.get('visible'))}</td><td>{_fmt(m.get('recovered'))}</td>")
+        body.append(
+            f"<tr><td>{_esc(g)}</td><td>{model['n_objects']}</td><td>{_fmt(model['true_contrast'])}</td>"
+            f"{''.join(cells)}</tr>"
+        )
+    return (
+        "<h3>Objects as objects (each instance against its surround)</h3>"
+        "<table><thead><tr><th>object</th><th>instances</th><th>true contrast</th>"
+        f"{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+        '<p class="caption">Contrast = median depth of a 3-pixel ring around an object / median depth of the '
+        "object. Objects whose true contrast is at least 1.25 count; step = log(predicted contrast) / "
+        "log(true contrast), 1 the true depth step, 0 none (median over objects); visible = the fraction of "
+        "objects that recover at least half the step. A map blurred into the street's shape scores near "
+        "0.</p>"
     )
 
 
@@ -450,6 +481,14 @@ def format_summary(ev: Evaluation) -> str:
     for title, groups in breakdowns:
         if groups:
             text += "\n\n" + _group_lines(title, groups, width)
+    if ev.object_contrast.get("model"):
+        keys = [k for k in ("model", "constant", "layout") if k in ev.object_contrast]
+        text += "\n\n" + " ".join(
+            [f"{'objects visible':<{width}}"] + [f"{k.replace('model', 'mgdepth'):>9}" for k in keys]
+        )
+        for g in ev.object_contrast["model"]:
+            vals = [f"{_fmt(ev.object_contrast[k].get(g, {}).get('visible')):>9}" for k in keys]
+            text += "\n" + " ".join([f"{g:<{width}}", *vals])
     if ev.masknet is not None:
         c, d = ev.masknet.coverage, ev.masknet.discriminator
         text += (

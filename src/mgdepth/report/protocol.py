@@ -198,6 +198,7 @@ class Evaluation:
     refine_steps: int = 0  # steps of the "refined" trajectory row; 0 = no such row
     depth_by_class: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # model/... -> group
     depth_by_distance: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # ... -> band
+    object_contrast: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # ... -> group
     masknet: Any | None = None  # mgdepth.evaluation.masknet.MaskNetEvaluation, with true geometry
 
     def summary(self) -> dict[str, Any]:
@@ -222,6 +223,12 @@ class Evaluation:
                     "protocol": "each image median-scaled on all its pixels, errors pooled per band of true "
                     "distance; median_ratio = median(scaled prediction / gt)",
                     **_groups_summary(self.depth_by_distance),
+                },
+                "object_contrast": {
+                    "protocol": "per object instance: median depth of a 3-px ring around it / median depth "
+                    "inside, for prediction and truth; instances with true contrast >= 1.25 count; recovered "
+                    "= log(pred contrast) / log(true contrast), visible = recovered >= 0.5",
+                    **_groups_summary(self.object_contrast),
                 },
             },
             "masknet": None
@@ -385,6 +392,7 @@ def evaluate(
         refine_steps=refine_steps,
         depth_by_class=breakdowns["by_class"],
         depth_by_distance=breakdowns["by_distance"],
+        object_contrast=breakdowns["object_contrast"],
         masknet=masknet,
     )
 
