@@ -266,3 +266,17 @@ def test_eval_depth_breaks_depth_down_by_class_beside_the_baselines(tmp_path):
     for groups in contrast.values():
         assert all(0.0 <= m["visible"] <= 1.0 and m["n_objects"] > 0 for m in groups.values())
     assert all(m["recovered"] == 0.0 for m in contrast["constant"].values())
+
+
+def test_validation_logs_object_abs_rel_and_visible_objects_from_the_class_maps():
+    from mgdepth.train.step import _class_abs_rel
+
+    gt, cls = _street_with_objects()
+    blurred = np.full_like(gt, 15.0)
+    classes = torch.from_numpy(np.stack([cls, cls]))[:, None]
+    batch = {"has_classes": torch.tensor([True, True]), "classes": classes}
+    out = _class_abs_rel(np.stack([gt, blurred]), np.stack([gt, gt]), batch)
+    # objects pooled over both images: the exact one sees its car and pole, the blurred one neither
+    assert out["objects_visible"] == pytest.approx(0.5)
+    assert out["abs_rel_objects"] > 0
+    assert _class_abs_rel(np.stack([gt]), np.stack([gt]), {}) == {}

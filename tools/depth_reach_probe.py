@@ -20,14 +20,13 @@ import argparse
 import numpy as np
 import torch
 import torch.nn.functional as F
+from photometric_at_truth import image_tensor as normalised_or_unit  # tools/ is this script's folder
+from photometric_at_truth import test_targets
 
 from mgdepth.api import load_model
-from mgdepth.data.classes import CAR, MOVING_CAR, OBJECT, read_class_map
-from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
+from mgdepth.data.classes import CAR, MOVING_CAR, OBJECT
 from mgdepth.geometry import sample, scale_intrinsics_torch, source_coordinates
-from mgdepth.io import read_image, resolve_under
 from mgdepth.losses import reconstruction_error, smoothness_loss
-from mgdepth.networks.resnet import SC_MEAN, SC_STD
 
 GROUPS = {
     "near 0-5 m": lambda gt, cls: (gt > 0) & (gt < 5),
@@ -40,8 +39,7 @@ SCHEMES = {"fine": [[1]], "pyramid": [[1, 2, 4, 8]], "coarse-to-fine": [[8], [4]
 
 
 def image_tensor(image: np.ndarray) -> torch.Tensor:
-    x = torch.from_numpy(np.array(image)).permute(2, 0, 1).float()[None] / 255.0
-    return (x - SC_MEAN) / SC_STD
+    return normalised_or_unit(image, "normalized")
 
 
 def photometric(log_depth, target, sources, poses, K, factor, smooth):
@@ -94,40 +92,35 @@ def main() -> None:
     torch.set_num_threads(1)
     model = load_model(args.checkpoint, device="cpu")
     rows = {s: {g: [] for g in GROUPS} for s in ("model", *schemes)}
-    for name in read_split(args.data, "test"):
-        scene = load_scene(resolve_under(args.data, name), name)
-        K = torch.as_tensor(scene.intrinsics, dtype=torch.float32)[None]
-        for t in range(1, len(scene.frames) - 1, args.every):
-            hw = image_size(scene.frames[t])
-            images = {j: read_image(scene.frames[j]) for j in (t - 1, t, t + 1)}
-            gt = read_depth(scene.depth_paths[t], hw)
-            cls = read_class_map(scene.class_paths[t], hw)
-            valid = (gt > 1e-3) & (gt < 80)
-            pred = model.predict_depth(images[t])
-            if args.poses == "true":
-                pred = pred * np.median(gt[valid]) / np.median(pred[valid])
-                relative = [np.linalg.inv(scene.poses[j]) @ scene.poses[t] for j in (t - 1, t + 1)]
-                poses = [torch.as_tensor(T, dtype=torch.float32)[None] for T in relative]
-            else:
-                snippet = torch.stack([model._image_tensor(images[j])[0] for j in (t - 1, t, t + 1)])
-                with torch.inference_mode():
-                    T = model._run_pose([snippet])[0]  # (2, 4, 4): target -> t-1, target -> t+1
-                poses = [torch.as_tensor(T[i], dtype=torch.float32)[None] for i in range(2)]
-            target = image_tensor(images[t])
-            sources = [image_tensor(images[j]) for j in (t - 1, t + 1)]
-            results = {"model": pred}
-            for scheme, stages in schemes.items():
-                results[scheme] = optimise(
-                    pred, target, sources, poses, K, stages, args.iters, args.lr, args.smooth
-                )
-            for scheme, depth in results.items():
-                if args.poses == "model":  # the model's poses keep its own scale; true poses give metres
-                    depth = depth * np.median(gt[valid]) / np.median(depth[valid])
-                for group, select in GROUPS.items():
-                    m = select(gt, cls) & valid
-                    if m.any():
-                        rows[scheme][group].append((np.abs(depth[m] - gt[m]) / gt[m], depth[m] / gt[m]))
-            print(f"{name} frame {t} done", flush=True)
+    for target in test_targets(args.data, args.every):
+        name, t, images = target.scene.name, target.index, target.images
+        scene, gt, cls, K = target.scene, target.depth, target.classes, target.K
+        valid = (gt > 1e-3) & (gt < 80)
+        pred = model.predict_depth(images[t])
+        if args.poses == "true":
+            pred = pred * np.median(gt[valid]) / np.median(pred[valid])
+            relative = [np.linalg.inv(scene.poses[j]) @ scene.poses[t] for j in (t - 1, t + 1)]
+            poses = [torch.as_tensor(T, dtype=torch.float32)[None] for T in relative]
+        else:
+            snippet = torch.stack([model._image_tensor(images[j])[0] for j in (t - 1, t, t + 1)])
+            with torch.inference_mode():
+                T = model._run_pose([snippet])[0]  # (2, 4, 4): target -> t-1, target -> t+1
+            poses = [torch.as_tensor(T[i], dtype=torch.float32)[None] for i in range(2)]
+        target_image = image_tensor(images[t])
+        sources = [image_tensor(images[j]) for j in (t - 1, t + 1)]
+        results = {"model": pred}
+        for scheme, stages in schemes.items():
+            results[scheme] = optimise(
+                pred, target_image, sources, poses, K, stages, args.iters, args.lr, args.smooth
+            )
+        for scheme, depth in results.items():
+            if args.poses == "model":  # the model's poses keep its own scale; true poses give metres
+                depth = depth * np.median(gt[valid]) / np.median(depth[valid])
+            for group, select in GROUPS.items():
+                m = select(gt, cls) & valid
+                if m.any():
+                    rows[scheme][group].append((np.abs(depth[m] - gt[m]) / gt[m], depth[m] / gt[m]))
+        print(f"{name} frame {t} done", flush=True)
     print(f"\nabs rel (median of pred/gt) per group, {args.poses} poses, {args.iters} iterations a stage, "
           f"smooth {args.smooth}")
     print(f"{'start / scheme':<16}" + "".join(f"{g:>20}" for g in GROUPS))

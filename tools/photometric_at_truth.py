@@ -13,13 +13,15 @@ Needs a prepared folder with poses, depth and class maps (the built-in world). D
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from mgdepth.api import load_model
 from mgdepth.data.classes import BUILDING, CAR, GROUND, MOVING_CAR, OBJECT, read_class_map
-from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
+from mgdepth.data.prepared import Scene, image_size, load_scene, read_depth, read_split
 from mgdepth.geometry import sample, source_coordinates
 from mgdepth.io import read_image, resolve_under
 from mgdepth.losses import reconstruction_error
@@ -34,6 +36,30 @@ GROUPS = {
     "all static": lambda gt, cls: (gt > 0) & (cls != MOVING_CAR),
 }
 SKY_DEPTH_M = 1000.0  # sky has no depth in the world; far enough that its warp is the rotation alone
+
+
+@dataclass
+class Target:
+    """One test target with its two neighbours: images by frame index, its depth, classes, intrinsics."""
+
+    scene: Scene
+    index: int
+    images: dict[int, np.ndarray]
+    depth: np.ndarray
+    classes: np.ndarray
+    K: torch.Tensor  # (1,3,3)
+
+
+def test_targets(data: str, every: int) -> Iterator[Target]:
+    """Every ``every``-th frame of each test scene that has both neighbours (shared by the probes)."""
+    for name in read_split(data, "test"):
+        scene = load_scene(resolve_under(data, name), name)
+        K = torch.as_tensor(scene.intrinsics, dtype=torch.float32)[None]
+        for t in range(1, len(scene.frames) - 1, every):
+            hw = image_size(scene.frames[t])
+            images = {j: read_image(scene.frames[j]) for j in (t - 1, t, t + 1)}
+            yield Target(scene, t, images, read_depth(scene.depth_paths[t], hw),
+                         read_class_map(scene.class_paths[t], hw), K)
 
 
 def image_tensor(image: np.ndarray, space: str) -> torch.Tensor:
@@ -51,35 +77,30 @@ def main() -> None:
     model = load_model(args.checkpoint, device="cpu")
     l1_clip = 1.0 if args.space == "normalized" else None
     sums = {k: {"true": [], "model": [], "pixels": 0, "out_of_view": 0} for k in GROUPS}
-    for name in read_split(args.data, "test"):
-        scene = load_scene(resolve_under(args.data, name), name)
-        K = torch.as_tensor(scene.intrinsics, dtype=torch.float32)[None]
-        for t in range(1, len(scene.frames) - 1, args.every):
-            hw = image_size(scene.frames[t])
-            images = {j: read_image(scene.frames[j]) for j in (t - 1, t, t + 1)}
-            gt = read_depth(scene.depth_paths[t], hw)
-            cls = read_class_map(scene.class_paths[t], hw)
-            pred = model.predict_depth(images[t])
-            valid = (gt > 1e-3) & (gt < 80)
-            pred = pred * np.median(gt[valid]) / np.median(pred[valid])
-            errors = {}
-            for which, depth in (("true", np.where(gt > 0, gt, SKY_DEPTH_M)), ("model", pred)):
-                d = torch.as_tensor(depth, dtype=torch.float32)[None, None]
-                errors[which] = []
-                for j in (t - 1, t + 1):
-                    T = torch.as_tensor(np.linalg.inv(scene.poses[j]) @ scene.poses[t], dtype=torch.float32)
-                    grid, _, inside = source_coordinates(d, T[None], K)
-                    synth = sample(image_tensor(images[j], args.space), grid)
-                    e = reconstruction_error(image_tensor(images[t], args.space), synth, 0.85, l1_clip)
-                    errors[which].append((e[0, 0].numpy(), inside[0, 0].numpy() > 0))
-            for group, select in GROUPS.items():
-                pixels = select(gt, cls)
-                for s in range(2):
-                    both = pixels & errors["true"][s][1] & errors["model"][s][1]
-                    sums[group]["true"].append(errors["true"][s][0][both])
-                    sums[group]["model"].append(errors["model"][s][0][both])
-                    sums[group]["pixels"] += int(pixels.sum())
-                    sums[group]["out_of_view"] += int((pixels & ~errors["true"][s][1]).sum())
+    for target in test_targets(args.data, args.every):
+        scene, t, images = target.scene, target.index, target.images
+        gt, cls, K = target.depth, target.classes, target.K
+        pred = model.predict_depth(images[t])
+        valid = (gt > 1e-3) & (gt < 80)
+        pred = pred * np.median(gt[valid]) / np.median(pred[valid])
+        errors = {}
+        for which, depth in (("true", np.where(gt > 0, gt, SKY_DEPTH_M)), ("model", pred)):
+            d = torch.as_tensor(depth, dtype=torch.float32)[None, None]
+            errors[which] = []
+            for j in (t - 1, t + 1):
+                T = torch.as_tensor(np.linalg.inv(scene.poses[j]) @ scene.poses[t], dtype=torch.float32)
+                grid, _, inside = source_coordinates(d, T[None], K)
+                synth = sample(image_tensor(images[j], args.space), grid)
+                e = reconstruction_error(image_tensor(images[t], args.space), synth, 0.85, l1_clip)
+                errors[which].append((e[0, 0].numpy(), inside[0, 0].numpy() > 0))
+        for group, select in GROUPS.items():
+            pixels = select(gt, cls)
+            for s in range(2):
+                both = pixels & errors["true"][s][1] & errors["model"][s][1]
+                sums[group]["true"].append(errors["true"][s][0][both])
+                sums[group]["model"].append(errors["model"][s][0][both])
+                sums[group]["pixels"] += int(pixels.sum())
+                sums[group]["out_of_view"] += int((pixels & ~errors["true"][s][1]).sum())
     print(f"{'group':<14} {'Eq.(4) true':>11} {'model':>7} {'model lower':>11} {'out of view':>11}")
     for group, s in sums.items():
         true, mine = np.concatenate(s["true"]), np.concatenate(s["model"])

@@ -19,6 +19,7 @@ from mgdepth.config import Config
 from mgdepth.data.classes import CLASS_GROUPS
 from mgdepth.evaluation.depth import METRIC_KEYS, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
+from mgdepth.evaluation.object_contrast import evaluate_object_contrast
 from mgdepth.geometry import (
     depth_consistency_pair,
     disparity_to_depth,
@@ -408,8 +409,9 @@ def _detach(out: GeneratorOutput) -> GeneratorOutput:
 
 
 def _class_abs_rel(depth, gt, batch) -> dict[str, float]:
-    """abs rel on object pixels (cars, poles, trees) of the batch, pooled: the learning curve where a
-    layout prior fails. Empty without class maps."""
+    """abs rel on object pixels (cars, poles, trees) of the batch, pooled, and the fraction of object
+    instances visible as objects: the learning curves where a layout prior fails. Empty without class
+    maps."""
     if "has_classes" not in batch:
         return {}
     keep = [i for i in range(len(gt)) if bool(batch["has_classes"][i]) and (gt[i] > 1e-3).any()]
@@ -417,10 +419,14 @@ def _class_abs_rel(depth, gt, batch) -> dict[str, float]:
         return {}
     classes = batch["classes"].cpu().numpy()[:, 0]
     groups = {"objects": CLASS_GROUPS["objects"]}
-    by_class = evaluate_depth_by_class(
-        [depth[i] for i in keep], [gt[i] for i in keep], [classes[i] for i in keep], groups
-    )
-    return {"abs_rel_objects": by_class["objects"]["abs_rel"]} if "objects" in by_class else {}
+    preds, gts, maps = [depth[i] for i in keep], [gt[i] for i in keep], [classes[i] for i in keep]
+    by_class = evaluate_depth_by_class(preds, gts, maps, groups)
+    out = {"abs_rel_objects": by_class["objects"]["abs_rel"]} if "objects" in by_class else {}
+    # The fraction of object instances that stand out of their surround (docs/evaluation.md).
+    contrast = evaluate_object_contrast(preds, gts, maps, groups)
+    if "objects" in contrast:
+        out["objects_visible"] = contrast["objects"]["visible"]
+    return out
 
 
 @torch.no_grad()
