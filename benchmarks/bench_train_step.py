@@ -6,6 +6,10 @@ same run, and peak memory. Never asserts on time.
 
     python benchmarks/bench_train_step.py        # the issue's case: R18 + R50, 416x128, batch 4
     python benchmarks/bench_train_step.py --sizes 128x416 192x640 --presets bmp basic --json out.json
+    python benchmarks/bench_train_step.py --presets bmp bmp@use_gan=false bmp@num_scales=1
+
+A preset may carry config overrides after ``@`` (``key=value`` pairs separated by commas), so the
+cost of one part of the objective shows as the difference between two rows of one run.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from mgdepth.config import resolve_config
+from mgdepth.config import parse_overrides, resolve_config
 from mgdepth.networks import build_networks
 from mgdepth.perf import gemm_gflops, peak_rss_mib, resolve_device
 from mgdepth.train.step import Precision, make_optimizers, train_step
@@ -46,10 +50,11 @@ def bench_case(
     amp: str,
     channels_last: bool,
 ) -> dict:
-    cfg = resolve_config(
-        preset,
-        {"depth_encoder": encoder, "height": height, "width": width, "batch_size": batch_size, "amp": amp},
-    )
+    name, _, extra = preset.partition("@")
+    overrides = {"depth_encoder": encoder, "height": height, "width": width, "batch_size": batch_size}
+    overrides["amp"] = amp
+    overrides.update(parse_overrides([item for item in extra.split(",") if item]))
+    cfg = resolve_config(name, overrides)
     torch.manual_seed(0)
     nets = build_networks(cfg).to(device)
     fmt = torch.channels_last if channels_last else torch.contiguous_format
@@ -104,7 +109,7 @@ def bench_case(
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--presets", nargs="+", default=["bmp"])
+    p.add_argument("--presets", nargs="+", default=["bmp"], help="PRESET or PRESET@key=value,key=value")
     p.add_argument("--encoders", nargs="+", default=["resnet18", "resnet50"])
     p.add_argument("--sizes", nargs="+", default=["128x416"], help="HxW")
     p.add_argument("--batch-size", type=int, default=4)
@@ -149,7 +154,7 @@ def main() -> None:
                         else f"peak RSS {row['peak_rss_mib']:.0f} MiB"
                     )
                     print(
-                        f"{preset:22s} {enc:8s} {w}x{h} b{args.batch_size} amp={amp:4s} "
+                        f"{preset:36s} {enc:8s} {w}x{h} b{args.batch_size} amp={amp:4s} "
                         f"step {row['step_s_median']:.3f} s (min {row['step_s_min']:.3f})  "
                         f"{row['samples_per_s']:.2f} samples/s  {row['gflop_per_step']:.1f} GFLOP/step  "
                         f"{row['achieved_gflops']:.1f} GFLOP/s achieved  {mem}",

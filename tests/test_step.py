@@ -92,6 +92,41 @@ def test_fused_adam_takes_the_papers_adam_step_on_cpu():
     assert torch.allclose(p.detach(), expected, atol=1e-6)
 
 
+def test_fused_adam_on_channels_last_weights_equals_torchs_adam_and_copies_none():
+    from mgdepth.train.optim import FusedAdam
+
+    g = torch.Generator().manual_seed(0)
+    shapes = [(8, 4, 3, 3), (8, 4, 3, 3), (8,), (5, 7)]
+
+    def params():
+        ps = [torch.nn.Parameter(torch.randn(s, generator=torch.Generator().manual_seed(i)))
+              for i, s in enumerate(shapes)]
+        ps[0].data = ps[0].data.contiguous(memory_format=torch.channels_last)  # one channels_last, one not
+        return ps
+
+    ours, ref = params(), params()
+    opt = FusedAdam(ours, lr=1e-2, betas=(0.9, 0.999), weight_decay=0.01)
+    reference = torch.optim.Adam(ref, lr=1e-2, betas=(0.9, 0.999), weight_decay=0.01, foreach=False)
+    for step in range(4):
+        grads = [torch.randn(s, generator=g) for s in shapes]
+        for p, q, grad in zip(ours, ref, grads, strict=True):
+            # the channels_last weight gets a channels_last gradient, the other one too (a layout that
+            # differs from its parameter's: torch's own fused kernel gets that case wrong)
+            p.grad = grad.contiguous(memory_format=torch.channels_last) if p.dim() == 4 else grad.clone()
+            q.grad = grad.clone()
+        if step == 2:  # a resume in the middle: state_dict round trip
+            state = opt.state_dict()
+            opt = FusedAdam(ours, lr=1e-2, betas=(0.9, 0.999), weight_decay=0.01)
+            opt.load_state_dict(state)
+        opt.step()
+        reference.step()
+    for p, q in zip(ours, ref, strict=True):
+        assert torch.allclose(p, q, atol=1e-6, rtol=1e-5)
+    assert ours[0].is_contiguous(memory_format=torch.channels_last)  # updated in place, layout kept
+    assert set(opt.state[ours[0]]) == {"step", "exp_avg", "exp_avg_sq"}
+    assert float(opt.state[ours[0]]["step"]) == 4
+
+
 def test_geometry_and_losses_stay_float32_under_bf16_autocast():
     """Only the networks may run in bf16: warping with bf16 pixel coordinates is off by about a pixel."""
     from mgdepth.train.step import _generator_terms

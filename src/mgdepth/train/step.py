@@ -31,6 +31,7 @@ from mgdepth.geometry import (
 )
 from mgdepth.networks.resnet import SC_MEAN, SC_STD
 from mgdepth.train.ddp import all_finite
+from mgdepth.train.optim import FusedAdam
 
 
 @dataclass
@@ -44,16 +45,13 @@ FUSED_ADAM_DEVICES = ("cpu", "cuda")
 
 def _adam(params, lr: float, cfg: Config) -> torch.optim.Adam:
     """Adam; the fused kernel where torch has one for the parameters' device (the same update as the
-    per-parameter loop, about 4x faster on CPU: docs/performance.md)."""
+    per-parameter loop, about 4x faster on CPU), fed channels_last weights without copies
+    (:class:`mgdepth.train.optim.FusedAdam`; docs/performance.md)."""
     params = list(params)
-    fused = bool(params) and all(p.device.type in FUSED_ADAM_DEVICES for p in params)
-    return torch.optim.Adam(
-        params,
-        lr=lr,
-        betas=(cfg.adam_beta1, cfg.adam_beta2),
-        weight_decay=cfg.weight_decay,
-        fused=fused or None,
-    )
+    betas = (cfg.adam_beta1, cfg.adam_beta2)
+    if params and all(p.device.type in FUSED_ADAM_DEVICES for p in params):
+        return FusedAdam(params, lr=lr, betas=betas, weight_decay=cfg.weight_decay)
+    return torch.optim.Adam(params, lr=lr, betas=betas, weight_decay=cfg.weight_decay)
 
 
 def make_optimizers(nets, cfg: Config) -> Optimizers:
