@@ -12,7 +12,7 @@ from mgdepth.data.world import render_sequence, render_world_dataset
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
-from mgdepth.train.step import GeneratorOutput, discriminator_accuracy
+from mgdepth.train.step import GeneratorOutput, adversarial_inputs, discriminator_accuracy
 
 
 def test_world_writes_a_class_map_that_agrees_with_depth_and_motion(tmp_path):
@@ -170,6 +170,50 @@ def test_discriminator_shortcut_shows_as_the_gap_with_the_border_removed():
     cfg_v = resolve_config("basic+scale+gan", ["disc_valid_mask=true"])
     acc_v = discriminator_accuracy(_BorderDetector(), out, {"tgt": tgt}, cfg_v)
     assert acc_v["d_acc"] == 0.5
+
+
+class _BlurDetector(torch.nn.Module):
+    """Says "real" exactly when the image is sharp (strong pixel-to-pixel differences inside it): a
+    discriminator that tells images apart by the warp's bilinear blur, not by reconstruction."""
+
+    def __init__(self, threshold: float):
+        super().__init__()
+        self.threshold = threshold
+
+    def forward(self, x):
+        inner = x[:, :, 1:-2, 1:-2]
+        detail = (inner[..., :, 1:] - inner[..., :, :-1]).abs().mean((1, 2, 3))
+        return (detail > self.threshold).float() * 2 - 1
+
+
+def test_a_resampling_shortcut_shows_in_shifted_reals_and_warp_fraction_removes_it():
+    from mgdepth.geometry import sample
+
+    B, S, H, W = 2, 2, 12, 16
+    tgt = torch.rand(B, 3, H, W, generator=torch.Generator().manual_seed(0))
+    rows, cols = torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32)
+    v, u = torch.meshgrid(rows, cols, indexing="ij")
+
+    def grid_at(du, dv):
+        uv = torch.stack([u + du, v + dv], -1)[None].expand(B * S, -1, -1, -1)
+        return (2 * uv + 1) / torch.tensor([W, H]) - 1
+
+    grid = grid_at(2.4, 0.3)  # a warp by (2.4, 0.3) px
+    # the synthesised view: the target's content, interpolated as that warp interpolates
+    real_blurred = sample(tgt.repeat_interleave(S, 0), grid_at(0.4, 0.3))
+    synth = real_blurred.reshape(B, S, 3, H, W)
+    valid = torch.ones(B, S, 1, H, W)
+    out = GeneratorOutput([torch.ones(B, 1, H, W)], torch.zeros(B, S, 6), None, synth, valid, {}, grid)
+    sharp = float((tgt[..., :, 1:] - tgt[..., :, :-1]).abs().mean())
+    blurred = float((synth[..., :, 1:] - synth[..., :, :-1]).abs().mean())
+    detector = _BlurDetector(0.5 * (sharp + blurred))
+    cfg = resolve_config("basic+scale+gan")
+    acc = discriminator_accuracy(detector, out, {"tgt": tgt}, cfg)
+    assert acc["d_acc"] == 1.0 and acc["d_acc_no_border"] == 1.0  # no border, still perfect ...
+    assert acc["d_shifted_real"] == 0.0  # ... because it calls a blurred real fake
+    fixed = resolve_config("basic+scale+gan", ["disc_real_resample=warp_fraction"])
+    assert torch.allclose(adversarial_inputs(out, {"tgt": tgt}, fixed)[0], real_blurred, atol=1e-6)
+    assert discriminator_accuracy(detector, out, {"tgt": tgt}, fixed)["d_acc"] == 0.5  # blur tells nothing
 
 
 def test_out_of_view_pixels_take_the_largest_error_and_masknet_equilibrium_is_below_theta():

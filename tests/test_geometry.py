@@ -135,3 +135,32 @@ def test_depth_consistency_pair_is_exact_for_true_depths():
     rel = ((d_ts - d_ss).abs() / d_ss.clamp_min(1e-6) * valid).sum() / valid.sum()
     assert valid.mean() > 0.6
     assert rel < 1e-3
+
+
+def _shifted_grid(h, w, du, dv):
+    """A grid_sample grid that samples every pixel at (u + du, v + dv)."""
+    rows, cols = torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64)
+    v, u = torch.meshgrid(rows, cols, indexing="ij")
+    uv = torch.stack([u + du, v + dv], -1)[None]
+    return (2 * uv + 1) / torch.tensor([w, h], dtype=torch.float64) - 1
+
+
+def test_resample_like_warp_gives_the_real_image_the_warps_interpolation_and_not_its_motion():
+    image = torch.rand(1, 3, 8, 12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    # a warp by (3.3, -1.25) px interpolates with the weights of (0.3, -0.25): the real image gets
+    # exactly the samples of a (0.3, -0.25) shift, not the 3-pixel motion
+    moved = g.resample_like_warp(image, _shifted_grid(8, 12, 3.3, -1.25))
+    assert torch.allclose(moved, g.sample(image, _shifted_grid(8, 12, 0.3, -0.25)))
+    # a warp by whole pixels leaves the real image as it is
+    assert torch.allclose(g.resample_like_warp(image, _shifted_grid(8, 12, 2.0, 1.0)), image)
+    # a fraction above one half is the same blur from the other side: 0.7 -> -0.3
+    assert torch.allclose(g.resample_like_warp(image, _shifted_grid(8, 12, 0.7, 0.0)),
+                          g.sample(image, _shifted_grid(8, 12, -0.3, 0.0)))
+
+
+def test_half_pixel_shift_is_the_bilinear_sample_half_a_pixel_on():
+    image = torch.rand(2, 3, 6, 9, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    shifted = g.half_pixel_shift(image)
+    inner = g.sample(image, _shifted_grid(6, 9, 0.5, 0.5).expand(2, -1, -1, -1))
+    assert torch.allclose(shifted[..., :-1, :-1], inner[..., :-1, :-1])
+    assert torch.allclose(shifted[..., 0, 0], image[..., :2, :2].mean((-1, -2)))

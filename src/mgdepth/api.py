@@ -35,7 +35,13 @@ import torch.nn.functional as F
 from mgdepth.checkpoint import load_networks, resolve_checkpoint
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
-from mgdepth.geometry import disparity_to_depth, inverse_warp, pose_vec_to_mat
+from mgdepth.geometry import (
+    disparity_to_depth,
+    pose_vec_to_mat,
+    resample_like_warp,
+    sample,
+    source_coordinates,
+)
 from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.losses import boolean_mask, mask_processing
 from mgdepth.metric_scale import NoGroundPlaneError, check_camera_height, estimate_scale
@@ -443,9 +449,12 @@ class DepthPoseModel:
             T = pose_vec_to_mat(poses[0].float(), self.config.rotation_mode)  # (S,4,4)
             S = src.shape[0]
             K_t = torch.as_tensor(K_net, dtype=torch.float32, device=self.device).expand(S, 3, 3)
-            synth, valid = inverse_warp(src, depth.expand(S, 1, *hw), T, K_t)  # Eq. (3)
+            grid, _, valid = source_coordinates(depth.expand(S, 1, *hw), T, K_t)  # Eq. (3)
+            synth, valid = sample(src, grid), valid.to(src.dtype)
             mask = masks[0][0].float().unsqueeze(1)  # finest scale, (S,1,h,w)
             tgt_rep = tgt.expand(S, 3, *hw)
+            if self.config.disc_real_resample == "warp_fraction":  # what this discriminator saw as real
+                tgt_rep = resample_like_warp(tgt_rep, grid)
             # Eq. (13), Eq. (14)
             real_b, fake_b = mask_processing(tgt_rep, synth, mask, "boolean", self.config.theta)
             real_f, _ = mask_processing(tgt_rep, synth, mask, "float", self.config.theta)  # Eq. (16)

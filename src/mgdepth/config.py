@@ -98,6 +98,11 @@ class Config:
         choices=(1, 2),
     )
     disc_valid_mask: bool = key(False, "not in the paper: also zero out-of-view pixels in both D inputs")
+    disc_real_resample: str = key(
+        "none", "not in the paper: resample the real D input with the fake's sub-pixel offsets, so that "
+        "bilinear blur cannot tell them apart: none (paper) | warp_fraction",
+        choices=("none", "warp_fraction"),
+    )
     bidirectional: bool = key(False, "not in the paper: also reconstruct each source from the target (SC)")
     source_reduction: str = key(
         "mean", "Eq. (4) and Eq. (8) over sources: mean (paper) | min (monodepth2, per pixel)", "Eq. (8)",

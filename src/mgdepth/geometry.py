@@ -176,6 +176,29 @@ def sample(image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     )
 
 
+def resample_like_warp(image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """``image`` (N,C,H,W) bilinearly sampled at its own pixel centres moved by the sub-pixel part
+    (in [-0.5, 0.5]) of the warp ``grid`` (N,H,W,2, align_corners=False) at each pixel: the same
+    interpolation weights, hence the same blur, as the view synthesised with ``grid``, without its
+    content. For the discriminator's real input (``disc_real_resample=warp_fraction``, not in the paper;
+    docs/method.md): a discriminator otherwise tells real from fake by that blur alone."""
+    H, W = image.shape[-2:]
+    scale = torch.tensor([W, H], dtype=grid.dtype, device=grid.device)
+    pixels = ((grid + 1) * scale - 1) / 2  # grid -> pixel coordinates of the source
+    offset = pixels - torch.round(pixels)
+    v, u = torch.meshgrid(torch.arange(H, dtype=grid.dtype, device=grid.device),
+                          torch.arange(W, dtype=grid.dtype, device=grid.device), indexing="ij")
+    moved = torch.stack([u, v], -1) + offset
+    return sample(image, (2 * moved + 1) / scale - 1)
+
+
+def half_pixel_shift(image: torch.Tensor) -> torch.Tensor:
+    """(N,C,H,W) image bilinearly resampled half a pixel right and down (the mean of each 2x2
+    neighbourhood, the last row and column repeated): a view with a warp's blur and no reconstruction
+    error, the probe of a discriminator that tells images apart by resampling."""
+    return F.avg_pool2d(F.pad(image, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
+
+
 def source_coordinates(
     depth_t: torch.Tensor, T_t2s: torch.Tensor, K: torch.Tensor, K_inv: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -13,11 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from mgdepth.data.classes import MOVING_CAR, read_class_map
 from mgdepth.data.prepared import Scene, image_size, read_depth
 from mgdepth.evaluation.depth import resize_bilinear
 from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
+from mgdepth.geometry import half_pixel_shift
 from mgdepth.io import read_image
 
 
@@ -31,6 +33,18 @@ class MaskNetEvaluation:
 
 def _accuracy(real: np.ndarray, fake: np.ndarray) -> float:
     return 0.5 * (float((real > 0).mean()) + float((fake < 0).mean()))
+
+
+def _shifted_real(pred, mode: str) -> np.ndarray:
+    """The real input of ``mode`` made from the half-pixel-shifted target."""
+    target = torch.from_numpy(np.ascontiguousarray(pred.target)).permute(2, 0, 1)[None]
+    shifted = half_pixel_shift(target)[0].permute(1, 2, 0).numpy()
+    shifted = np.repeat(shifted[None], len(pred.synthesized), 0)
+    if mode == "boolean":
+        return pred.boolean_masks[..., None] * shifted
+    if mode == "float":
+        return pred.masks[..., None] * shifted
+    return shifted
 
 
 def _disc_inputs(pred, mode: str) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +68,7 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
     hw = image_size(scene.frames[0])
     theta = float(model.config.theta)
     masks, cats = [], []
-    real_l, fake_l, real_nb, fake_nb = [], [], [], []
+    real_l, fake_l, real_nb, fake_nb, shifted_l = [], [], [], [], []
     example = None
     for c in centres:
         idx = [c + k for k in range(-half, half + 1, stride) if k != 0]
@@ -80,8 +94,10 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
         if model.discriminator is not None:
             real, fake = _disc_inputs(pred, model.config.mask_processing)
             v = pred.valid[..., None].astype(np.float32)
-            logits = model.discriminate(np.concatenate([real, fake, real * v, fake * v]))
-            r, f, rv, fv = np.split(logits, 4)
+            shifted = _shifted_real(pred, model.config.mask_processing)
+            logits = model.discriminate(np.concatenate([real, fake, real * v, fake * v, shifted]))
+            r, f, rv, fv, sh = np.split(logits, 5)
+            shifted_l.append(sh)
             real_l.append(r)
             fake_l.append(f)
             real_nb.append(rv)
@@ -97,5 +113,7 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
             "accuracy_no_border": _accuracy(rv, fv),
             "real_accuracy_no_border": float((rv > 0).mean()),
             "fake_accuracy_no_border": float((fv < 0).mean()),
+            # The real target resampled half a pixel: called fake, D tells images by resampling blur.
+            "shifted_real_called_real": float((np.concatenate(shifted_l) > 0).mean()),
         }
     return MaskNetEvaluation(mask_coverage(masks, cats, theta), disc, len(masks), example)

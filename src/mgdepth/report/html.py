@@ -269,10 +269,14 @@ def _masknet_tables(ev: Evaluation) -> str:
             f"<td>{_fmt(d['fake_accuracy'])}</td></tr>"
             f"<tr><td>out-of-view border zeroed in both</td><td>{_fmt(d['accuracy_no_border'])}</td>"
             f"<td>{_fmt(d['real_accuracy_no_border'])}</td><td>{_fmt(d['fake_accuracy_no_border'])}</td></tr>"
+            "<tr><td>real target resampled half a pixel (no reconstruction error)</td><td></td>"
+            f"<td>{_fmt(d.get('shifted_real_called_real'))}</td><td></td></tr>"
             "</tbody></table>"
             '<p class="caption">A discriminator that separates real from fake by the black border of the '
             "warp rather than by the reconstruction loses accuracy when the border is removed from both: "
-            "the gap between the two rows is the shortcut.</p>"
+            "the gap between the two rows is the shortcut. The last row feeds it the real target shifted by "
+            "half a pixel, which blurs it as a warp does but reconstructs it exactly: a discriminator that "
+            "calls those fake tells images apart by resampling blur, not by reconstruction.</p>"
         )
     if mn.example is not None:
         m, cat = mn.example
@@ -499,6 +503,7 @@ def format_summary(ev: Evaluation) -> str:
         if d:
             text += (
                 f"\ndiscriminator accuracy {_fmt(d['accuracy'])}, "
-                f"border removed {_fmt(d['accuracy_no_border'])}"
+                f"border removed {_fmt(d['accuracy_no_border'])}, "
+                f"half-pixel-shifted real called real {_fmt(d.get('shifted_real_called_real'))}"
             )
     return text

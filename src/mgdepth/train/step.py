@@ -23,8 +23,10 @@ from mgdepth.evaluation.object_contrast import evaluate_object_contrast
 from mgdepth.geometry import (
     depth_consistency_pair,
     disparity_to_depth,
+    half_pixel_shift,
     invert_pose,
     pose_vec_to_mat,
+    resample_like_warp,
     sample,
     scale_intrinsics_torch,
     source_coordinates,
@@ -123,6 +125,7 @@ class GeneratorOutput:
     synthesized: torch.Tensor  # finest-scale Î_s, (B,S,3,H,W)
     valid: torch.Tensor  # finest-scale geometric validity, (B,S,1,H,W)
     terms: dict[str, torch.Tensor] = field(default_factory=dict)  # rec, smooth, [scale], [mask]
+    grid: torch.Tensor | None = None  # finest-scale sampling grid of Î_s, (B*S,H,W,2), detached
 
 
 def _resize(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
@@ -159,7 +162,7 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
 
     sums: dict[str, torch.Tensor] = {}
     tgt_disps: list[torch.Tensor] = []
-    synthesized = valid0 = None
+    synthesized = valid0 = grid0 = None
     full = cfg.loss_resolution == "full"
     for s in range(cfg.num_scales):
         disp = disps[s].float()
@@ -245,8 +248,9 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             synth_unit = synth if cfg.photometric_space == "unit" else sample(srcs_s, grid)
             synthesized = synth_unit.reshape(B, S, C, h, w)
             valid0 = valid.reshape(B, S, 1, h, w)
+            grid0 = grid.detach()
     terms = {k: v / cfg.num_scales for k, v in sums.items()}
-    return GeneratorOutput(tgt_disps, poses, masks, synthesized, valid0, terms)
+    return GeneratorOutput(tgt_disps, poses, masks, synthesized, valid0, terms, grid0)
 
 
 def _photometric(image: torch.Tensor, cfg: Config) -> torch.Tensor:
@@ -276,6 +280,8 @@ def gan_operands(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Conf
     (:func:`mgdepth.losses.masked_gan_loss`); ``valid`` is None unless ``disc_valid_mask``."""
     B, S, C, H, W = out.synthesized.shape
     target = batch["tgt"].float().repeat_interleave(S, 0)
+    if cfg.disc_real_resample == "warp_fraction" and out.grid is not None:
+        target = resample_like_warp(target, out.grid)
     synthesized = out.synthesized.flatten(0, 1)
     mask = out.masks[0].flatten(0, 1).unsqueeze(1) if out.masks is not None else None
     valid = out.valid.flatten(0, 1) if cfg.disc_valid_mask else None
@@ -298,17 +304,26 @@ def _accuracy(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> float:
 def discriminator_accuracy(disc, out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
     """D's accuracy on its real/fake inputs, and on the same inputs with the out-of-view border zeroed
     in both: a discriminator that separates them by the border loses that accuracy when it is removed.
+    ``d_shifted_real``: the fraction of half-pixel-shifted real targets it calls real (a discriminator
+    that tells images by resampling blur calls them fake).
     """
     real, fake = adversarial_inputs(out, batch, cfg)
     valid = out.valid.flatten(0, 1).to(fake.dtype)
     n = real.shape[0]
-    logits = disc(torch.cat([real, fake, real * valid, fake * valid], 0)).float().reshape(-1)
-    r, f, rv, fv = logits.split(n)
+    # The real target resampled half a pixel: reconstructed exactly, blurred as a warp blurs.
+    _, synthesized, mask, disc_valid = gan_operands(out, batch, cfg)
+    views = out.synthesized.shape[1]
+    shifted = half_pixel_shift(batch["tgt"].float().repeat_interleave(views, 0))
+    mode, theta = cfg.mask_processing, cfg.theta
+    shifted, _ = losses.masked_gan_inputs(shifted, synthesized, mask, mode, theta, disc_valid)
+    logits = disc(torch.cat([real, fake, real * valid, fake * valid, shifted], 0)).float().reshape(-1)
+    r, f, rv, fv, sh = logits.split(n)
     return {
         "d_acc": _accuracy(r, f),
         "d_acc_real": float((r > 0).float().mean()),
         "d_acc_fake": float((f < 0).float().mean()),
         "d_acc_no_border": _accuracy(rv, fv),
+        "d_shifted_real": float((sh > 0).float().mean()),
     }
 
 
@@ -403,6 +418,7 @@ def _detach(out: GeneratorOutput) -> GeneratorOutput:
         out.synthesized.detach(),
         out.valid.detach(),
         {k: v.detach() for k, v in out.terms.items()},
+        out.grid,
     )
 
 
