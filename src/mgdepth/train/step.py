@@ -307,14 +307,13 @@ def discriminator_accuracy(disc, out: GeneratorOutput, batch: dict[str, torch.Te
     ``d_shifted_real``: the fraction of half-pixel-shifted real targets it calls real (a discriminator
     that tells images by resampling blur calls them fake).
     """
-    real, fake = adversarial_inputs(out, batch, cfg)
+    target, synthesized, mask, disc_valid = gan_operands(out, batch, cfg)
+    mode, theta = cfg.mask_processing, cfg.theta
+    real, fake = losses.masked_gan_inputs(target, synthesized, mask, mode, theta, disc_valid)
     valid = out.valid.flatten(0, 1).to(fake.dtype)
     n = real.shape[0]
     # The real target resampled half a pixel: reconstructed exactly, blurred as a warp blurs.
-    _, synthesized, mask, disc_valid = gan_operands(out, batch, cfg)
-    views = out.synthesized.shape[1]
-    shifted = half_pixel_shift(batch["tgt"].float().repeat_interleave(views, 0))
-    mode, theta = cfg.mask_processing, cfg.theta
+    shifted = half_pixel_shift(batch["tgt"].float().repeat_interleave(out.synthesized.shape[1], 0))
     shifted, _ = losses.masked_gan_inputs(shifted, synthesized, mask, mode, theta, disc_valid)
     logits = disc(torch.cat([real, fake, real * valid, fake * valid, shifted], 0)).float().reshape(-1)
     r, f, rv, fv, sh = logits.split(n)
