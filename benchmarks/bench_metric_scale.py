@@ -37,43 +37,91 @@ def run_cli(argv: list[str]) -> str:
     return buf.getvalue()
 
 
-def depth_figures(world: Path, checkpoint: Path, out: Path) -> dict:
+def depth_figures(world: Path, checkpoint: Path, out: Path, fit_flags: list[str]) -> dict:
     figures = {}
     for scope in ("frame", "sequence"):
         path = out / f"eval_camera_height_{scope}.json"
-        run_cli(["eval-depth", "--checkpoint", str(checkpoint), "--data", str(world), "--protocol", "generic",
-                 "--scaling", "camera-height", "--scale-per", scope, "--json", str(path)])
+        run_cli(
+            [
+                "eval-depth",
+                "--checkpoint",
+                str(checkpoint),
+                "--data",
+                str(world),
+                "--protocol",
+                "generic",
+                "--scaling",
+                "camera-height",
+                "--scale-per",
+                scope,
+                "--json",
+                str(path),
+                *fit_flags,
+            ]
+        )
         r = json.loads(path.read_text())
-        figures[scope] = {k: r[k] for k in ("metrics", "median_scaled_same_images", "abs_rel_ratio",
-                                             "frame_scale_error", "applied_scale_error",
-                                             "sequence_scale_error", "sequences", "n_images", "n_refused")}
+        figures[scope] = {
+            k: r[k]
+            for k in (
+                "metrics",
+                "median_scaled_same_images",
+                "abs_rel_ratio",
+                "frame_scale_error",
+                "applied_scale_error",
+                "sequence_scale_error",
+                "sequences",
+                "n_images",
+                "n_refused",
+            )
+        }
     return figures
 
 
-def trajectory_figures(world: Path, checkpoint: Path, out: Path) -> dict:
+def trajectory_figures(
+    world: Path, checkpoint: Path, out: Path, fit_flags: list[str], refine_steps: int
+) -> dict:
     from mgdepth.data.prepared import read_split
 
     rows = {}
     for scene in read_split(world, "test"):
         pred = out / f"{scene}_metric.txt"
-        run_cli(["predict-trajectory", str(world / scene), "--checkpoint", str(checkpoint), "--camera-height",
-                 "1.65", "--out", str(pred), "--no-progress"])
+        run_cli(
+            [
+                "predict-trajectory",
+                str(world / scene),
+                "--checkpoint",
+                str(checkpoint),
+                "--camera-height",
+                "1.65",
+                "--out",
+                str(pred),
+                "--no-progress",
+                "--refine-steps",
+                str(refine_steps),
+                *fit_flags,
+            ]
+        )
         info = json.loads((out / f"{scene}_metric_metric.json").read_text())
         row = {"scale": info["scale"], "frames_refused": info["frames_refused"]}
         for align in ("none", "scale"):
             path = out / f"{scene}_pose_{align}.json"
             gt = world / scene / "poses.txt"
-            run_cli(["eval-pose", "--pred", str(pred), "--gt", str(gt), "--align", align, "--json",
-                     str(path)])
+            run_cli(
+                ["eval-pose", "--pred", str(pred), "--gt", str(gt), "--align", align, "--json", str(path)]
+            )
             r = json.loads(path.read_text())
-            row[align] = {"t_err": r["t_err"], "r_err": r["r_err"], "ate": r["ate"],
-                          "alignment_scale": r["alignment"]["scale"]}
+            row[align] = {
+                "t_err": r["t_err"],
+                "r_err": r["r_err"],
+                "ate": r["ate"],
+                "alignment_scale": r["alignment"]["scale"],
+            }
         row["t_err_ratio"] = row["none"]["t_err"] / row["scale"]["t_err"]
         rows[scene] = row
     return rows
 
 
-def pitch_figures(world: Path, checkpoint: Path, angles: list[float], every: int) -> dict:
+def pitch_figures(world: Path, checkpoint: Path, angles: list[float], every: int, fit_options: dict) -> dict:
     """Re-render frames of the first test scene with the camera pitched by each angle (positive:
     down) and fit the road plane on the model's depth; ``true`` is median(gt)/median(pred)."""
     from mgdepth.api import load_model
@@ -98,7 +146,7 @@ def pitch_figures(world: Path, checkpoint: Path, angles: list[float], every: int
             r = seq.render(i)
             pred = model.predict_depth(r.image)
             valid = (r.depth > 1e-3) & (r.depth < 80)
-            est = estimate_scale(pred, seq.intrinsics, 1.65)
+            est = estimate_scale(pred, seq.intrinsics, 1.65, **fit_options)
             if not est.ok:
                 refused += 1
                 key = est.reason.split(":")[0][:60]
@@ -126,21 +174,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pitch", type=float, nargs="*", default=[0.0, 5.0, 10.0, 20.0, -20.0, -35.0])
     parser.add_argument("--pitch-every", type=int, default=8)
     parser.add_argument("--skip", nargs="*", default=[], choices=("depth", "trajectory", "pitch"))
+    parser.add_argument(
+        "--camera-pitch",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="the known mounting pitch (the world's camera: 0): fit only the road's height",
+    )
+    parser.add_argument(
+        "--refine-steps", type=int, default=0, help="predict-trajectory's photometric refinement"
+    )
     args = parser.parse_args(argv)
+    fit_flags = [] if args.camera_pitch is None else ["--camera-pitch", str(args.camera_pitch)]
+    fit_options = {} if args.camera_pitch is None else {"camera_pitch_deg": args.camera_pitch}
     from mgdepth.assets import shipped_checkpoint
 
     checkpoint = args.checkpoint or shipped_checkpoint()
     args.out.mkdir(parents=True, exist_ok=True)
-    result: dict = {"world": str(args.world), "checkpoint": str(checkpoint)}
+    result: dict = {
+        "world": str(args.world),
+        "checkpoint": str(checkpoint),
+        "camera_pitch": args.camera_pitch,
+        "refine_steps": args.refine_steps,
+    }
     start = time.monotonic()
     if "depth" not in args.skip:
-        result["depth"] = depth_figures(args.world, checkpoint, args.out)
+        result["depth"] = depth_figures(args.world, checkpoint, args.out, fit_flags)
         print(json.dumps(result["depth"], indent=1, default=float)[:3000])
     if "trajectory" not in args.skip:
-        result["trajectory"] = trajectory_figures(args.world, checkpoint, args.out)
+        result["trajectory"] = trajectory_figures(
+            args.world, checkpoint, args.out, fit_flags, args.refine_steps
+        )
         print(json.dumps(result["trajectory"], indent=1))
     if "pitch" not in args.skip:
-        result["pitch"] = pitch_figures(args.world, checkpoint, args.pitch, args.pitch_every)
+        result["pitch"] = pitch_figures(args.world, checkpoint, args.pitch, args.pitch_every, fit_options)
         print(json.dumps(result["pitch"], indent=1))
     result["seconds"] = time.monotonic() - start
     if args.json:

@@ -17,6 +17,7 @@ from mgdepth.metric_scale import (
     SequenceScale,
     estimate_scale,
     fit_ground_plane,
+    known_road_normal,
 )
 
 H, W = 60, 180
@@ -99,6 +100,52 @@ def test_strong_pitch_is_refused_unless_allowed():
     assert plane.height == pytest.approx(1.5, rel=1e-9) and plane.pitch_deg == pytest.approx(25.0, abs=1e-6)
 
 
+def test_known_mounting_angles_fix_the_normal_and_give_the_exact_height():
+    """With the camera's pitch and roll given, only the height is fitted: exact among outliers, the
+    normal is the one the free fit reports for that camera (one convention), and a wrong mounting
+    angle is refused rather than turned into a scale."""
+    depth = ground_depth(1.65, pitch_deg=6.0, roll_deg=2.0)
+    rng = np.random.default_rng(3)
+    outliers = (depth > 0) & (rng.random(depth.shape) < 0.3)
+    depth[outliers] = rng.uniform(0.5, 40.0, outliers.sum())
+    plane = fit_ground_plane(depth / 5.0, intrinsics(), camera_pitch_deg=6.0, camera_roll_deg=2.0)
+    assert plane.height == pytest.approx(1.65 / 5.0, rel=1e-9)
+    np.testing.assert_allclose(plane.normal, rotation(6.0, 2.0).T @ np.array([0.0, 1.0, 0.0]), atol=1e-12)
+    assert plane.pitch_deg == pytest.approx(6.0, abs=1e-9) and plane.roll_deg == pytest.approx(2.0, abs=1e-9)
+    free = fit_ground_plane(ground_depth(1.65, pitch_deg=6.0, roll_deg=2.0), intrinsics())
+    np.testing.assert_allclose(known_road_normal(6.0, 2.0), free.normal, atol=1e-9)
+    est = estimate_scale(depth / 5.0, intrinsics(), 1.65, camera_pitch_deg=6.0, camera_roll_deg=2.0)
+    assert est.ok and est.scale == pytest.approx(5.0, rel=1e-9)
+    # The same road seen by a camera pitched 6 deg, fitted as if it were level: few points lie
+    # within 5 % of one level height, so the frame is refused with the reason.
+    with pytest.raises(NoGroundPlaneError, match="mounted at that angle"):
+        fit_ground_plane(ground_depth(1.65, pitch_deg=6.0), intrinsics(), camera_pitch_deg=-6.0)
+    with pytest.raises(NoGroundPlaneError, match="holds only|below the camera"):
+        fit_ground_plane(np.full((H, W), 5.0), intrinsics(), camera_pitch_deg=0.0)  # a wall
+    with pytest.raises(Exception, match="camera pitch"):
+        fit_ground_plane(depth, intrinsics(), camera_pitch_deg=float("nan"))
+
+
+def test_on_a_curved_road_the_free_fit_extrapolates_and_the_level_fit_measures_the_road_seen():
+    """A network's road often comes out slightly curved, its far part too near. Here the depth is
+    the level road's times ``1 / (1 + 0.01 z)`` (0.99 at 1 m, 0.8 at 25 m). The free fit reads the
+    curvature as a pitch and its height is the road's extrapolated to the camera's foot (z -> 0, no
+    distortion there); the level fit's height is the robust centre of the heights of the road pixels
+    it sees. The median-scaling reference of the depth metrics is the scale of the pixels seen, so
+    that is what the level fit is nearer to (docs/metric.md). Expected values worked out here."""
+    true = ground_depth(1.65)
+    K = intrinsics()
+    pred = true / (1.0 + 0.01 * true)
+    free = fit_ground_plane(pred, K)
+    level = fit_ground_plane(pred, K, camera_pitch_deg=0.0)
+    seen = pred[H // 2 :] > 0
+    heights = 1.65 * pred[H // 2 :][seen] / true[H // 2 :][seen]  # each road pixel's own height
+    assert free.pitch_deg > 0.5  # the curvature read as the camera looking down
+    assert free.height == pytest.approx(1.65, rel=0.01)
+    assert level.height == pytest.approx(np.median(heights), rel=0.02)
+    assert level.pitch_deg == 0.0 and level.height < 0.95 * free.height
+
+
 def test_sequence_scale_is_a_running_median_robust_to_bad_frames():
     seq = SequenceScale()
     assert seq.add(ScaleEstimate(None, None, "no road")) is None
@@ -169,6 +216,22 @@ def test_eval_depth_camera_height_on_exact_depth_recovers_metres(world, tmp_path
     assert report["abs_rel"] < 0.015
     assert report["median_scaled_same_images"]["abs_rel"] < 0.015
     assert "camera height 1.65 m" in capsys.readouterr().out
+    assert report["plane_fit"] == {"max_tilt_deg": 15.0}
+    # The world's camera is mounted level (pitch +-0.4 deg): --camera-pitch 0 fits the height alone.
+    code = main(["eval-depth", "--predictions", str(npz), "--data", str(world), "--protocol", "generic",
+                 "--scaling", "camera-height", "--scale-per", "frame", "--camera-pitch", "0",
+                 "--json", str(out)])
+    assert code == 0
+    report = json.loads(out.read_text())
+    assert report["plane_fit"] == {"max_tilt_deg": 15.0, "camera_pitch_deg": 0.0, "camera_roll_deg": 0.0}
+    # Exact otherwise; what is left is the world's own pitch (+-0.4 deg moves the far road's height),
+    # which a free fit follows and a fixed normal cannot: 3 % median, 6 % at most on world9000.
+    assert report["frame_scale_error"]["max_abs"] < 0.07 and report["n_refused"] == 0
+    assert abs(report["sequence_scale_error"]["mean"]) < 0.02
+    capsys.readouterr()
+    code = main(["eval-depth", "--predictions", str(npz), "--data", str(world), "--protocol", "generic",
+                 "--scaling", "camera-height", "--camera-roll", "2"])
+    assert code == 2 and "--camera-pitch" in capsys.readouterr().err
 
 
 def test_predict_depth_camera_height_writes_metres_and_says_so(world, tmp_path, capsys):
@@ -191,20 +254,30 @@ def test_predict_depth_camera_height_writes_metres_and_says_so(world, tmp_path, 
     info = json.loads((out / "depth_info.json").read_text())
     assert info["units"] == "metres" and info["camera_height"] == 1.65 and info["scale_per"] == "sequence"
     model = load_model(shipped_checkpoint(), device="cpu")
-    frame_scales = []
+    frame_scales, api_scales = [], []
     for frame in scene.frames:
         rel = model.predict_depth(read_image(frame))
         est = estimate_scale(rel, scene.intrinsics, 1.65)
-        frame_scales.append(est.scale)
+        api_scales.append(est.scale)
         record = info["frames"][f"world_test_000/{frame.stem}"]
-        assert record["frame_scale"] == pytest.approx(est.scale, rel=1e-6)
+        frame_scales.append(record["frame_scale"])
+        # predict-depth runs the frames as one batch, this loop one at a time: the depth differs in
+        # the last float bits (batch-size dependent kernels), which can move a RANSAC inlier.
+        assert record["frame_scale"] == pytest.approx(est.scale, rel=2e-3)
         assert record["scale"] == pytest.approx(np.median(frame_scales), rel=1e-6)
         written = np.load(out / "world_test_000" / f"{frame.stem}_depth.npy")
         np.testing.assert_allclose(written, rel * record["scale"], rtol=1e-5)
     # API: the same per-frame scale and plane, and the metric depth itself.
     result = model.predict_metric_depth(read_image(scene.frames[0]), scene.intrinsics, 1.65)
-    assert result.ok and result.scale == pytest.approx(frame_scales[0], rel=1e-6)
+    assert result.ok and result.scale == pytest.approx(api_scales[0], rel=1e-6)
     assert result.plane.height * result.scale == pytest.approx(1.65, rel=1e-9)
+    first = read_image(scene.frames[0])
+    level = model.predict_metric_depth(first, scene.intrinsics, 1.65, camera_pitch_deg=0.0)
+    assert level.ok and level.plane.pitch_deg == 0.0
+    assert level.plane.height * level.scale == pytest.approx(1.65)
+    np.testing.assert_allclose(
+        model.predict_depth(first, camera_height=1.65, intrinsics=scene.intrinsics,
+                            camera_pitch_deg=0.0), level.depth, rtol=1e-6)
     metric = model.predict_depth(read_image(scene.frames[0]), camera_height=1.65, intrinsics=scene.intrinsics)
     np.testing.assert_allclose(metric, result.depth)
     # A rerun into the same folder without --camera-height would mix units: refused.

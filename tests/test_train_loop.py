@@ -513,3 +513,21 @@ def test_fixed_validation_draw_keeps_the_same_batches_every_epoch():
     assert validation_batches(100, fresh, 1) != validation_batches(100, fresh, 2)
     assert validation_batches(100, fixed, 1) == validation_batches(100, fixed, 2)
     assert validation_batches(100, fixed, 5) == validation_batches(100, fixed, 0)
+
+
+def test_training_warns_when_bf16_would_be_emulated(monkeypatch, capsys):
+    """amp=bf16 on a CPU without bf16 units runs, but the user is told it is ~20x slower there."""
+    import torch
+
+    import mgdepth.perf
+    from mgdepth.config import resolve_config
+    from mgdepth.train.loop import _warn_slow_bf16
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(mgdepth.perf, "fast_bf16", lambda device, cpuinfo=None: False)
+    _warn_slow_bf16(resolve_config("bmp", {"amp": "bf16"}), cpu)
+    assert "amp=none" in capsys.readouterr().err
+    _warn_slow_bf16(resolve_config("bmp", {"amp": "none"}), cpu)
+    monkeypatch.setattr(mgdepth.perf, "fast_bf16", lambda device, cpuinfo=None: True)
+    _warn_slow_bf16(resolve_config("bmp", {"amp": "bf16"}), cpu)
+    assert capsys.readouterr().err == ""

@@ -221,7 +221,12 @@ class DepthPoseModel:
     # ------------------------------------------------------------------ depth
 
     def predict_depth(
-        self, images, batch_size: int = 8, camera_height: float | None = None, intrinsics=None
+        self,
+        images,
+        batch_size: int = 8,
+        camera_height: float | None = None,
+        intrinsics=None,
+        camera_pitch_deg: float | None = None,
     ):
         """Depth for one uint8 HxWx3 image (-> float32 HxW), a list of them of any sizes (-> list), or a
         float tensor (B,3,H,W) in [0,1] (-> list of B arrays). Each map has its input's size.
@@ -229,16 +234,20 @@ class DepthPoseModel:
         With ``camera_height`` (metres above the road, KITTI 1.65) and ``intrinsics`` (3x3 at the
         images' size, or one per image) the depth is metric, scaled by the road plane of each image
         (:meth:`predict_metric_depth` also returns the plane and the scale); an image without a road
-        plane raises :class:`mgdepth.metric_scale.NoGroundPlaneError`."""
+        plane raises :class:`mgdepth.metric_scale.NoGroundPlaneError`. ``camera_pitch_deg``: the
+        camera's known mounting pitch (0 = level), which fixes the road's normal (docs/metric.md)."""
         if camera_height is not None:
-            results = self.predict_metric_depth(images, intrinsics, camera_height, batch_size)
+            fit = {} if camera_pitch_deg is None else {"camera_pitch_deg": camera_pitch_deg}
+            results = self.predict_metric_depth(images, intrinsics, camera_height, batch_size, **fit)
             single = not isinstance(results, list)
             for i, r in enumerate([results] if single else results):
                 if not r.ok:
                     raise NoGroundPlaneError(f"image {i}: {r.reason}")
             return results.depth if single else [r.depth for r in results]
-        if intrinsics is not None:
-            raise MgdepthError("intrinsics are only used with camera_height (metric depth); pass both.")
+        if intrinsics is not None or camera_pitch_deg is not None:
+            raise MgdepthError(
+                "intrinsics and camera_pitch_deg are only used with camera_height (metric depth); pass it."
+            )
         if batch_size < 1:
             raise MgdepthError(f"batch_size must be >= 1, got {batch_size}")
         items, single = self._inputs(images)

@@ -14,6 +14,12 @@ squares on its inliers, then Tukey-biweight reweighting, refine it. Frames where
 enough of the region, or whose plane is tilted past the limit, are refused with a reason (no
 visible road, strong pitch or roll).
 
+When the camera's mounting pitch (and roll) to the road is known (``camera_pitch_deg``: a car's
+camera is mounted level, a robot's at a known angle), the normal is fixed and only the height is
+fitted: 1-D RANSAC over the points' heights ``n . X``, then the same Tukey reweighting. A network's
+road is rarely a perfect plane (its far road tends to come out too near), and a free fit turns that
+curvature into a false pitch whose extrapolation to the camera biases the height (docs/metric.md).
+
 Numpy only: no torch, usable on saved predictions.
 """
 
@@ -31,6 +37,10 @@ DEFAULT_REGION = 0.5  # the lower half of the image holds the road in a forward-
 DEFAULT_MAX_TILT_DEG = 15.0
 DEFAULT_INLIER_THRESHOLD = 0.05  # relative depth error of a road pixel
 DEFAULT_MIN_INLIER_FRACTION = 0.3
+# With the normal fixed (a known mounting pitch) a network's slightly curved road spreads the level
+# plane's residuals: 0.3 refused 28 of 90 held-out frames of the shipped model, 0.2 one, at the same
+# scale error (docs/metric.md). A wall or sky still holds far less.
+DEFAULT_MIN_INLIER_FRACTION_KNOWN_NORMAL = 0.2
 DEFAULT_ITERATIONS = 200
 DEFAULT_MAX_POINTS = 3000
 MIN_POINTS = 50
@@ -150,16 +160,21 @@ def fit_ground_plane(
     region: float = DEFAULT_REGION,
     max_tilt_deg: float = DEFAULT_MAX_TILT_DEG,
     inlier_threshold: float = DEFAULT_INLIER_THRESHOLD,
-    min_inlier_fraction: float = DEFAULT_MIN_INLIER_FRACTION,
+    min_inlier_fraction: float | None = None,
     iterations: int = DEFAULT_ITERATIONS,
     max_points: int = DEFAULT_MAX_POINTS,
     seed: int = 0,
+    camera_pitch_deg: float | None = None,
+    camera_roll_deg: float = 0.0,
 ) -> GroundPlane:
     """The road plane of one depth map (H, W) with intrinsics ``K`` at that size; raises
     :class:`NoGroundPlaneError` with the reason when there is none (see the module docstring).
 
     ``region``: the fraction of rows, from the bottom, searched for the road. Deterministic for a
-    given ``seed``."""
+    given ``seed``. ``camera_pitch_deg`` (positive: the camera looks down) and ``camera_roll_deg``:
+    the camera's known mounting angles to the road; given a pitch, the normal is fixed by them and
+    only the height is fitted (``max_tilt_deg`` then plays no part). ``min_inlier_fraction``:
+    default 0.3 for a free plane, 0.2 for a known normal."""
     if not 0.0 < region <= 1.0:
         raise MgdepthError(f"region must be in (0, 1], got {region}")
     if not 0.0 < max_tilt_deg < 90.0:
@@ -171,6 +186,13 @@ def fit_ground_plane(
             f"only {len(X)} pixels with a positive depth in the lower {region:.0%} of the image; "
             f"the road plane needs at least {MIN_POINTS}."
         )
+    if camera_pitch_deg is not None:
+        normal = known_road_normal(camera_pitch_deg, camera_roll_deg)
+        if min_inlier_fraction is None:
+            min_inlier_fraction = DEFAULT_MIN_INLIER_FRACTION_KNOWN_NORMAL
+        return _fit_known_normal(X, normal, inlier_threshold, min_inlier_fraction, iterations, rng)
+    if min_inlier_fraction is None:
+        min_inlier_fraction = DEFAULT_MIN_INLIER_FRACTION
     cos_max = np.cos(np.radians(max_tilt_deg))
     best_q, best_count, tilted = None, 0, 0
     ones = np.ones(3)
@@ -211,6 +233,60 @@ def fit_ground_plane(
             f"roll {roll:.1f}; limit {max_tilt_deg:g}): strong pitch or roll, or no road."
         )
     return GroundPlane(n, height, tilt, pitch, roll, fraction, len(X))
+
+
+def known_road_normal(pitch_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """The road's unit normal in the camera frame of a camera mounted at ``pitch_deg`` (positive:
+    looking down) and ``roll_deg``: ``n = R^T (0, 1, 0)`` with camera-to-road ``R = R_x(pitch) R_z(roll)``
+    (the convention of :class:`GroundPlane`)."""
+    for name, angle in (("camera pitch", pitch_deg), ("camera roll", roll_deg)):
+        if not (np.isfinite(angle) and -60.0 <= angle <= 60.0):
+            raise MgdepthError(f"{name} must be a number of degrees in [-60, 60], got {angle}")
+    p, r = np.radians(pitch_deg), np.radians(roll_deg)
+    return np.array([np.sin(r) * np.cos(p), np.cos(r) * np.cos(p), np.sin(p)])
+
+
+def _fit_known_normal(
+    X: np.ndarray,
+    normal: np.ndarray,
+    threshold: float,
+    min_inlier_fraction: float,
+    iterations: int,
+    rng: np.random.Generator,
+) -> GroundPlane:
+    """Height of the plane ``normal . X = h``: 1-D RANSAC over the points' heights (a candidate's
+    inliers lie within ``threshold`` relative depth error, ``|n . X / h - 1|``), then Tukey-biweight
+    reweighting with the inliers' own spread, as :func:`_refine` does for a free plane."""
+    heights = X @ normal
+    below = heights[heights > 0]
+    if len(below) < MIN_POINTS:
+        raise NoGroundPlaneError(
+            f"only {len(below)} pixels of the lower image region lie below the camera for the given "
+            f"pitch/roll (at least {MIN_POINTS} needed): no visible road, or a wrong mounting angle."
+        )
+    candidates = below[rng.choice(len(below), min(iterations, len(below)), replace=False)]
+    counts = [np.count_nonzero(np.abs(heights / c - 1.0) < threshold) for c in candidates]
+    h = float(candidates[int(np.argmax(counts))])
+    for _ in range(5):
+        r = heights / h - 1.0
+        inliers = np.abs(r) < threshold
+        if not inliers.any():
+            break
+        c = max(4.685 * 1.4826 * float(np.median(np.abs(r[inliers]))), 1e-12)
+        w = np.where(np.abs(r) < c, (1.0 - (r / c) ** 2) ** 2, 0.0)
+        if not np.any(w > 0):
+            break
+        h = float(np.sum(w * heights) / np.sum(w))
+    fraction = float(np.mean(np.abs(heights / h - 1.0) < threshold))
+    if fraction < min_inlier_fraction:
+        raise NoGroundPlaneError(
+            f"the road plane at the given pitch/roll holds only {fraction:.0%} of the lower image "
+            f"region's pixels (within {threshold:.0%} depth error; at least {min_inlier_fraction:.0%} "
+            "needed): no visible road, the depth there is too noisy, or the camera is not mounted at "
+            "that angle."
+        )
+    _, _, tilt, pitch, roll = _plane_parts(normal / h)
+    return GroundPlane(normal, h, tilt, pitch, roll, fraction, len(X))
 
 
 def estimate_scale(depth: np.ndarray, K: np.ndarray, camera_height: float, **fit_options) -> ScaleEstimate:
@@ -264,4 +340,5 @@ __all__ = [
     "check_camera_height",
     "estimate_scale",
     "fit_ground_plane",
+    "known_road_normal",
 ]

@@ -37,8 +37,6 @@ def add_camera_arguments(parser: argparse.ArgumentParser, intrinsics_help: str |
 
 
 def add_camera_height_arguments(parser: argparse.ArgumentParser, what: str) -> None:
-    from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG
-
     parser.add_argument(
         "--camera-height",
         type=float,
@@ -47,14 +45,56 @@ def add_camera_height_arguments(parser: argparse.ArgumentParser, what: str) -> N
         help=f"the camera's height above the road (KITTI: 1.65): {what} in metres, scaled by the road "
         "plane fitted to the predicted depth (needs the intrinsics)",
     )
+    add_plane_fit_arguments(parser, "with --camera-height")
+
+
+def add_plane_fit_arguments(parser: argparse.ArgumentParser, when: str) -> None:
+    """``--max-tilt``, ``--camera-pitch``, ``--camera-roll``: how the road plane is fitted."""
+    from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG
+
     parser.add_argument(
         "--max-tilt",
         type=float,
         default=DEFAULT_MAX_TILT_DEG,
         metavar="DEG",
-        help="with --camera-height: refuse a road plane tilted more than DEG from the camera's vertical "
+        help=f"{when}: refuse a road plane tilted more than DEG from the camera's vertical "
         f"(pitch/roll; default {DEFAULT_MAX_TILT_DEG:g})",
     )
+    parser.add_argument(
+        "--camera-pitch",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help=f"{when}: the camera's known mounting pitch to the road (positive: looking down; a car's "
+        "forward camera: about 0); fixes the road's normal and fits only its distance, which is more "
+        "accurate with a network's depth (docs/metric.md). Default: fit the normal as well",
+    )
+    parser.add_argument(
+        "--camera-roll",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help=f"{when} and --camera-pitch: the camera's known roll to the road (default 0)",
+    )
+
+
+def plane_fit_options(args: argparse.Namespace) -> dict:
+    """The keyword arguments of :func:`mgdepth.metric_scale.fit_ground_plane` the options give,
+    checked (a bad value is an error naming the option)."""
+    from mgdepth.errors import MgdepthError
+
+    if not 0.0 < args.max_tilt < 90.0:
+        raise MgdepthError(f"--max-tilt must be in (0, 90) degrees, got {args.max_tilt}")
+    options: dict = {"max_tilt_deg": float(args.max_tilt)}
+    pitch, roll = getattr(args, "camera_pitch", None), getattr(args, "camera_roll", 0.0)
+    for flag, angle in (("--camera-pitch", pitch), ("--camera-roll", roll)):
+        if angle is not None and not -60.0 <= angle <= 60.0:
+            raise MgdepthError(f"{flag} must be in [-60, 60] degrees, got {angle}")
+    if pitch is not None:
+        options.update(camera_pitch_deg=float(pitch), camera_roll_deg=float(roll))
+    elif roll:
+        raise MgdepthError("--camera-roll fixes the road's normal together with --camera-pitch; add it.")
+    return options
 
 
 def camera_sources_given(args: argparse.Namespace) -> bool:

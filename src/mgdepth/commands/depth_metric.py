@@ -51,14 +51,13 @@ class DepthMetric:
     docstring). ``prepare`` runs before the network, ``finish`` after it."""
 
     def __init__(self, args: argparse.Namespace, single_image: bool) -> None:
-        from mgdepth.commands.camera_options import camera_sources_given
+        from mgdepth.commands.camera_options import camera_sources_given, plane_fit_options
         from mgdepth.metric_scale import check_camera_height
 
         self.args = args
         self.out: Path = args.out
         self.height = None if args.camera_height is None else check_camera_height(args.camera_height)
-        if not 0.0 < args.max_tilt < 90.0:
-            raise MgdepthError(f"--max-tilt must be in (0, 90) degrees, got {args.max_tilt}")
+        self.fit_options = plane_fit_options(args)
         if args.pointcloud_max_depth is not None and not args.pointcloud_max_depth > 0:
             raise MgdepthError(f"--pointcloud-max-depth must be positive, got {args.pointcloud_max_depth}")
         if args.pointcloud is not None and args.pointcloud.suffix.lower() != ".ply":
@@ -160,7 +159,7 @@ class DepthMetric:
         if self.height is None:
             self.records[name] = record
             return depth
-        est = estimate_scale(depth, camera.K, self.height, max_tilt_deg=self.args.max_tilt)
+        est = estimate_scale(depth, camera.K, self.height, **self.fit_options)
         if self.args.scale_per == "frame" or base.parent == self.out:
             scale = est.scale
         else:
@@ -219,7 +218,7 @@ class DepthMetric:
                 "units": self.units,
                 "camera_height": self.height,
                 "scale_per": self.args.scale_per if self.height is not None else None,
-                "max_tilt_deg": self.args.max_tilt if self.height is not None else None,
+                "plane_fit": self.fit_options if self.height is not None else None,
                 "png16": "uint16 = depth * 256",
                 "intrinsics_sources": self.described,
                 "sequences": {k: s.summary() for k, s in self.sequences.items()},

@@ -117,13 +117,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --scaling camera-height: a running scale per scene/drive, as predict-depth writes it "
         "(default), or each frame's own",
     )
-    from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG
+    from mgdepth.commands.camera_options import add_plane_fit_arguments
 
-    parser.add_argument(
-        "--max-tilt", type=float, default=DEFAULT_MAX_TILT_DEG, metavar="DEG",
-        help="with --scaling camera-height: the road plane's largest tilt "
-        f"(default {DEFAULT_MAX_TILT_DEG:g})",
-    )
+    add_plane_fit_arguments(parser, "with --scaling camera-height")
     parser.add_argument(
         "--min-depth", type=float, default=1e-3, help="lower depth bound in metres (default 1e-3)"
     )
@@ -374,7 +370,9 @@ def run_camera_height(args: argparse.Namespace) -> int:
             "(use --protocol kitti or generic)."
         )
     max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
-    ev = CameraHeightEvaluation(args.camera_height, args.scale_per, args.max_tilt, args.protocol)
+    from mgdepth.commands.camera_options import plane_fit_options
+
+    ev = CameraHeightEvaluation(args.camera_height, args.scale_per, args.protocol, plane_fit_options(args))
     samples = build_samples(args)
     kept_names, kept_depths = [], []
     total = len(samples) if isinstance(samples, list) else None

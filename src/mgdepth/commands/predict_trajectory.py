@@ -289,7 +289,10 @@ def run(args: argparse.Namespace) -> int:
     tap = None
     used = subsample(bar, args.every, kept)
     if args.camera_height is not None:
-        tap = tm.ScaleTap(model, K, args.camera_height, args.scale_every, args.batch_size, args.max_tilt)
+        from mgdepth.commands.camera_options import plane_fit_options
+
+        tap = tm.ScaleTap(model, K, args.camera_height, args.scale_every, args.batch_size,
+                          plane_fit_options(args))
         used = tap(used)
     try:
         poses = model.predict_trajectory(

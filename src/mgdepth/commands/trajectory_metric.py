@@ -43,8 +43,9 @@ def check_arguments(args: argparse.Namespace) -> None:
         check_camera_height(args.camera_height)
     if args.scale_every < 1:
         raise MgdepthError(f"--scale-every must be >= 1, got {args.scale_every}")
-    if not 0.0 < args.max_tilt < 90.0:
-        raise MgdepthError(f"--max-tilt must be in (0, 90) degrees, got {args.max_tilt}")
+    from mgdepth.commands.camera_options import plane_fit_options
+
+    plane_fit_options(args)  # checked before any work
     pinhole_only = args.intrinsics is not None or args.hfov is not None
     if pinhole_only and not args.refine_steps and args.camera_height is None:
         option = "--intrinsics" if args.intrinsics is not None else "--hfov"
@@ -88,11 +89,11 @@ class ScaleTap:
     ``every``-th one, ``batch_size`` depth maps at a time."""
 
     def __init__(self, model, K: np.ndarray, camera_height: float, every: int, batch_size: int,
-                 max_tilt: float) -> None:
+                 fit_options: dict) -> None:
         from mgdepth.metric_scale import SequenceScale
 
         self.model, self.K, self.height = model, K, camera_height
-        self.every, self.batch_size, self.max_tilt = every, batch_size, max_tilt
+        self.every, self.batch_size, self.fit_options = every, batch_size, dict(fit_options)
         self.sequence = SequenceScale()
         self.reasons: list[str] = []
         self._buffer: list[np.ndarray] = []
@@ -103,7 +104,7 @@ class ScaleTap:
         if not self._buffer:
             return
         for depth in self.model.predict_depth(self._buffer, batch_size=self.batch_size):
-            est = estimate_scale(depth, self.K, self.height, max_tilt_deg=self.max_tilt)
+            est = estimate_scale(depth, self.K, self.height, **self.fit_options)
             self.sequence.add(est)
             if not est.ok:
                 self.reasons.append(est.reason)
@@ -149,7 +150,7 @@ def write_scale_info(out: Path, tap: ScaleTap, scale: float, camera) -> Path:
             **tap.sequence.summary(),
             "frame_scales": tap.sequence.scales,
             "refused_reasons": tap.reasons,
-            "max_tilt_deg": tap.max_tilt,
+            "plane_fit": tap.fit_options,
             "intrinsics": camera.describe(),
         },
     )

@@ -16,7 +16,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import METRIC_KEYS, aggregate, evaluate_depth_pair
-from mgdepth.metric_scale import SequenceScale, check_camera_height, estimate_scale
+from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG, SequenceScale, check_camera_height, estimate_scale
 
 SCOPES = ("sequence", "frame")
 
@@ -32,13 +32,19 @@ def sequence_of(name: str, protocol: str) -> str:
 class CameraHeightEvaluation:
     """Accumulates the per-image records; :meth:`summary` gives the figures."""
 
-    def __init__(self, camera_height: float, scope: str, max_tilt: float, protocol: str) -> None:
+    def __init__(
+        self, camera_height: float, scope: str, protocol: str, fit_options: dict | None = None
+    ) -> None:
+        """``fit_options``: keyword arguments of :func:`mgdepth.metric_scale.fit_ground_plane`
+        (``max_tilt_deg``, ``camera_pitch_deg``, ...)."""
         if scope not in SCOPES:
             raise MgdepthError(f"unknown scale scope {scope!r}; use sequence or frame")
+        self.fit_options = dict(fit_options or {})
+        max_tilt = self.fit_options.get("max_tilt_deg", DEFAULT_MAX_TILT_DEG)
         if not 0.0 < max_tilt < 90.0:
             raise MgdepthError(f"--max-tilt must be in (0, 90) degrees, got {max_tilt}")
         self.camera_height = check_camera_height(camera_height)
-        self.scope, self.max_tilt, self.protocol = scope, max_tilt, protocol
+        self.scope, self.protocol = scope, protocol
         self._new_sequence = SequenceScale
         self.sequences: dict[str, SequenceScale] = {}
         self.true_scales: dict[str, list[float]] = {}
@@ -47,7 +53,7 @@ class CameraHeightEvaluation:
 
     def add(self, name: str, pred: np.ndarray, gt: np.ndarray, K: np.ndarray, **protocol_options) -> None:
         seq = sequence_of(name, self.protocol)
-        est = estimate_scale(pred, K, self.camera_height, max_tilt_deg=self.max_tilt)
+        est = estimate_scale(pred, K, self.camera_height, **self.fit_options)
         running = self.sequences.setdefault(seq, self._new_sequence()).add(est)
         scale = est.scale if self.scope == "frame" else running
         reference = evaluate_depth_pair(pred, gt, median_scaling=True, **protocol_options)
@@ -117,7 +123,7 @@ class CameraHeightEvaluation:
         return {
             "camera_height": self.camera_height,
             "scope": self.scope,
-            "max_tilt_deg": self.max_tilt,
+            "plane_fit": self.fit_options,
             "metrics": camera,
             "median_scaled_same_images": median,
             "abs_rel_ratio": camera["abs_rel"] / median["abs_rel"],

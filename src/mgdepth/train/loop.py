@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from mgdepth import checkpoint as ckpt
+from mgdepth import perf
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import METRIC_KEYS
@@ -252,6 +253,17 @@ def _init_weights(nets, cfg: Config, init_from, modules: list[str] | None, ctx: 
         print(f"initialised {', '.join(modules)} from {source}", file=sys.stderr)
 
 
+def _warn_slow_bf16(cfg: Config, device: torch.device) -> None:
+    """bf16 autocast on a CPU without bf16 units (AMX / AVX-512 BF16) is emulated: a 224x64 step took
+    18-21x as long as fp32 on a 2-core AVX2 EPYC (docs/performance.md). Say so; run what was asked."""
+    if cfg.amp == "bf16" and device.type == "cpu" and not perf.fast_bf16(device):
+        print(
+            "warning: amp=bf16 on this CPU, which has no bf16 units (AMX or AVX-512 BF16): torch emulates "
+            "them and a training step is about 20x slower than with amp=none here (docs/performance.md).",
+            file=sys.stderr,
+        )
+
+
 def run_training(
     cfg: Config,
     run_dir: str | Path,
@@ -284,6 +296,8 @@ def run_training(
         nets.to(device)
         opts = make_optimizers(nets, cfg)
         precision = Precision.create(device, cfg.amp)
+        if ctx.is_main:
+            _warn_slow_bf16(cfg, device)
         progress, rng_states = ckpt.Progress(), None
         if resume:
             if ctx.is_main:
