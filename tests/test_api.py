@@ -178,6 +178,9 @@ def test_relative_poses_trajectory_and_the_network_agree(model, reference):
     by_hand = pose_vec_to_mat(poses[0, 1].double(), cfg.rotation_mode).numpy()
     forward = model.predict_relative_poses(frames, combine="forward")
     np.testing.assert_allclose(forward[2], by_hand, atol=1e-5)
+    snippets = model.predict_snippet_poses(frames, batch_size=3)  # PoseNet's raw per-snippet output
+    assert snippets.shape == (5, 2, 4, 4)
+    np.testing.assert_allclose(snippets[1, 1], by_hand, atol=1e-5)  # snippet (1, 2, 3): target 2 -> 3
     assert np.abs(forward - rel).max() > 1e-6  # averaging changes the interior pairs
 
 

@@ -102,9 +102,7 @@ def main() -> None:
             relative = [np.linalg.inv(scene.poses[j]) @ scene.poses[t] for j in (t - 1, t + 1)]
             poses = [torch.as_tensor(T, dtype=torch.float32)[None] for T in relative]
         else:
-            snippet = torch.stack([model._image_tensor(images[j])[0] for j in (t - 1, t, t + 1)])
-            with torch.inference_mode():
-                T = model._run_pose([snippet])[0]  # (2, 4, 4): target -> t-1, target -> t+1
+            T = model.predict_snippet_poses([images[j] for j in (t - 1, t, t + 1)])[0]  # target -> t-1, t+1
             poses = [torch.as_tensor(T[i], dtype=torch.float32)[None] for i in range(2)]
         target_image = image_tensor(images[t])
         sources = [image_tensor(images[j]) for j in (t - 1, t + 1)]

@@ -346,6 +346,13 @@ class DepthPoseModel:
             )
         return np.concatenate(results)
 
+    def predict_snippet_poses(self, frames: Iterable[np.ndarray], batch_size: int = 8) -> np.ndarray:
+        """PoseNet's raw output per snippet: (N - L + 1, L - 1, 4, 4) float64 ``T_target->source`` for
+        N >= ``sequence_length`` (L) consecutive uint8 HxWx3 frames; snippet k has frames k .. k+L-1,
+        its target is the middle one and its sources the others in order (for L = 3: k and k+2).
+        :meth:`predict_relative_poses` chains these into frame-to-frame motion."""
+        return self._snippet_transforms(frames, batch_size)
+
     def predict_relative_poses(
         self,
         frames: Iterable[np.ndarray],
