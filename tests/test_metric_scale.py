@@ -228,7 +228,7 @@ def test_eval_depth_camera_height_on_exact_depth_recovers_metres(world, tmp_path
     # which a free fit follows and a fixed normal cannot: 3 % median, 6 % at most on world9000.
     assert report["frame_scale_error"]["max_abs"] < 0.07 and report["n_refused"] == 0
     assert abs(report["sequence_scale_error"]["mean"]) < 0.02
-    capsys.readouterr()
+    assert "road normal fixed by the mounting: pitch 0 deg, roll 0 deg" in capsys.readouterr().out
     code = main(["eval-depth", "--predictions", str(npz), "--data", str(world), "--protocol", "generic",
                  "--scaling", "camera-height", "--camera-roll", "2"])
     assert code == 2 and "--camera-pitch" in capsys.readouterr().err

@@ -78,6 +78,14 @@ def add_plane_fit_arguments(parser: argparse.ArgumentParser, when: str) -> None:
     )
 
 
+def describe_plane_fit(options: dict) -> str:
+    """How the road plane is fitted, for the commands' summaries."""
+    if options.get("camera_pitch_deg") is None:
+        return "road plane fitted freely"
+    return (f"road normal fixed by the mounting: pitch {options['camera_pitch_deg']:g} deg, "
+            f"roll {options.get('camera_roll_deg', 0.0):g} deg")
+
+
 def plane_fit_options(args: argparse.Namespace) -> dict:
     """The keyword arguments of :func:`mgdepth.metric_scale.fit_ground_plane` the options give,
     checked (a bad value is an error naming the option)."""

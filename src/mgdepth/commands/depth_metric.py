@@ -197,7 +197,9 @@ class DepthMetric:
         if self.height is None:
             return "depth is relative (network scale); give --camera-height METRES for metric depth"
         scales = [r["scale"] for r in self.records.values() if r.get("scale") is not None]
-        text = f"metric depth from camera height {self.height:g} m"
+        from mgdepth.commands.camera_options import describe_plane_fit
+
+        text = f"metric depth from camera height {self.height:g} m ({describe_plane_fit(self.fit_options)})"
         if scales:
             text += f": scale median {np.median(scales):.4g} (min {min(scales):.4g}, max {max(scales):.4g})"
         if self.refused:

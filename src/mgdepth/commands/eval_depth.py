@@ -370,7 +370,7 @@ def run_camera_height(args: argparse.Namespace) -> int:
             "(use --protocol kitti or generic)."
         )
     max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
-    from mgdepth.commands.camera_options import plane_fit_options
+    from mgdepth.commands.camera_options import describe_plane_fit, plane_fit_options
 
     ev = CameraHeightEvaluation(args.camera_height, args.scale_per, args.protocol, plane_fit_options(args))
     samples = build_samples(args)
@@ -395,6 +395,7 @@ def run_camera_height(args: argparse.Namespace) -> int:
         print(f"wrote {args.save_predictions}")
     summary = ev.summary()
     print(format_depth_table(summary["metrics"], name=f"camera height {args.camera_height:g} m"))
+    print(describe_plane_fit(ev.fit_options))
     print(format_depth_table(summary["median_scaled_same_images"], name="median-scaled, same images"))
     print(format_summary(summary))
     if args.json:

@@ -322,10 +322,13 @@ def run(args: argparse.Namespace) -> int:
         f"path length {steps.sum():.4g} {units}"
     )
     if tap is not None:
+        from mgdepth.commands.camera_options import describe_plane_fit
+
         info = tm.write_scale_info(out, tap, scale, camera)
         fitted, refused = tap.sequence.summary()["frames_with_plane"], tap.sequence.refused
         print(
-            f"metric trajectory from camera height {tap.height:g} m: scale {scale:.4g} (median of "
+            f"metric trajectory from camera height {tap.height:g} m ({describe_plane_fit(tap.fit_options)}): "
+            f"scale {scale:.4g} (median of "
             f"{fitted} frames' road planes, {refused} refused) -> {info}"
         )
     if args.plot is not None:
