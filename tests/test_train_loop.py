@@ -468,6 +468,19 @@ def test_learning_rates_drop_once_at_lr_drop_step():
         tiny_config(lr_drop_factor=0.0)
 
 
+def test_learning_rates_ramp_up_over_lr_warmup_steps():
+    from mgdepth.train.step import learning_rates
+
+    cfg = tiny_config(lr=2e-4, disc_lr=1e-4, lr_warmup_steps=4)
+    rates = [learning_rates(cfg, step) for step in range(6)]
+    np.testing.assert_allclose(rates[:4], [(5e-5, 2.5e-5), (1e-4, 5e-5), (1.5e-4, 7.5e-5), (2e-4, 1e-4)])
+    assert rates[4] == rates[5] == (2e-4, 1e-4)
+    both = tiny_config(lr=2e-4, disc_lr=1e-4, lr_warmup_steps=4, lr_drop_step=2, lr_drop_factor=0.5)
+    assert learning_rates(both, 2) == pytest.approx((2e-4 * 0.5 * 3 / 4, 1e-4 * 0.5 * 3 / 4))
+    with pytest.raises(MgdepthError, match="lr_warmup_steps"):
+        tiny_config(lr_warmup_steps=-1)
+
+
 def test_training_and_resume_follow_the_lr_drop(tmp_path):
     from mgdepth.checkpoint import load_training_state
     from mgdepth.train.loop import run_training

@@ -167,6 +167,10 @@ class Config:
         resume_safe=True,
     )
     lr_drop_factor: float = key(0.25, "what lr_drop_step multiplies both learning rates by", resume_safe=True)
+    lr_warmup_steps: int = key(
+        0, "not in the paper: both learning rates rise linearly from 0 over this many steps (fine-tuning "
+        "with fresh optimisers); 0 = off (paper)", resume_safe=True,
+    )
     adam_beta1: float = key(0.9, "Adam beta1")
     adam_beta2: float = key(0.999, "Adam beta2")
     weight_decay: float = key(0.0, "Adam weight decay")
@@ -242,6 +246,7 @@ class Config:
             "gan_warmup_steps",
             "max_bad_steps",
             "lr_drop_step",
+            "lr_warmup_steps",
             "log_every",
             "image_log_every",
         ):

@@ -67,8 +67,10 @@ def make_optimizers(nets, cfg: Config) -> Optimizers:
 def learning_rates(cfg: Config, step: int) -> tuple[float, float]:
     """(generator, discriminator) learning rate for the step that follows ``step`` steps: constant as in
     the paper, or multiplied by ``lr_drop_factor`` from ``lr_drop_step`` on (one step drop, not in the
-    paper: docs/method.md)."""
+    paper: docs/method.md), and ramped up linearly over the first ``lr_warmup_steps`` (not in the paper)."""
     factor = cfg.lr_drop_factor if cfg.lr_drop_step and step >= cfg.lr_drop_step else 1.0
+    if cfg.lr_warmup_steps and step < cfg.lr_warmup_steps:
+        factor *= (step + 1) / cfg.lr_warmup_steps
     return cfg.lr * factor, cfg.disc_lr * factor
 
 
