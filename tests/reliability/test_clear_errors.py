@@ -15,6 +15,7 @@ from tests.reliability.common import (
     copy_data,
     frames_folder,
     row,
+    rows_of,
     sentinel,
     train_args,
 )
@@ -109,3 +110,11 @@ def row_clear_ablate_result_1e999(tmp, shared):
 
 
 test_bad_paths_and_values_are_clear_errors = class_test('clear-errors', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('clear-errors', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)

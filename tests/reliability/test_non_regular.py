@@ -17,6 +17,7 @@ from tests.reliability.common import (
     frames_folder,
     pose_file,
     row,
+    rows_of,
     train_args,
 )
 
@@ -122,3 +123,11 @@ def row_special_train_cam_fifo(tmp, shared):
 
 
 test_only_regular_files_are_read = class_test('non-regular', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('non-regular', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)

@@ -15,6 +15,7 @@ from tests.reliability.common import (
     odom_args,
     odom_tree,
     row,
+    rows_of,
     train_args,
 )
 
@@ -116,3 +117,11 @@ def row_unwritable_read_only_fs(tmp, shared):
 
 
 test_an_unwritable_out_is_exit_2 = class_test('unwritable', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('unwritable', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)
