@@ -266,6 +266,10 @@ def test_eval_pose_command_json_and_plots(tmp_path, capsys):
         assert data[key] == pytest.approx(expected[key], rel=1e-12)
     assert data["alignment"]["mode"] == "scale" and data["n_frames"] == 1197 and data["first_frame"] == 4
     assert [row["length"] for row in data["per_length"]] == [100.0 * k for k in range(1, 9)]
+    # A real monocular result on seq 10: rotations of the right size, the drift in its translations.
+    b = data["breakdown"]
+    assert b["rotation_scale"] == pytest.approx(1.0, abs=0.02) and "where the drift comes from" in text
+    assert b["true_translations"]["t_err"] < 0.25 * data["t_err"] < b["true_rotations"]["t_err"]
     for name in ("t.png", "t_per_length.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

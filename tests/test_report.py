@@ -91,6 +91,9 @@ def test_report_command_writes_self_contained_html_and_metrics(report_run, tmp_p
     assert math.isfinite(metrics["trajectory"]["model"]["ate"])
     assert math.isfinite(metrics["trajectory"]["refined"]["ate"])  # the refined row, by default
     assert metrics["trajectory"]["refine_steps"] == 30
+    breakdown = metrics["trajectory"]["breakdown"]
+    assert set(breakdown) == {"protocol", "model", "refined"}
+    assert math.isfinite(breakdown["model"]["rotation_scale"]) and "Where the drift comes from" in page
     # A 20-frame drive is shorter than KITTI's 100 m segments: drift is undefined and the report says so.
     assert metrics["trajectory"]["model"]["t_err"] is None
     assert any("100 m" in note for note in metrics["notes"])

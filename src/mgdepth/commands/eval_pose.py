@@ -50,7 +50,16 @@ def _json_ready(result: dict) -> dict:
     for key in ("t_err", "r_err"):
         if isinstance(out[key], float) and math.isnan(out[key]):
             out[key] = None  # JSON has no NaN: no sub-sequence of 100 m or more
+    if "breakdown" in out:
+        out["breakdown"] = _no_nan(out["breakdown"])
     return out
+
+
+def _no_nan(values: dict) -> dict:
+    return {
+        k: _no_nan(v) if isinstance(v, dict) else (None if isinstance(v, float) and math.isnan(v) else v)
+        for k, v in values.items()
+    }
 
 
 def format_pose_report(result: dict, pred: Path, gt: Path) -> str:
@@ -73,6 +82,19 @@ def format_pose_report(result: dict, pred: Path, gt: Path) -> str:
         lines.append(
             f"ATE {s['length']}-frame (m)  {s['mean']:.4f} +- {s['std']:.4f}  ({s['n_snippets']} snippets)"
         )
+    b = result.get("breakdown")
+    if b is not None:
+        lines += [
+            "",
+            "where the drift comes from (frame to frame; docs/evaluation.md)",
+            f"rotation scale      {_num(b['rotation_scale'])}   (1 = rotations of the right size)",
+            f"rotation error      {_num(b['rotation_error_deg'], '.4f')} deg/frame of "
+            f"{_num(b['true_rotation_deg'], '.4f')}",
+            f"direction error     {_num(b['direction_error_deg'], '.2f')} deg (median)",
+            f"speed slope         {_num(b['speed_slope'])}   (1 = each step's length followed)",
+            f"t_err with the true rotations     {_num(b['true_rotations']['t_err'])} %",
+            f"t_err with the true translations  {_num(b['true_translations']['t_err'])} %",
+        ]
     if result["n_segments"] == 0:
         lines.append("(no sub-sequence of 100 m or more: t_err and r_err are undefined)")
     else:
@@ -85,12 +107,15 @@ def format_pose_report(result: dict, pred: Path, gt: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from mgdepth.evaluation.odometry import evaluate_trajectory
+    from mgdepth.evaluation.pose_breakdown import pose_error_breakdown
     from mgdepth.io import atomic_write_json
     from mgdepth.poses import read_trajectory
 
     gt = read_trajectory(args.gt, args.format)
     pred = read_trajectory(args.pred, args.format)
     result = evaluate_trajectory(gt, pred, align_mode=args.align)
+    if result["n_frames"] >= 3:  # between matched frames: a gap in the prediction spans its frames
+        result["breakdown"] = pose_error_breakdown(result["gt_poses_matched"], result["aligned_poses"])
     print(format_pose_report(result, args.pred, args.gt))
     if args.json:
         payload = _json_ready(result)

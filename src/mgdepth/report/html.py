@@ -142,12 +142,41 @@ def _metrics_section(ev: Evaluation) -> str:
         "poses chained (the paper's odometry); + refinement: each of those poses then moved by gradient "
         "steps on the photometric error of Eq. (4) against the DepthNet's depth (not in the paper; "
         "docs/method.md).</p>"
+        + _pose_breakdown_table(ev)
         + (
             '<ul class="notes">' + "".join(f"<li>{_esc(n)}</li>" for n in ev.notes) + "</ul>"
             if ev.notes
             else ""
         )
         + "</section>"
+    )
+
+
+def _pose_breakdown_table(ev: Evaluation) -> str:
+    """Whether the drift comes from the rotations or the translations (mgdepth.evaluation.pose_breakdown)."""
+    if not ev.pose_breakdown:
+        return ""
+    labels = {"model": "mgdepth PoseNet", "refined": "mgdepth PoseNet + refinement"}
+    body = []
+    for key, b in ev.pose_breakdown.items():
+        body.append(
+            f"<tr><td>{_esc(labels.get(key, key))}</td><td>{_fmt(b['rotation_scale'])}</td>"
+            f"<td>{_fmt(b['rotation_error_deg'], 4)} / {_fmt(b['true_rotation_deg'], 4)}</td>"
+            f"<td>{_fmt(b['direction_error_deg'], 2)}</td><td>{_fmt(b['speed_slope'])}</td>"
+            f"<td>{_fmt(b['true_rotations']['t_err'], 2)}</td>"
+            f"<td>{_fmt(b['true_translations']['t_err'], 2)}</td></tr>"
+        )
+    return (
+        "<h3>Where the drift comes from</h3>"
+        "<table><thead><tr><th>Method</th><th>rotation scale</th><th>rotation error / true (°/frame)</th>"
+        "<th>direction error (°)</th><th>speed slope</th><th>t_err, true rotations (%)</th>"
+        f"<th>t_err, true translations (%)</th></tr></thead><tbody>{''.join(body)}</tbody></table>"
+        '<p class="caption">Frame to frame against the truth: rotation scale = least-squares slope '
+        "of the predicted rotation vectors on the true ones (1 = the right size, 0 = none); direction "
+        "error = median angle between predicted and true translation directions; speed slope = how far "
+        "each step's length follows the true one (1) or stays at one speed (0). The last two columns "
+        "chain the prediction's translations with the true rotations, and its rotations with the true "
+        "translations: the smaller t_err of the two names the part that limits the trajectory.</p>"
     )
 
 

@@ -33,6 +33,7 @@ from mgdepth.evaluation.depth import aggregate, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import depth_breakdowns_with_baselines
 from mgdepth.evaluation.masknet import evaluate_masknet
 from mgdepth.evaluation.odometry import anchor, evaluate_trajectory
+from mgdepth.evaluation.pose_breakdown import pose_error_breakdown
 from mgdepth.io import read_image, resolve_under
 from mgdepth.run_folder import run_data_root
 
@@ -200,6 +201,7 @@ class Evaluation:
     depth_by_distance: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # ... -> band
     object_contrast: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # ... -> group
     masknet: Any | None = None  # mgdepth.evaluation.masknet.MaskNetEvaluation, with true geometry
+    pose_breakdown: dict[str, dict[str, Any]] = field(default_factory=dict)  # model / [refined] -> figures
 
     def summary(self) -> dict[str, Any]:
         traj = {
@@ -250,6 +252,11 @@ class Evaluation:
                 "model_is": "PoseNet's chained frame-to-frame poses (the paper)",
                 "refine_steps": self.refine_steps,
                 **traj,
+                "breakdown": {
+                    "protocol": "frame-to-frame: rotation_scale = least-squares slope of predicted on "
+                    "true rotation vectors; t_err / r_err chained with the true rotations or translations",
+                    **{name: _finite_tree(v) for name, v in self.pose_breakdown.items()},
+                },
             },
             "evaluation_seconds": round(self.seconds, 2),
             "notes": self.notes,
@@ -260,6 +267,10 @@ def _finite_or_none(value: Any) -> Any:
     if isinstance(value, float | np.floating):
         return float(value) if math.isfinite(value) else None
     return value
+
+
+def _finite_tree(values: dict[str, Any]) -> dict[str, Any]:
+    return {k: _finite_tree(v) if isinstance(v, dict) else _finite_or_none(v) for k, v in values.items()}
 
 
 def _path_length(poses: np.ndarray) -> float:
@@ -329,12 +340,14 @@ def evaluate(
     line_metrics, line_aligned = _trajectory_metrics(gt, baselines.straight_line_trajectory(n))
     trajectory = {"model": model_metrics}
     aligned = {"model": model_aligned}
+    pose_breakdown = {"model": pose_error_breakdown(gt, pred_poses)}
     if refine_steps:
         stage("refine trajectory")
         refined = model.predict_trajectory(
             (read_image(f) for f in scene.frames), refine_steps=refine_steps, intrinsics=scene.intrinsics
         )
         trajectory["refined"], aligned["refined"] = _trajectory_metrics(gt, refined)
+        pose_breakdown["refined"] = pose_error_breakdown(gt, refined)
     trajectory["straight"], aligned["straight"] = line_metrics, line_aligned
     if model_metrics["n_segments"] == 0:
         notes.append(
@@ -394,6 +407,7 @@ def evaluate(
         depth_by_distance=breakdowns["by_distance"],
         object_contrast=breakdowns["object_contrast"],
         masknet=masknet,
+        pose_breakdown=pose_breakdown,
     )
 
 
