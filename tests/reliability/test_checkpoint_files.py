@@ -18,6 +18,7 @@ from tests.reliability.common import (
     _escaping_checkpoint,
     class_test,
     row,
+    rows_of,
 )
 
 
@@ -113,3 +114,11 @@ def row_ckpt_weights_symlink(tmp, shared):
 
 
 test_checkpoint_brings_only_its_own_files = class_test('checkpoint', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('checkpoint', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)

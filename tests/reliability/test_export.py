@@ -9,6 +9,7 @@ from tests.reliability.common import (
     copy_run,
     evil_pt,
     row,
+    rows_of,
     sentinel,
 )
 
@@ -78,3 +79,11 @@ def row_export_bad_height(tmp, shared):
 
 
 test_bad_input = class_test('', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)

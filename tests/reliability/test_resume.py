@@ -10,6 +10,7 @@ from tests.reliability.common import (
     _run_with_best,
     class_test,
     row,
+    rows_of,
     truncate,
 )
 
@@ -63,3 +64,11 @@ def row_resume_last_without_manifest(tmp, shared):
 
 
 test_a_resume_resumes_or_refuses = class_test('resume', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('resume', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)

@@ -22,6 +22,7 @@ from tests.reliability.common import (
     eval_pose_row,
     good_pose_lines,
     row,
+    rows_of,
 )
 
 
@@ -120,3 +121,11 @@ def row_silent_eval_depth_scene_listed_twice(tmp, shared):
 
 
 test_no_silent_wrong_results = class_test('silent', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('silent', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)
