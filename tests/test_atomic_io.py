@@ -396,3 +396,17 @@ def test_sigkill_during_atomic_writes_leaves_the_old_or_the_new_file_whole(tmp_p
         leftovers = [p.name for p in target.parent.iterdir() if p != target]
         assert all(name.startswith(".000000.png.") and name.endswith(".tmp") for name in leftovers)
         assert list_frames(target.parent) == [target]  # temporaries are never taken for frames
+
+
+def test_finite_or_none_replaces_every_undefined_float_for_json():
+    import math
+
+    import numpy as np
+
+    from mgdepth.io import finite_or_none
+
+    got = finite_or_none(
+        {"a": float("nan"), "b": {"c": np.float32("inf"), "d": 1.5}, "e": [2, float("-inf")], "f": "x"}
+    )
+    assert got == {"a": None, "b": {"c": None, "d": 1.5}, "e": [2, None], "f": "x"}
+    assert math.isfinite(got["b"]["d"])

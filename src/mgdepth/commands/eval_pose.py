@@ -46,20 +46,15 @@ def _num(value: float | None, fmt: str = ".3f") -> str:
 
 
 def _json_ready(result: dict) -> dict:
+    from mgdepth.io import finite_or_none
+
     out = {k: v for k, v in result.items() if k not in ("aligned_poses", "gt_poses_matched")}
     for key in ("t_err", "r_err"):
         if isinstance(out[key], float) and math.isnan(out[key]):
             out[key] = None  # JSON has no NaN: no sub-sequence of 100 m or more
     if "breakdown" in out:
-        out["breakdown"] = _no_nan(out["breakdown"])
+        out["breakdown"] = finite_or_none(out["breakdown"])
     return out
-
-
-def _no_nan(values: dict) -> dict:
-    return {
-        k: _no_nan(v) if isinstance(v, dict) else (None if isinstance(v, float) and math.isnan(v) else v)
-        for k, v in values.items()
-    }
 
 
 def format_pose_report(result: dict, pred: Path, gt: Path) -> str:

@@ -34,7 +34,7 @@ from mgdepth.evaluation.depth_classes import depth_breakdowns_with_baselines
 from mgdepth.evaluation.masknet import evaluate_masknet
 from mgdepth.evaluation.odometry import anchor, evaluate_trajectory
 from mgdepth.evaluation.pose_breakdown import pose_error_breakdown
-from mgdepth.io import read_image, resolve_under
+from mgdepth.io import finite_or_none, read_image, resolve_under
 from mgdepth.run_folder import run_data_root
 
 DEPTH_FRAMES = 80  # most test frames the depth metrics average over
@@ -255,7 +255,7 @@ class Evaluation:
                 "breakdown": {
                     "protocol": "frame-to-frame: rotation_scale = least-squares slope of predicted on "
                     "true rotation vectors; t_err / r_err chained with the true rotations or translations",
-                    **{name: _finite_tree(v) for name, v in self.pose_breakdown.items()},
+                    **finite_or_none(self.pose_breakdown),
                 },
             },
             "evaluation_seconds": round(self.seconds, 2),
@@ -267,10 +267,6 @@ def _finite_or_none(value: Any) -> Any:
     if isinstance(value, float | np.floating):
         return float(value) if math.isfinite(value) else None
     return value
-
-
-def _finite_tree(values: dict[str, Any]) -> dict[str, Any]:
-    return {k: _finite_tree(v) if isinstance(v, dict) else _finite_or_none(v) for k, v in values.items()}
 
 
 def _path_length(poses: np.ndarray) -> float:
