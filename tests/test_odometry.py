@@ -297,8 +297,12 @@ def test_eval_pose_tum(tmp_path):
     assert (
         main(["eval-pose", "--pred", str(pred), "--gt", str(gt), "--align", "6dof", "--json", str(out)]) == 0
     )
-    data = json.loads(out.read_text())
+    def refuse(token):
+        raise AssertionError(f"{token} is not JSON")
+
+    data = json.loads(out.read_text(), parse_constant=refuse)  # strict JSON: no NaN anywhere
     assert data["t_err"] is None and data["n_segments"] == 0  # a desk scene: no 100 m sub-sequence
+    assert data["per_length"] and all(row["t_err"] is None for row in data["per_length"])
     # independent check: nearest-stamp pairs, Umeyama SE(3), RMSE
     g, p = read_tum_trajectory(gt), read_tum_trajectory(pred)
     rows, idx = associate_timestamps(g.timestamps, p.timestamps)

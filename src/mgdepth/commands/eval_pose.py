@@ -49,12 +49,9 @@ def _json_ready(result: dict) -> dict:
     from mgdepth.io import finite_or_none
 
     out = {k: v for k, v in result.items() if k not in ("aligned_poses", "gt_poses_matched")}
-    for key in ("t_err", "r_err"):
-        if isinstance(out[key], float) and math.isnan(out[key]):
-            out[key] = None  # JSON has no NaN: no sub-sequence of 100 m or more
-    if "breakdown" in out:
-        out["breakdown"] = finite_or_none(out["breakdown"])
-    return out
+    # JSON has no NaN: t_err, r_err and the per-length rows of a drive without a 100 m sub-sequence
+    # (and the breakdown of a standing camera) are written as null.
+    return finite_or_none(out)
 
 
 def format_pose_report(result: dict, pred: Path, gt: Path) -> str:
