@@ -158,7 +158,15 @@ class Config:
         rule="must be 3 or 5 (target in the middle)",
     )
     frame_stride: int = key(1, "frames between snippet members; 1 = consecutive (paper)")
+    frame_stride_max: int = key(
+        0, "not in the paper: each training snippet's stride drawn from frame_stride..frame_stride_max "
+        "(more rotation per pair for PoseNet, docs/method.md); validation keeps frame_stride; 0 = off",
+    )
     augment: bool = key(True, "random scale, crop and flip of each snippet (intrinsics follow)")
+    rotation_augment_deg: float = key(
+        0.0, "not in the paper: each training source view is turned by a random rotation, uniform in "
+        "+-N degrees about each axis (exact without depth; docs/method.md); 0 = off",
+    )
     # ---- optimisation (Section IV-A)
     lr: float = key(2e-4, "Adam learning rate of DepthNet and PoseNet/MaskNet")
     disc_lr: float = key(2e-4, "Adam learning rate of the discriminator")
@@ -237,6 +245,9 @@ class Config:
         need(self.width % 32 == 0 and self.width >= 32, "width", "must be a positive multiple of 32")
         for key in ("epochs", "batch_size", "frame_stride"):
             need(getattr(self, key) >= 1, key, "must be >= 1")
+        need(0.0 <= self.rotation_augment_deg <= 10.0, "rotation_augment_deg", "must be in [0, 10] degrees")
+        need(self.frame_stride_max == 0 or self.frame_stride_max >= self.frame_stride, "frame_stride_max",
+             "must be 0 (off) or >= frame_stride")
         for key in (
             "epoch_size",
             "max_steps",
