@@ -4,9 +4,12 @@ For every test scene of a prepared folder with ``poses.txt`` (the built-in world
 trajectory (what `mgdepth report` evaluates) is split by :func:`mgdepth.evaluation.pose_breakdown.
 pose_error_breakdown` into its rotations' and its translations' part, and, world-specific, its yaw
 (steering, about the camera's y axis) and pitch per frame are regressed on the true ones (slope 1 =
-the right size). ``--strides 1 2 4`` also runs PoseNet on every k-th frame (pairs k frames apart, more
-motion per pair: does its error shrink with the baseline?). ``--refine-steps N`` first refines the poses
-photometrically against the model's depth (where the photometric objective's minimum lies).
+the right size), and the yaw's residual is described: its mean, its autocorrelation (a slow,
+scene-dependent error does not average out along the chain) and its correlation with the error of the
+step's sideways direction (a turn traded for a sideways step). ``--strides 1 2 4`` also runs PoseNet on
+every k-th frame (pairs k frames apart, more motion per pair: does its error shrink with the baseline?).
+``--refine-steps N`` first refines the poses photometrically against the model's depth (where the
+photometric objective's minimum lies).
 
     python tools/pose_error_probe.py --checkpoint CKPT --data WORLD [--strides 1 2] [--json out.json]
 """
@@ -36,12 +39,21 @@ def slope(pred: np.ndarray, true: np.ndarray) -> float:
     return float(np.sum(pred * true) / np.sum(true * true))
 
 
+def autocorrelation(x: np.ndarray, lag: int) -> float:
+    return float(np.corrcoef(x[:-lag], x[lag:])[0, 1]) if len(x) > lag + 2 else float("nan")
+
+
 def scene_record(model, scene, stride: int, refine_steps: int) -> dict:
     frames = [read_image(f) for f in scene.frames[::stride]]
     gt = np.asarray(scene.poses, dtype=np.float64)[::stride]
     pred = model.predict_trajectory(frames, refine_steps=refine_steps, intrinsics=scene.intrinsics)
-    yaw_p, pitch_p = yaw_pitch_deg(frame_to_frame(pred)[:, :3, :3])
-    yaw_g, pitch_g = yaw_pitch_deg(frame_to_frame(gt)[:, :3, :3])
+    rel_p, rel_g = frame_to_frame(pred), frame_to_frame(gt)
+    yaw_p, pitch_p = yaw_pitch_deg(rel_p[:, :3, :3])
+    yaw_g, pitch_g = yaw_pitch_deg(rel_g[:, :3, :3])
+    yaw_residual = yaw_p - yaw_g
+    # sideways share of each step's direction: a turn traded for a sideways step shows as anti-correlation
+    sideways = [rel[:, 0, 3] / np.maximum(np.linalg.norm(rel[:, :3, 3], axis=1), 1e-12)
+                for rel in (rel_p, rel_g)]
     scaled = evaluate_trajectory(gt, pred, align_mode="scale")
     line = evaluate_trajectory(gt, straight_line_trajectory(len(gt)), align_mode="scale")
     return {
@@ -55,6 +67,9 @@ def scene_record(model, scene, stride: int, refine_steps: int) -> dict:
         "yaw_slope": slope(yaw_p, yaw_g),
         "yaw_correlation": float(np.corrcoef(yaw_p, yaw_g)[0, 1]),
         "pitch_slope": slope(pitch_p, pitch_g),
+        "yaw_residual_mean": float(yaw_residual.mean()),
+        "yaw_residual_autocorr": {lag: autocorrelation(yaw_residual, lag) for lag in (1, 5, 10, 20)},
+        "yaw_sideways_corr": float(np.corrcoef(yaw_residual, sideways[0] - sideways[1])[0, 1]),
         **pose_error_breakdown(gt, pred),
     }
 
@@ -84,6 +99,12 @@ def main() -> None:
                 f"    rotation scale {r['rotation_scale']:.3f}, yaw slope {r['yaw_slope']:.3f} (corr "
                 f"{r['yaw_correlation']:.3f}), pitch slope {r['pitch_slope']:.3f}, direction error "
                 f"{r['direction_error_deg']:.2f} deg, speed slope {r['speed_slope']:.3f}"
+            )
+            ac = r["yaw_residual_autocorr"]
+            print(
+                f"    yaw residual mean {r['yaw_residual_mean']:.3f} deg/frame, autocorrelation lag "
+                f"1/5/10/20 {ac[1]:.2f} / {ac[5]:.2f} / {ac[10]:.2f} / {ac[20]:.2f}, against the sideways "
+                f"step {r['yaw_sideways_corr']:.2f}"
             )
     if args.json:
         args.json.write_text(json.dumps(records, indent=1))
