@@ -92,14 +92,14 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
 
 
 def finite_or_none(obj: Any) -> Any:
-    """``obj`` with every NaN or infinite float inside its dicts and lists replaced by None (JSON has
-    neither: an undefined figure is written as null)."""
+    """``obj`` with every float inside its dicts and lists a Python float, and every NaN or infinite one
+    None (JSON has neither: an undefined figure is written as null)."""
     if isinstance(obj, dict):
         return {k: finite_or_none(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [finite_or_none(v) for v in obj]
-    if isinstance(obj, float | np.floating) and not math.isfinite(obj):
-        return None
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
     return obj
 
 

@@ -27,6 +27,7 @@ from tests.reliability.common import (
     raw_args,
     raw_tree,
     row,
+    rows_of,
     train_args,
 )
 
@@ -293,3 +294,11 @@ def row_alias_gt_depth_out_is_split(tmp, shared):
 
 
 test_outputs_never_alias_inputs = class_test('alias', __name__)
+
+
+def test_the_table_lists_its_rows():
+    """The table above is what the generated test runs: an empty or duplicated one would test nothing
+    (or one row twice) without failing, and a row without its command or outcome documents nothing."""
+    rows = [param.values[0] for param in rows_of('alias', __name__)]
+    assert rows and len({r.id for r in rows}) == len(rows)
+    assert all(r.command and r.bad_input and r.outcome for r in rows)

@@ -344,10 +344,11 @@ class SnippetDataset(torch.utils.data.Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, int(index), ROTATION_STREAM])
         return np.radians(rng.uniform(-self.rotation_augment_deg, self.rotation_augment_deg, (count, 3)))
 
-    def snippet_paths(self, index: int) -> list[Path]:
-        """The frame files of snippet ``index`` in temporal order (the target is the middle one)."""
+    def snippet_paths(self, index: int, stride: int | None = None) -> list[Path]:
+        """The frame files of snippet ``index`` in temporal order (the target is the middle one);
+        ``stride`` is :meth:`stride_of` unless the caller has drawn it already."""
         scene = self.scenes[int(self.snippet_scene[index])]
-        start, stride = int(self.snippet_start[index]), self.stride_of(index)
+        start, stride = int(self.snippet_start[index]), stride or self.stride_of(index)
         return scene.frames[start : start + (self.sequence_length - 1) * stride + 1 : stride]
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
@@ -377,8 +378,9 @@ class SnippetDataset(torch.utils.data.Dataset):
         scene_i = int(self.snippet_scene[index])
         scene, hw = self.scenes[scene_i], self.scene_hw[scene_i]
         start = int(self.snippet_start[index])
-        mid = start + (self.sequence_length // 2) * self.stride_of(index)
-        paths = self.snippet_paths(index)
+        stride = self.stride_of(index)
+        mid = start + (self.sequence_length // 2) * stride
+        paths = self.snippet_paths(index, stride)
         images = [_read(read_image, p) for p in paths]
         for path, image in zip(paths, images, strict=True):
             if image.shape[:2] != hw:

@@ -11,7 +11,6 @@ of the built-in world (:func:`mgdepth.data.world.render_held_out_world`).
 
 from __future__ import annotations
 
-import math
 import tempfile
 import time
 from collections.abc import Callable
@@ -204,10 +203,7 @@ class Evaluation:
     pose_breakdown: dict[str, dict[str, Any]] = field(default_factory=dict)  # model / [refined] -> figures
 
     def summary(self) -> dict[str, Any]:
-        traj = {
-            name: {k: _finite_or_none(v) for k, v in values.items()}
-            for name, values in self.trajectory.items()
-        }
+        traj = finite_or_none(self.trajectory)
         return {
             "checkpoint": str(self.checkpoint),
             "step": self.step,
@@ -216,21 +212,21 @@ class Evaluation:
             "depth": {
                 "protocol": "generic: per-image median scaling, 1e-3 < gt < 80 m",
                 "n_images": len(self.depth_names),
-                **{name: {k: _finite_or_none(v) for k, v in m.items()} for name, m in self.depth.items()},
+                **finite_or_none(self.depth),
                 "by_class": {
                     "protocol": "each image median-scaled on all its pixels, errors pooled per class group",
-                    **_groups_summary(self.depth_by_class),
+                    **finite_or_none(self.depth_by_class),
                 },
                 "by_distance": {
                     "protocol": "each image median-scaled on all its pixels, errors pooled per band of true "
                     "distance; median_ratio = median(scaled prediction / gt)",
-                    **_groups_summary(self.depth_by_distance),
+                    **finite_or_none(self.depth_by_distance),
                 },
                 "object_contrast": {
                     "protocol": "per object instance: median depth of a 3-px ring around it / median depth "
                     "inside, for prediction and truth; instances with true contrast >= 1.25 count; recovered "
                     "= log(pred contrast) / log(true contrast), visible = recovered >= 0.5",
-                    **_groups_summary(self.object_contrast),
+                    **finite_or_none(self.object_contrast),
                 },
             },
             "masknet": None
@@ -238,11 +234,8 @@ class Evaluation:
             else {
                 "n_pairs": self.masknet.n_pairs,
                 "theta": self.model_info.get("theta"),
-                "coverage": {
-                    k: {kk: _finite_or_none(vv) for kk, vv in v.items()}
-                    for k, v in self.masknet.coverage.items()
-                },
-                "discriminator": {k: _finite_or_none(v) for k, v in self.masknet.discriminator.items()},
+                "coverage": finite_or_none(self.masknet.coverage),
+                "discriminator": finite_or_none(self.masknet.discriminator),
             },
             "trajectory": {
                 "sequence": self.sequence,
@@ -261,12 +254,6 @@ class Evaluation:
             "evaluation_seconds": round(self.seconds, 2),
             "notes": self.notes,
         }
-
-
-def _finite_or_none(value: Any) -> Any:
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    return value
 
 
 def _path_length(poses: np.ndarray) -> float:
@@ -405,13 +392,6 @@ def evaluate(
         masknet=masknet,
         pose_breakdown=pose_breakdown,
     )
-
-
-def _groups_summary(by_source: dict[str, dict[str, dict[str, float]]]) -> dict[str, Any]:
-    return {
-        name: {g: {k: _finite_or_none(v) for k, v in m.items()} for g, m in groups.items()}
-        for name, groups in by_source.items()
-    }
 
 
 def evaluate_run(
