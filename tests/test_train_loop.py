@@ -163,6 +163,34 @@ def test_resume_ends_with_the_same_weights_as_an_uninterrupted_run(tmp_path):
     assert val_whole == [x["metrics"] for x in lines if x["split"] == "val"] and len(val_whole) == 2
 
 
+def test_keep_every_keeps_a_complete_copy_every_n_steps_across_a_resume(tmp_path):
+    from mgdepth.checkpoint import kept_checkpoints, read_manifest, recover_checkpoints
+    from mgdepth.train.loop import run_training
+
+    data = write_tiny_dataset(tmp_path / "data")
+    cfg = tiny_config(epochs=2, epoch_size=3, num_scales=1, keep_every=2, max_steps=3)
+    train, val = datasets(data, cfg)
+    run_training(cfg, tmp_path / "run", train, val, progress_bar=False)
+    folder = tmp_path / "run" / "checkpoints"
+    assert [step for step, _ in kept_checkpoints(folder)] == [2]
+    # resumed to the end: steps 4 and 6 kept as well (6 is the last step of the second epoch)
+    done = run_training(cfg.__class__(**{**cfg.to_dict(), "max_steps": 0}), tmp_path / "run", train, val,
+                        resume=True, progress_bar=False)  # fmt: skip
+    kept = kept_checkpoints(folder)
+    assert [step for step, _ in kept] == [2, 4, 6]
+    assert [read_manifest(path)["step"] for _, path in kept] == [2, 4, 6]
+    assert [path.name for _, path in kept] == ["step_0000002", "step_0000004", "step_0000006"]
+    final, middle = weights(kept[-1][1]), weights(kept[1][1])
+    last = weights(done.last)
+    assert all(torch.equal(final[k], last[k]) for k in last)
+    assert any(not torch.equal(middle[k], last[k]) for k in last)  # a copy, not a link to the live last
+    # a copy killed half-way leaves a temporary: the next recovery removes it and keeps the others
+    (folder / ".step_0000008.tmp-1-0a1b2c3d").mkdir()
+    recover_checkpoints(folder)
+    assert not (folder / ".step_0000008.tmp-1-0a1b2c3d").exists()
+    assert [step for step, _ in kept_checkpoints(folder)] == [2, 4, 6]
+
+
 class _NaNDataset(torch.utils.data.Dataset):
     """Wraps a dataset and poisons every target image with NaN."""
 

@@ -202,6 +202,10 @@ class Config:
     checkpoint_every: int = key(
         0, "also save 'last' every N steps; 0 = at epoch ends only", resume_safe=True
     )
+    keep_every: int = key(
+        0, "also keep a copy of the checkpoint every N steps, checkpoints/step_NNNNNNN (held-out "
+        "learning curves, choosing a step); 0 = none", resume_safe=True,
+    )
     # ---- runtime
     seed: int = key(0, "seed of the data order, augmentation and initial weights")
     device: str = key("auto", "auto, cpu, cuda[:N] or mps", resume_safe=True)
@@ -254,6 +258,7 @@ class Config:
             "num_workers",
             "val_batches",
             "checkpoint_every",
+            "keep_every",
             "gan_warmup_steps",
             "max_bad_steps",
             "lr_drop_step",

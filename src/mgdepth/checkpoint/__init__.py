@@ -12,13 +12,16 @@ A checkpoint is a folder::
 The folder is written under a temporary name in the same parent and renamed into place; the
 previous folder of that name is moved aside first and deleted after. A kill at any moment leaves
 either the old or the new folder complete, and :func:`recover_checkpoints` (run before training)
-puts the newest complete one back under its name. Nothing here unpickles arbitrary objects.
+puts the newest complete one back under its name. A run folder holds ``last``, ``best`` and, with
+``keep_every=N``, a kept copy ``step_NNNNNNN`` every N steps (:func:`kept_checkpoints`).
+Nothing here unpickles arbitrary objects.
 """
 
 from mgdepth.checkpoint.files import (
     BEST,
     FORMAT,
     FORMAT_VERSION,
+    KEPT_PREFIX,
     LAST,
     MANIFEST_FILE,
     MODULE_NAMES,
@@ -26,6 +29,8 @@ from mgdepth.checkpoint.files import (
     WEIGHTS_FILE,
     _newest_complete,
     _sha256,
+    kept_checkpoints,
+    kept_name,
     manifest_problem,
     read_manifest,
     recover_checkpoints,
@@ -57,6 +62,7 @@ __all__ = [
     "CHECKPOINTS_DIR",
     "FORMAT",
     "FORMAT_VERSION",
+    "KEPT_PREFIX",
     "LAST",
     "MANIFEST_FILE",
     "MODULE_NAMES",
@@ -67,6 +73,8 @@ __all__ = [
     "capture_rng_state",
     "config_from_metadata",
     "copy_checkpoint",
+    "kept_checkpoints",
+    "kept_name",
     "load_networks",
     "load_training_state",
     "load_weights",

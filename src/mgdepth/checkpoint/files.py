@@ -22,6 +22,7 @@ WEIGHTS_FILE = "model.safetensors"
 STATE_FILE = "training_state.pt"
 MANIFEST_FILE = "manifest.json"
 LAST, BEST = "last", "best"
+KEPT_PREFIX = "step_"  # kept copies (``keep_every``): step_0001000, ...
 MODULE_NAMES = ("depth", "pose", "disc")
 
 
@@ -134,12 +135,48 @@ def _newest_complete(parent: Path, name: str) -> Path | None:
     return best
 
 
-def recover_checkpoints(checkpoints_dir: str | Path, names: tuple[str, ...] = (LAST, BEST)) -> None:
-    """After a kill during a save: put the newest complete copy of each named checkpoint (``last``,
-    ``best``) under its name and delete the leftovers (incomplete temporaries, superseded copies)."""
+def kept_name(step: int) -> str:
+    """The folder name of the copy ``keep_every`` keeps at ``step``."""
+    return f"{KEPT_PREFIX}{step:07d}"
+
+
+def _kept_step(name: str) -> int | None:
+    digits = name[len(KEPT_PREFIX) :]
+    return int(digits) if name.startswith(KEPT_PREFIX) and digits.isdigit() else None
+
+
+def kept_checkpoints(checkpoints_dir: str | Path) -> list[tuple[int, Path]]:
+    """(step, folder) of every complete kept copy in ``checkpoints_dir``, in step order."""
+    parent = Path(checkpoints_dir)
+    found = []
+    for path in parent.iterdir() if parent.is_dir() else []:
+        step = _kept_step(path.name)
+        if step is not None and path.is_dir() and read_manifest(path) is not None:
+            found.append((step, path))
+    return sorted(found)
+
+
+def _kept_names_with_leftovers(parent: Path) -> list[str]:
+    """Kept-copy names present as folders or as the temporaries of a killed copy."""
+    names = set()
+    for path in parent.iterdir():
+        name = path.name
+        if name.startswith("."):
+            name = name[1:].split(".tmp-")[0].split(".old-")[0]
+        if _kept_step(name) is not None:
+            names.add(name)
+    return sorted(names)
+
+
+def recover_checkpoints(checkpoints_dir: str | Path, names: tuple[str, ...] | None = None) -> None:
+    """After a kill during a save: put the newest complete copy of each named checkpoint (default:
+    ``last``, ``best`` and the kept copies) under its name and delete the leftovers (incomplete
+    temporaries, superseded copies)."""
     parent = Path(checkpoints_dir)
     if not parent.is_dir():
         return
+    if names is None:
+        names = (LAST, BEST, *_kept_names_with_leftovers(parent))
     for name in names:
         final = parent / name
         newest = _newest_complete(parent, name)

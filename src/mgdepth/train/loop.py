@@ -435,13 +435,23 @@ def _train_epoch(run: _Run, run_nets, loader, epoch: int, device, stopper, deadl
         if result.skipped:
             _skipped_step(run, epoch, result, buffers, saved_buffers)
         _after_step(run, epoch, batch, result, keep, window)
+        names = _periodic_saves(cfg, progress.step)  # before a stop, so a kept step is never missed
+        if names:
+            run.save(names)
+            saved = progress.step
         reason, signum = _stop_after_step(run, stopper, deadline, device)
         if reason is not None:
             return reason, signum, saved
-        if cfg.checkpoint_every and progress.step % cfg.checkpoint_every == 0:
-            run.save([ckpt.LAST])
-            saved = progress.step
     return None, 0, saved
+
+
+def _periodic_saves(cfg: Config, step: int) -> list[str]:
+    """The checkpoints due after ``step`` inside an epoch: ``last`` every ``checkpoint_every`` steps,
+    and ``last`` with a kept copy ``step_NNNNNNN`` of it every ``keep_every`` steps."""
+    keep = bool(cfg.keep_every) and step % cfg.keep_every == 0
+    if not keep and not (cfg.checkpoint_every and step % cfg.checkpoint_every == 0):
+        return []
+    return [ckpt.LAST, ckpt.kept_name(step)] if keep else [ckpt.LAST]
 
 
 def _train(
