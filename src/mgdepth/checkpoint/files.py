@@ -23,6 +23,8 @@ STATE_FILE = "training_state.pt"
 MANIFEST_FILE = "manifest.json"
 LAST, BEST = "last", "best"
 KEPT_PREFIX = "step_"  # kept copies (``keep_every``): step_0001000, ...
+# A save's temporary and the copy it moves aside: .NAME.tmp-TAG and .NAME.old-TAG beside NAME.
+TMP_MARK, OLD_MARK = ".tmp-", ".old-"
 MODULE_NAMES = ("depth", "pose", "disc")
 
 
@@ -121,7 +123,7 @@ def _candidates(parent: Path, name: str) -> list[Path]:
     """``name`` and the aside/temporary copies a killed save may have left of it."""
     found = [parent / name] if (parent / name).is_dir() else []
     if parent.is_dir():
-        for prefix in (f".{name}.old-", f".{name}.tmp-"):
+        for prefix in (f".{name}{OLD_MARK}", f".{name}{TMP_MARK}"):
             found += sorted(p for p in parent.iterdir() if p.name.startswith(prefix) and p.is_dir())
     return found
 
@@ -161,8 +163,8 @@ def _kept_names_with_leftovers(parent: Path) -> list[str]:
     names = set()
     for path in parent.iterdir():
         name = path.name
-        if name.startswith("."):
-            name = name[1:].split(".tmp-")[0].split(".old-")[0]
+        if name.startswith("."):  # a leftover: the name it was written for
+            name = name[1:].split(TMP_MARK)[0].split(OLD_MARK)[0]
         if _kept_step(name) is not None:
             names.add(name)
     return sorted(names)

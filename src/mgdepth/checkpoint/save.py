@@ -21,7 +21,9 @@ from mgdepth.checkpoint.files import (
     FORMAT,
     FORMAT_VERSION,
     MANIFEST_FILE,
+    OLD_MARK,
     STATE_FILE,
+    TMP_MARK,
     WEIGHTS_FILE,
     _sha256,
     manifest_problem,
@@ -179,13 +181,13 @@ def _publish(final: Path, fill) -> Path:
     previous folder kept."""
     parent = final.parent
     tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    tmp = parent / f".{final.name}.tmp-{tag}"
+    tmp = parent / f".{final.name}{TMP_MARK}{tag}"
     old = None
     try:
         parent.mkdir(parents=True, exist_ok=True)
         fill(tmp)
         if final.exists():
-            old = parent / f".{final.name}.old-{tag}"
+            old = parent / f".{final.name}{OLD_MARK}{tag}"
             os.rename(final, old)
         os.rename(tmp, final)
         _fsync_dir(parent)
