@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 
 import numpy as np
 import pytest
 import torch
 
 from mgdepth.data import world as W
+from mgdepth.data.classes import MOVING_CAR
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import inverse_warp
 
@@ -158,6 +160,43 @@ def test_moving_cars_move_and_their_depth_is_exact():
             before = W.moving_primitives(world.cars, world.path, world.ids, f - 3)
             assert np.abs(_box_sdf(points, before)).min(1).mean() > 0.05
     assert seen > 20, "moving cars should be seen"
+
+
+def test_without_traffic_the_same_world_has_no_moving_car():
+    """traffic=False removes the moving cars and nothing else: outside the pixels the cars covered, the
+    classes and the depth are the traffic world's, and behind the cars lies what they hid (road, ...)."""
+    busy = W.render_sequence(seed=4, num_frames=40, height=H, width=WIDTH)
+    quiet = W.render_sequence(seed=4, num_frames=40, height=H, width=WIDTH, traffic=False)
+    np.testing.assert_array_equal(quiet.world.poses, busy.world.poses)
+    assert len(quiet.world.cars.positions(0)[0]) == 0
+    covered = 0
+    for f in range(0, 40, 3):
+        a, b = busy.render(f), quiet.render(f)
+        assert not b.moving.any() and not (b.classes == MOVING_CAR).any()
+        keep = ~a.moving
+        np.testing.assert_array_equal(b.classes[keep], a.classes[keep])
+        np.testing.assert_array_equal(b.depth[keep], a.depth[keep])
+        if a.moving.any():  # what the car hid is further away than the car
+            covered += int(a.moving.sum())
+            hidden = a.moving & (b.depth > 0)
+            assert (b.depth[hidden] > a.depth[hidden]).all()
+    assert covered > 20, "the traffic world should show moving cars"
+
+
+def test_a_folder_keeps_its_traffic_setting(tmp_path):
+    kwargs = dict(train_scenes=1, val_scenes=0, test_scenes=0, frames_per_scene=3, progress=False)
+    W.render_world_dataset(tmp_path / "quiet", height=16, width=24, traffic=False, **kwargs)
+    with pytest.raises(MgdepthError, match="traffic False -> True"):
+        W.render_world_dataset(tmp_path / "quiet", height=16, width=24, **kwargs)
+    # A folder written before the setting existed was rendered with traffic and resumes as such.
+    W.render_world_dataset(tmp_path / "old", height=16, width=24, **kwargs)
+    settings = tmp_path / "old" / "world.json"
+    old = json.loads(settings.read_text())
+    del old["traffic"]
+    settings.write_text(json.dumps(old))
+    W.render_world_dataset(tmp_path / "old", height=16, width=24, **{**kwargs, "train_scenes": 2})
+    with pytest.raises(MgdepthError, match="traffic True -> False"):
+        W.render_world_dataset(tmp_path / "old", height=16, width=24, traffic=False, **kwargs)
 
 
 def test_texture_sampling_is_exact_at_texels_and_averages_when_minified():

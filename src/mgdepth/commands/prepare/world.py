@@ -15,6 +15,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-scenes", type=int, default=2, help="held-out test scenes (default 2)")
     parser.add_argument("--frames-per-scene", type=int, default=200, help="frames per scene (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    parser.add_argument(
+        "--no-traffic",
+        action="store_true",
+        help="leave the moving cars out (the same scenes otherwise): what moving objects cost a model",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -31,12 +36,14 @@ def run(args: argparse.Namespace) -> int:
         frames_per_scene=args.frames_per_scene,
         seed=args.seed,
         progress=not args.no_progress,
+        traffic=not args.no_traffic,
     )
     scenes = args.train_scenes + args.val_scenes + args.test_scenes
     print(
         f"wrote the built-in world to {out}: {scenes} scenes x {args.frames_per_scene} frames = "
         f"{scenes * args.frames_per_scene} frames at {args.width}x{args.height} "
         f"(train {args.train_scenes}, val {args.val_scenes}, test {args.test_scenes})"
+        + (", no moving cars" if args.no_traffic else "")
     )
     return 0
 

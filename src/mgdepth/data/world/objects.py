@@ -477,14 +477,21 @@ class World:
     centre_dash: float  # period of the dashed centre line (m)
 
 
-def build_world(seed: int, num_frames: int) -> World:
+def no_traffic() -> MovingCars:
+    """No moving car at all (``traffic=False``)."""
+    return MovingCars(np.zeros(0), np.zeros(0), np.zeros(0), [], None, None)
+
+
+def build_world(seed: int, num_frames: int, traffic: bool = True) -> World:
+    """The world of ``seed``. ``traffic=False`` leaves the moving cars out and changes nothing else (they
+    draw from their own random stream): the same streets, parked cars, drive and light."""
     root = np.random.SeedSequence(seed)
     r_tex, r_path, r_static, r_cam, r_cars, r_misc = (np.random.default_rng(s) for s in root.spawn(6))
     atlas, ids = make_textures(r_tex)
     path = generate_path(r_path, 8.0 + 1.2 * num_frames + CULL_RADIUS + 60.0)
     static = place_static(r_static, path, ids)
     poses, cam_s = plan_camera(r_cam, path, num_frames)
-    cars = plan_moving_cars(r_cars, path, cam_s)
+    cars = plan_moving_cars(r_cars, path, cam_s) if traffic else no_traffic()
     elevation, azimuth = r_misc.uniform(np.deg2rad(30), np.deg2rad(60)), r_misc.uniform(0, 2 * np.pi)
     sun = np.array(
         [np.cos(elevation) * np.sin(azimuth), -np.sin(elevation), np.cos(elevation) * np.cos(azimuth)]

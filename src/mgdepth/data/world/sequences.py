@@ -63,15 +63,18 @@ class WorldSequence:
             yield Frame(image=r.image, depth=r.depth, pose=r.pose, classes=r.classes)
 
 
-def render_sequence(seed: int, num_frames: int, height: int, width: int) -> WorldSequence:
-    """Generate the world of ``seed`` and a drive of ``num_frames`` frames; frames render on demand."""
+def render_sequence(
+    seed: int, num_frames: int, height: int, width: int, traffic: bool = True
+) -> WorldSequence:
+    """Generate the world of ``seed`` and a drive of ``num_frames`` frames; frames render on demand.
+    ``traffic=False``: the same world without its moving cars."""
     if int(seed) < 0:
         raise MgdepthError(f"seed must be >= 0, got {seed}")
     if num_frames < 1:
         raise MgdepthError(f"num_frames must be >= 1, got {num_frames}")
     if height < 8 or width < 8:
         raise MgdepthError(f"image size {height}x{width} is too small; use at least 8x8 (default 128x416)")
-    world = build_world(int(seed), int(num_frames))
+    world = build_world(int(seed), int(num_frames), traffic=bool(traffic))
     return WorldSequence(world_intrinsics(height, width), int(num_frames), int(height), int(width), world)
 
 
@@ -82,6 +85,8 @@ def scene_seed(seed: int, split: str, index: int) -> int:
 
 WORLD_VERSION = 1  # bump when the generator changes, so stale folders are not silently mixed in
 SETTINGS_FILE = "world.json"
+# Settings added after folders were written: a folder without one was rendered with this value.
+SETTING_DEFAULTS = {"traffic": True}
 
 
 def _check_or_write_settings(out: Path, settings: dict) -> None:
@@ -94,7 +99,8 @@ def _check_or_write_settings(out: Path, settings: dict) -> None:
             raise MgdepthError(f"{path} is unreadable ({err}); delete it or choose another --out") from err
         if not isinstance(previous, dict):
             raise MgdepthError(f"{path} is not a settings mapping; delete it or choose another --out")
-        changed = {k: (previous.get(k), v) for k, v in settings.items() if previous.get(k) != v}
+        before = {k: previous.get(k, SETTING_DEFAULTS.get(k)) for k in settings}
+        changed = {k: (before[k], v) for k, v in settings.items() if before[k] != v}
         if changed:
             listed = ", ".join(f"{k} {a} -> {b}" for k, (a, b) in changed.items())
             raise MgdepthError(
@@ -121,8 +127,10 @@ def render_world_dataset(
     frames_per_scene: int = 200,
     seed: int = 0,
     progress: bool = True,
+    traffic: bool = True,
 ) -> Path:
-    """Write the world dataset in the prepared format; complete scenes are skipped on a rerun."""
+    """Write the world dataset in the prepared format; complete scenes are skipped on a rerun.
+    ``traffic=False`` renders the same scenes without their moving cars."""
     counts = {"train": train_scenes, "val": val_scenes, "test": test_scenes}
     for split, n in counts.items():
         if n < 0 or n > SPLIT_SEED_OFFSET["test"] - SPLIT_SEED_OFFSET["val"]:
@@ -153,6 +161,7 @@ def render_world_dataset(
             "frames_per_scene": frames_per_scene,
             "seed": seed,
             "world_version": WORLD_VERSION,
+            "traffic": bool(traffic),
         },
     )
     splits = {split: [f"world_{split}_{i:03d}" for i in range(n)] for split, n in counts.items()}
@@ -163,7 +172,7 @@ def render_world_dataset(
                 if scene_is_complete(out / name):  # resume: skip without building the world
                     bar.update(frames_per_scene)
                     continue
-                seq = render_sequence(scene_seed(seed, split, i), frames_per_scene, height, width)
+                seq = render_sequence(scene_seed(seed, split, i), frames_per_scene, height, width, traffic)
 
                 def counted(seq=seq):
                     for frame in seq.frames():
