@@ -1,5 +1,6 @@
 from types import SimpleNamespace
 
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -74,6 +75,32 @@ def test_a_non_finite_gradient_under_a_finite_loss_skips_the_update():
         hook.remove()
         assert result.skipped and all(torch.isfinite(torch.tensor(v)) for v in result.losses.values())
         assert all(torch.equal(a, b) for a, b in zip(before, nets.generator_parameters(), strict=True))
+
+
+@pytest.mark.parametrize("preset", ["basic", "bmp"])
+def test_an_overflow_under_the_fp16_loss_scaler_lowers_the_scale_and_the_next_step_applies(preset):
+    """fp16 (CUDA) scales the loss; a generator gradient that overflows must skip that update *and* reach
+    the scaler, which lowers its scale, or every later step overflows again (and without a discriminator
+    the scaler has nothing recorded to update from). The CPU scaler stands in for the CUDA one here."""
+    from mgdepth.train.step import Precision
+
+    cfg = resolve_config(preset, ["depth_encoder=resnet18", "height=32", "width=64"])
+    nets = build_networks(cfg)
+    opts = make_optimizers(nets, cfg)
+    scaler = torch.amp.GradScaler("cpu", init_scale=2.0**16)
+    precision = Precision(device_type="cpu", mode="none", scaler=scaler)
+    batch = _batch(1, 2, 32, 64)
+    before = [p.detach().clone() for p in nets.generator_parameters()]
+    last = list(nets.pose.parameters())[-1]
+    hook = last.register_hook(lambda g: torch.full_like(g, float("inf")))  # an overflow in fp16
+    first = train_step(nets, opts, batch, cfg, 0, precision)
+    hook.remove()
+    assert first.skipped
+    assert all(torch.equal(a, b) for a, b in zip(before, nets.generator_parameters(), strict=True))
+    assert scaler.get_scale() == 2.0**15
+    second = train_step(nets, opts, batch, cfg, 1, precision)
+    assert not second.skipped and scaler.get_scale() == 2.0**15
+    assert any(not torch.equal(a, b) for a, b in zip(before, nets.generator_parameters(), strict=True))
 
 
 def test_fused_adam_takes_the_papers_adam_step_on_cpu():

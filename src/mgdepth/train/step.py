@@ -104,10 +104,17 @@ class Precision:
     def backward(self, loss: torch.Tensor) -> None:
         (self.scaler.scale(loss) if self.scaler else loss).backward()
 
+    def unscale(self, opt: torch.optim.Optimizer) -> None:
+        """Divide ``opt``'s gradients by the loss scale (fp16), once per step, before anything reads them.
+        The scaler records whether they overflowed, so :meth:`update` lowers the scale even when the
+        caller then skips the update."""
+        if self.scaler:
+            self.scaler.unscale_(opt)
+
     def step(self, opt: torch.optim.Optimizer, params, grad_clip: float) -> None:
+        """Clip and apply the (unscaled: :meth:`unscale` first) gradients; under the scaler a step whose
+        gradients overflowed is skipped by it."""
         if grad_clip > 0:
-            if self.scaler:
-                self.scaler.unscale_(opt)
             torch.nn.utils.clip_grad_norm_(params, grad_clip)
         if self.scaler:
             self.scaler.step(opt)
@@ -380,6 +387,7 @@ def train_step(
         if all_finite(d_loss):  # agreed across DDP ranks, so no rank waits in a skipped all-reduce
             opts.disc.zero_grad(set_to_none=True)
             precision.backward(d_loss)
+            precision.unscale(opts.disc)
             precision.step(opts.disc, nets.disc.parameters(), cfg.grad_clip)
         stats["disc"] = float(d_loss.detach())
         stats["d_real"] = float(torch.sigmoid(real_logits.detach()).mean())
@@ -402,6 +410,7 @@ def train_step(
     opts.gen.zero_grad(set_to_none=True)
     precision.backward(total)
     params = list(nets.generator_parameters())
+    precision.unscale(opts.gen)  # the check below reads true gradients, and the scaler sees an overflow
     if not _grads_finite(params):
         opts.gen.zero_grad(set_to_none=True)
         precision.update()
