@@ -24,18 +24,18 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.checkpoint import kept_checkpoints
+from mgdepth.run_lock import run_folder_in_use
 
 
 def validation_by_step(run: Path) -> dict[int, dict]:
-    """The run's validation rounds (``metrics.jsonl``): abs rel, objects' abs rel, its clock (s)."""
+    """The run's validation rounds (``metrics.jsonl``): abs rel and the run's clock (s) by step."""
     rows = {}
     path = run / "metrics.jsonl"
     for line in path.read_text().splitlines() if path.exists() else []:
         record = json.loads(line)
         if record.get("split") == "val":
             m = record["metrics"]
-            rows[record["step"]] = {"abs_rel": m.get("abs_rel"), "objects": m.get("abs_rel_objects"),
-                                    "time_s": record.get("time")}
+            rows[record["step"]] = {"abs_rel": m.get("abs_rel"), "time_s": record.get("time")}
     return rows
 
 
@@ -93,22 +93,20 @@ HEADER = (
 )
 
 
+def figure_files(out: Path, step: int, pose_worlds: list[Path]) -> tuple[Path, list[Path]]:
+    """Where one copy's depth figures and its PoseNet figures per world are kept."""
+    return out / f"depth_{step:07d}.json", [out / f"pose_{step:07d}_{w.name}.json" for w in pose_worlds]
+
+
 def table(run: Path, out: Path, pose_worlds: list[Path]) -> str:
     val = validation_by_step(run)
     lines = [HEADER, "|" + "---|" * (HEADER.count("|") - 1)]
     for step, _ in kept_checkpoints(run / "checkpoints"):
-        depth_file = out / f"depth_{step:07d}.json"
+        depth_file, pose_files = figure_files(out, step, pose_worlds)
         depth = json.loads(depth_file.read_text()) if depth_file.exists() else None
-        poses = []
-        for world in pose_worlds:
-            pose_file = out / f"pose_{step:07d}_{world.name}.json"
-            poses += json.loads(pose_file.read_text()) if pose_file.exists() else []
+        poses = [p for f in pose_files if f.exists() for p in json.loads(f.read_text())]
         lines.append(row(step, val.get(step, {}), depth, poses))
     return "\n".join(lines)
-
-
-def run_stopped(run: Path) -> bool:
-    return not (run / ".lock").exists()
 
 
 def main() -> None:
@@ -124,17 +122,16 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     while not args.table:
         for step, checkpoint in kept_checkpoints(args.run / "checkpoints"):
-            poses = [out / f"pose_{step:07d}_{w.name}.json" for w in args.pose_data]
-            files = [out / f"depth_{step:07d}.json", *poses]
-            if all(f.exists() for f in files):
+            depth_file, pose_files = figure_files(out, step, args.pose_data)
+            if all(f.exists() for f in (depth_file, *pose_files)):
                 continue
             t0 = time.perf_counter()
-            depth = score_depth(checkpoint, args.data, files[0])
-            for world, file in zip(args.pose_data, files[1:], strict=True):
+            depth = score_depth(checkpoint, args.data, depth_file)
+            for world, file in zip(args.pose_data, pose_files, strict=True):
                 score_pose(checkpoint, world, file)
             seconds = time.perf_counter() - t0
             print(f"step {step}: abs rel {depth['abs_rel']:.3f} ({seconds:.0f} s)", flush=True)
-        if not args.watch or run_stopped(args.run):
+        if not args.watch or not run_folder_in_use(args.run):
             break
         time.sleep(args.watch)
     print(table(args.run, out, args.pose_data))

@@ -84,6 +84,26 @@ def _acquire(run_dir: Path, lock: Path, command: str) -> int:
     raise _busy(run_dir, lock, command)
 
 
+def run_folder_in_use(run_dir: str | os.PathLike) -> bool:
+    """Whether a process holds ``run_dir``'s lock now (a lock file left by a killed process is not held)."""
+    import fcntl
+
+    lock = Path(run_dir) / LOCK_FILE
+    try:
+        fd = os.open(lock, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return False  # no lock file: nobody writes the run
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as err:
+        return err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES) or not _stale_by_pid(lock)
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
 @contextlib.contextmanager
 def run_folder_lock(run_dir: str | os.PathLike, command: str) -> Iterator[Path]:
     """Hold the lock of ``run_dir`` (created if needed) for the ``with`` block, or raise

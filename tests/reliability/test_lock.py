@@ -82,3 +82,18 @@ def row_lock_stale_lock_is_taken_over(tmp, shared):
 
 
 test_one_writer_per_run_folder = class_test('lock', __name__)
+
+
+def test_in_use_means_held_now_not_a_lock_file_left_behind(tmp_path):
+    """run_folder_in_use (what tools/learning_curve.py --watch waits on): true while another process
+    holds the lock, false after it released it, and false for a lock file a killed process left."""
+    from mgdepth.run_lock import run_folder_in_use
+
+    run = tmp_path / "run"
+    run.mkdir()
+    assert not run_folder_in_use(run)
+    with _held_by_another_process(run)():
+        assert run_folder_in_use(run)
+    assert not run_folder_in_use(run)
+    sentinel(run / ".lock", "pid=999999999\nhost=elsewhere\ncommand=mgdepth train (killed)\n")
+    assert not run_folder_in_use(run)
