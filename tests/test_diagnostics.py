@@ -33,10 +33,13 @@ def test_world_writes_a_class_map_that_agrees_with_depth_and_motion(tmp_path):
 def test_depth_per_class_matches_a_hand_computed_case():
     gt = np.array([[10.0, 20.0], [40.0, 0.0]])  # 0 = invalid
     pred = np.array([[1.0, 1.0], [4.0, 9.0]])  # median scale: median(10,20,40)=20 / median(1,1,4)=1
-    classes = np.array([[CAR, GROUND], [OBJECT, CAR]])
+    classes = np.array([[CAR, GROUND], [OBJECT, MOVING_CAR]])
     out = evaluate_depth_by_class([pred], [gt], [classes])
     # scaled prediction 20, 20, 80: car (gt 10) |10-20|/10 = 1; ground (gt 20) 0; object (gt 40) 1
+    # the moving car's pixel has no ground truth, so "car" is the parked one alone
     assert out["car"]["abs_rel"] == pytest.approx(1.0) and out["car"]["n_pixels"] == 1
+    assert out["parked car"]["abs_rel"] == pytest.approx(1.0) and out["parked car"]["n_pixels"] == 1
+    assert "moving car" not in out
     assert out["ground"]["abs_rel"] == pytest.approx(0.0)
     assert out["pole/tree/other"]["abs_rel"] == pytest.approx(1.0)
     assert out["objects"]["abs_rel"] == pytest.approx(1.0) and out["objects"]["n_pixels"] == 2
@@ -46,6 +49,7 @@ def test_depth_per_class_matches_a_hand_computed_case():
     assert two["objects"]["n_pixels"] == 4 and two["objects"]["abs_rel"] == pytest.approx(1.0)
     masks = group_masks(classes)
     assert masks["car"].sum() == 2 and masks["objects"].sum() == 3
+    assert masks["parked car"].sum() == 1 and masks["moving car"].sum() == 1  # "car" holds both
 
 
 def test_depth_per_distance_matches_a_hand_computed_case():
@@ -86,23 +90,24 @@ def test_object_contrast_scores_each_instance_against_its_surround():
     gt, cls = _street_with_objects()
     assert [int(m.sum()) for m in object_instances(cls, (CAR,), min_pixels=1)] == [24, 24, 2]
     exact = evaluate_object_contrast([gt * 0.1], [gt], [cls])  # any scale: contrast is a ratio
-    assert exact["car"]["n_objects"] == 1  # the far car (1.11) and the speck (2 px) do not count
-    assert exact["car"]["true_contrast"] == pytest.approx(2.0)
-    assert exact["car"]["recovered"] == pytest.approx(1.0) and exact["car"]["visible"] == 1.0
+    assert exact["parked car"]["n_objects"] == 1  # the far car (1.11) and the speck (2 px) do not count
+    assert exact["parked car"]["true_contrast"] == pytest.approx(2.0)
+    assert exact["parked car"]["recovered"] == pytest.approx(1.0) and exact["parked car"]["visible"] == 1.0
     assert exact["pole/tree/other"]["true_contrast"] == pytest.approx(2.5)
     assert "moving car" not in exact
     blurred = evaluate_object_contrast([np.full_like(gt, 5.0)], [gt], [cls])
-    assert blurred["car"]["recovered"] == pytest.approx(0.0) and blurred["car"]["visible"] == 0.0
+    car = blurred["parked car"]
+    assert car["recovered"] == pytest.approx(0.0) and car["visible"] == 0.0
     half = gt.copy()
     half[10:14, 4:10] = 20.0 / 2**0.45  # 0.45 of the car's log-depth step: just not visible
     half[8:14, 20:22] = 20.0 / 2.5**0.55  # 0.55 of the pole's: visible
     out = evaluate_object_contrast([half], [gt], [cls])
-    assert out["car"]["recovered"] == pytest.approx(0.45) and out["car"]["visible"] == 0.0
+    assert out["parked car"]["recovered"] == pytest.approx(0.45) and out["parked car"]["visible"] == 0.0
     pole = out["pole/tree/other"]
     assert pole["recovered"] == pytest.approx(0.55) and pole["visible"] == 1.0
     behind = gt.copy()
     behind[10:14, 4:10] = 40.0  # predicted behind the wall: a negative step
-    assert evaluate_object_contrast([behind], [gt], [cls])["car"]["recovered"] == pytest.approx(-1.0)
+    assert evaluate_object_contrast([behind], [gt], [cls])["parked car"]["recovered"] == pytest.approx(-1.0)
     with pytest.raises(MgdepthError, match="differ"):
         evaluate_object_contrast([gt], [gt], [])
 

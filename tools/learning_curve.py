@@ -66,6 +66,18 @@ def score_pose(checkpoint: Path, world: Path, out: Path) -> list[dict]:
     return json.loads(out.read_text())
 
 
+def _parked_car_abs_rel(by_class: dict) -> float:
+    """abs rel of the parked cars; copies scored before that group existed have it from the pooled cars
+    minus the moving ones (abs rel is a mean over pixels)."""
+    if "parked car" in by_class:
+        return by_class["parked car"]["abs_rel"]
+    car, moving = by_class.get("car"), by_class.get("moving car")
+    if not car or not moving or car["n_pixels"] <= moving["n_pixels"]:
+        return car["abs_rel"] if car and not moving else float("nan")
+    total = car["abs_rel"] * car["n_pixels"] - moving["abs_rel"] * moving["n_pixels"]
+    return total / (car["n_pixels"] - moving["n_pixels"])
+
+
 def row(step: int, val: dict, depth: dict | None, poses: list[dict]) -> str:
     nan = float("nan")
     cells = [f"{step:,}", f"{val.get('time_s', nan) / 60:.0f}" if val.get("time_s") else "-",
@@ -75,10 +87,12 @@ def row(step: int, val: dict, depth: dict | None, poses: list[dict]) -> str:
         visible = depth["object_contrast"]["model"]
         cls = [model.get(c, {}).get("abs_rel", nan) for c in ("ground", "building", "car", "pole/tree/other",
                                                               "objects")]
-        cars, poles = (100 * visible[c]["visible"] for c in ("car", "pole/tree/other"))
+        cls.insert(3, _parked_car_abs_rel(model))
+        parked = visible.get("parked car", visible.get("car"))  # copies scored before the rename say "car"
+        cars, poles = (100 * v["visible"] for v in (parked, visible["pole/tree/other"]))
         cells += [f"{depth['abs_rel']:.3f}", *(f"{v:.3f}" for v in cls), f"{cars:.0f} % / {poles:.0f} %"]
     else:
-        cells += ["-"] * 7
+        cells += ["-"] * 8
     if poses:
         first, mean = poses[0], np.mean([p["t_err"] for p in poses])
         cells += [f"{first['t_err']:.2f} / {first['r_err']:.2f}", f"{mean:.2f}"]
@@ -88,8 +102,9 @@ def row(step: int, val: dict, depth: dict | None, poses: list[dict]) -> str:
 
 
 HEADER = (
-    "| step | run clock (min) | validation abs rel | abs rel | ground | building | car | pole/tree | objects "
-    "| visible cars / poles | first test drive t_err % / r_err | mean t_err over the test drives |"
+    "| step | run clock (min) | validation abs rel | abs rel | ground | building | car | parked car "
+    "| pole/tree | objects | visible parked cars / poles | first test drive t_err % / r_err "
+    "| mean t_err over the test drives |"
 )
 
 

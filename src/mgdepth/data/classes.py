@@ -18,13 +18,15 @@ CLASS_NAMES = ("sky", "ground", "building", "car", "object", "moving car")
 CLASS_DIR = "classes"
 
 # Groups of class ids the depth metrics are reported on. "car" holds parked and moving cars;
-# "objects" (cars, poles, trees, signs) are where a layout prior fails.
+# "objects" (cars, poles, trees, signs) are where a layout prior fails; "parked car" is what a
+# static-world loss can explain, "moving car" what it cannot.
 CLASS_GROUPS: dict[str, tuple[int, ...]] = {
     "ground": (GROUND,),
     "building": (BUILDING,),
     "car": (CAR, MOVING_CAR),
     "pole/tree/other": (OBJECT,),
     "objects": (CAR, MOVING_CAR, OBJECT),
+    "parked car": (CAR,),
     "moving car": (MOVING_CAR,),
 }
 

@@ -27,7 +27,7 @@ from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import DEFAULT_MAX_DEPTH, resize_bilinear
 
 OBJECT_GROUPS: dict[str, tuple[int, ...]] = {
-    "car": (CAR,),
+    "parked car": (CAR,),
     "moving car": (MOVING_CAR,),
     "pole/tree/other": (OBJECT,),
 }
