@@ -191,6 +191,29 @@ def test_auto_mask_drops_pixels_the_unwarped_source_explains():
     assert float(masked.terms["rec"]) < 1e-6
 
 
+def test_auto_mask_leaves_out_of_view_pixels_to_rec_valid_mask():
+    """Out of view the unwarped source always fits better than the largest error, so an auto-mask deciding
+    there would drop every pixel MaskNet is meant to mask (Eq. (8) against L_mask) and MaskNet would go to
+    1 everywhere; with rec_valid_mask=max_error they stay in Eq. (8) with the auto-mask on."""
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1", "use_scale=false",
+                "use_gan=false", "rec_valid_mask=max_error"]
+    batch = _batch(1, 2, 32, 64)
+    batch["srcs"] = batch["tgt"][:, None].repeat(1, 2, 1, 1, 1)  # everything in view is explained unwarped
+    disps = [torch.full((1, 1, 32, 64), 0.5)]
+    poses = torch.tensor([[[0.4, 0.0, 0.0, 0.0, 0.0, 0.0], [-0.4, 0.0, 0.0, 0.0, 0.0, 0.0]]])  # big sideways
+    masks = [torch.full((1, 2, 32, 64), 0.5, requires_grad=True)]
+    fixed = SimpleNamespace(depth=lambda images: disps, pose=lambda tgt, srcs: (poses, masks))
+    out = forward_generator(fixed, batch, resolve_config("bmp", [*settings, "auto_mask=true"]))
+    out_of_view = out.valid[0] < 0.5  # (S,1,h,w)
+    assert out_of_view.float().mean() > 0.05, "the sideways move should leave part of each source's view"
+    (grad,) = torch.autograd.grad(out.terms["rec"], masks[0])
+    grad = grad[0].unsqueeze(1)  # (S,1,h,w), like valid
+    # Eq. (8) still pulls M down where nothing of the source arrives (error 1)...
+    assert (grad[out_of_view] > 0).all()
+    # ...and nowhere in view, where the unwarped source wins and the auto-mask drops the pixel.
+    assert torch.all(grad[~out_of_view] == 0)
+
+
 def test_freeze_depth_trains_the_pose_net_only():
     settings = ["height=32", "width=64", "num_scales=2", "freeze_depth=true", "use_gan=false"]
     cfg = resolve_config("cpu-small", settings)

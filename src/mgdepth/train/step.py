@@ -211,7 +211,9 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
             # Pixels that the unwarped source already explains better (objects moving with the camera,
             # a standing camera) carry no depth information; monodepth2 leaves them out.
             identity = losses.reconstruction_error(tgt_rep, srcs_p, cfg.alpha3, l1_clip)
-            keep = (error.detach() < identity).to(error.dtype)
+            # It decides in-view pixels only: out of view the unwarped source always wins, which would take
+            # the pixels MaskNet must learn to mask out of Eq. (8); rec_valid_mask rules them.
+            keep = ((error.detach() < identity) | (valid < 0.5)).to(error.dtype)
             rec_weight = keep if rec_weight is None else rec_weight * keep
         mask = None
         if cfg.use_mask:
