@@ -72,10 +72,13 @@ def _parked_car_abs_rel(by_class: dict) -> float:
     if "parked car" in by_class:
         return by_class["parked car"]["abs_rel"]
     car, moving = by_class.get("car"), by_class.get("moving car")
-    if not car or not moving or car["n_pixels"] <= moving["n_pixels"]:
-        return car["abs_rel"] if car and not moving else float("nan")
+    if car is None:
+        return float("nan")
+    if moving is None:  # no moving-car pixel: every car is parked
+        return car["abs_rel"]
+    parked = car["n_pixels"] - moving["n_pixels"]
     total = car["abs_rel"] * car["n_pixels"] - moving["abs_rel"] * moving["n_pixels"]
-    return total / (car["n_pixels"] - moving["n_pixels"])
+    return total / parked if parked > 0 else float("nan")
 
 
 def row(step: int, val: dict, depth: dict | None, poses: list[dict]) -> str:
@@ -85,9 +88,10 @@ def row(step: int, val: dict, depth: dict | None, poses: list[dict]) -> str:
     if depth is not None:
         model = depth["by_class"]["model"]
         visible = depth["object_contrast"]["model"]
-        cls = [model.get(c, {}).get("abs_rel", nan) for c in ("ground", "building", "car", "pole/tree/other",
-                                                              "objects")]
-        cls.insert(3, _parked_car_abs_rel(model))
+        def abs_rel(c: str) -> float:
+            return _parked_car_abs_rel(model) if c == "parked car" else model.get(c, {}).get("abs_rel", nan)
+
+        cls = [abs_rel(c) for c in ("ground", "building", "car", "parked car", "pole/tree/other", "objects")]
         parked = visible.get("parked car", visible.get("car"))  # copies scored before the rename say "car"
         cars, poles = (100 * v["visible"] for v in (parked, visible["pole/tree/other"]))
         cells += [f"{depth['abs_rel']:.3f}", *(f"{v:.3f}" for v in cls), f"{cars:.0f} % / {poles:.0f} %"]
