@@ -168,7 +168,7 @@ def test_geometry_and_losses_stay_float32_under_bf16_autocast():
     reference = forward_generator(fixed, batch, cfg)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         guarded = forward_generator(fixed, batch, cfg)
-        unguarded = _generator_terms(batch["tgt"], batch["srcs"], batch["K"], disps, poses, masks, cfg)
+        unguarded = _generator_terms(batch["tgt"], batch["srcs"], batch["K"], disps, poses, masks, cfg, False)
     assert torch.equal(guarded.synthesized, reference.synthesized)
     assert all(torch.equal(guarded.terms[k], reference.terms[k]) for k in reference.terms)
     # Without the guard the warp really does move: the guard is what keeps it exact.
@@ -189,6 +189,61 @@ def test_auto_mask_drops_pixels_the_unwarped_source_explains():
     masked = forward_generator(fixed, batch, resolve_config("basic", [*settings, "auto_mask=true"]))
     assert float(plain) > 0.05
     assert float(masked.terms["rec"]) < 1e-6
+
+
+def test_auto_mask_from_step_delays_the_auto_mask():
+    """Before ``auto_mask_from_step`` the loss is the plain one; from it on, the auto-mask's (standing
+    camera: nothing left)."""
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1", "use_scale=false"]
+    batch = _batch(1, 2, 32, 64)
+    batch["srcs"] = batch["tgt"][:, None].repeat(1, 2, 1, 1, 1)
+    disps = [torch.full((1, 1, 32, 64), 0.5)]
+    poses = torch.tensor([[[0.05, 0.0, 0.2, 0.0, 0.01, 0.0], [-0.05, 0.0, -0.2, 0.0, -0.01, 0.0]]])
+    fixed = SimpleNamespace(depth=lambda images: disps, pose=lambda tgt, srcs: (poses, None))
+    plain = forward_generator(fixed, batch, resolve_config("basic", settings)).terms["rec"]
+    delayed = resolve_config("basic", [*settings, "auto_mask=true", "auto_mask_from_step=10"])
+    assert torch.equal(forward_generator(fixed, batch, delayed, step=9).terms["rec"], plain)
+    assert float(forward_generator(fixed, batch, delayed, step=10).terms["rec"]) < 1e-6
+    assert float(forward_generator(fixed, batch, delayed).terms["rec"]) < 1e-6  # validation: as trained
+
+
+def _monodepth2_dssim_l1(pred, target):
+    """monodepth2's compute_reprojection_loss, re-derived: 0.85 clamp((1 - SSIM)/2, 0, 1) + 0.15 L1, SSIM
+    with 3x3 mean filters over a reflection pad, both averaged over channels."""
+    p, t = F.pad(pred, (1, 1, 1, 1), mode="reflect"), F.pad(target, (1, 1, 1, 1), mode="reflect")
+    mu_p, mu_t = F.avg_pool2d(p, 3, 1), F.avg_pool2d(t, 3, 1)
+    s_p = F.avg_pool2d(p**2, 3, 1) - mu_p**2
+    s_t = F.avg_pool2d(t**2, 3, 1) - mu_t**2
+    s_pt = F.avg_pool2d(p * t, 3, 1) - mu_p * mu_t
+    c1, c2 = 0.01**2, 0.03**2
+    ssim = (2 * mu_p * mu_t + c1) * (2 * s_pt + c2) / ((mu_p**2 + mu_t**2 + c1) * (s_p + s_t + c2))
+    dssim = torch.clamp((1 - ssim) / 2, 0, 1).mean(1, True)
+    return 0.85 * dssim + 0.15 * (target - pred).abs().mean(1, True)
+
+
+def test_auto_mask_reduction_all_is_monodepth2s_minimum_over_sources_and_identities():
+    """With ``source_reduction=min`` and every sample in view, ``auto_mask_reduction=all`` is monodepth2's
+    compute_losses at one scale: the per-pixel minimum over the warped and the unwarped errors of all
+    sources together, averaged over every pixel (its 1e-5 tie-break noise left out)."""
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1", "use_scale=false",
+                "source_reduction=min", "auto_mask=true", "auto_mask_reduction=all", "rec_valid_mask=never"]
+    cfg = resolve_config("basic", settings)
+    batch = _batch(1, 2, 32, 64)
+    batch["srcs"][0, 0, :, :, :24] = batch["tgt"][0, :, :, :24]  # the unwarped source 0 explains the left
+    disps = [torch.full((1, 1, 32, 64), 0.5)]
+    poses = torch.tensor([[[0.0, 0.0, 0.2, 0.0, 0.0, 0.0], [0.0, 0.0, 0.1, 0.0, 0.0, 0.0]]])  # zoom out
+    fixed = SimpleNamespace(depth=lambda images: disps, pose=lambda tgt, srcs: (poses, None))
+    out = forward_generator(fixed, batch, cfg)
+    assert bool((out.valid > 0.5).all()), "the test needs every sample in view"
+    tgt = batch["tgt"]
+    reprojection = torch.cat([_monodepth2_dssim_l1(out.synthesized[:, s], tgt) for s in range(2)], 1)
+    identity = torch.cat([_monodepth2_dssim_l1(batch["srcs"][:, s], tgt) for s in range(2)], 1)
+    to_optimise, chosen = torch.cat([identity, reprojection], 1).min(1)
+    assert (chosen < 2).float().mean() > 0.2, "the unwarped source should win somewhere"
+    assert torch.allclose(out.terms["rec"], to_optimise.mean(), atol=1e-6)
+    # The kept-pixel mean (the default) differs: it leaves the unwarped winners out of the average.
+    kept = forward_generator(fixed, batch, resolve_config("basic", [*settings, "auto_mask_reduction=kept"]))
+    assert float(kept.terms["rec"]) > float(out.terms["rec"]) + 1e-3
 
 
 def test_auto_mask_leaves_out_of_view_pixels_to_rec_valid_mask():

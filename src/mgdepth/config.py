@@ -114,6 +114,14 @@ class Config:
     auto_mask: bool = key(
         False, "not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)"
     )
+    auto_mask_from_step: int = key(0, "not in the paper: the auto-mask joins after this many steps")
+    auto_mask_reduction: str = key(
+        "kept",
+        "auto-mask's Eq. (8): mean over the kept pixels | all (monodepth2: every pixel, the unwarped"
+        " error in place of the dropped ones)",
+        "Eq. (8)",
+        choices=("kept", "all"),
+    )
     photometric_space: str = key(
         "unit", "Eq. (4) and Eq. (5) on images in [0, 1] (paper) | normalized (SC-SfMLearner's)", "Eq. (4)",
         choices=("unit", "normalized"),
@@ -260,6 +268,7 @@ class Config:
             "checkpoint_every",
             "keep_every",
             "gan_warmup_steps",
+            "auto_mask_from_step",
             "max_bad_steps",
             "lr_drop_step",
             "lr_warmup_steps",

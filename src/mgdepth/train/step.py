@@ -146,9 +146,16 @@ def use_valid_mask_in_rec(cfg: Config) -> bool:
     return cfg.rec_valid_mask == "always" or (cfg.rec_valid_mask == "auto" and not cfg.use_mask)
 
 
-def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> GeneratorOutput:
+def auto_mask_on(cfg: Config, step: int | None) -> bool:
+    """Whether the auto-mask applies at ``step`` (None: after training, as validation and probes see it)."""
+    return cfg.auto_mask and (step is None or step >= cfg.auto_mask_from_step)
+
+
+def forward_generator(
+    nets, batch: dict[str, torch.Tensor], cfg: Config, step: int | None = None
+) -> GeneratorOutput:
     """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (4), Eq. (5),
-    Eq. (6) and Eq. (8)."""
+    Eq. (6) and Eq. (8). ``step`` only decides whether a delayed auto-mask has joined yet."""
     tgt, srcs, K = batch["tgt"], batch["srcs"], batch["K"].float()
     with_src_depth = cfg.use_scale or cfg.bidirectional or cfg.self_discovered_mask
     depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if with_src_depth else tgt
@@ -157,10 +164,10 @@ def forward_generator(nets, batch: dict[str, torch.Tensor], cfg: Config) -> Gene
     # Geometry and losses run in float32 even under autocast: in bf16 a pixel coordinate near 200 is
     # only good to about one pixel, which would blur every warp.
     with torch.autocast(device_type=tgt.device.type, enabled=False):
-        return _generator_terms(tgt, srcs, K, disps, poses, masks, cfg)
+        return _generator_terms(tgt, srcs, K, disps, poses, masks, cfg, auto_mask_on(cfg, step))
 
 
-def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> GeneratorOutput:
+def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config, auto_mask: bool) -> GeneratorOutput:
     B, S, C, H, W = srcs.shape
     with_src_depth = cfg.use_scale or cfg.bidirectional or cfg.self_discovered_mask
     T = pose_vec_to_mat(poses.float(), cfg.rotation_mode).flatten(0, 1)  # (B*S,4,4)
@@ -207,14 +214,20 @@ def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config) -> Generato
         if cfg.rec_valid_mask == "max_error":
             error = losses.out_of_view_error(error, valid)
         rec_weight = valid if use_valid else None
-        if cfg.auto_mask:
+        if auto_mask:
             # Pixels that the unwarped source already explains better (objects moving with the camera,
             # a standing camera) carry no depth information; monodepth2 leaves them out.
             identity = losses.reconstruction_error(tgt_rep, srcs_p, cfg.alpha3, l1_clip)
             # It decides in-view pixels only: out of view the unwarped source always wins, which would take
             # the pixels MaskNet must learn to mask out of Eq. (8); rec_valid_mask rules them.
-            keep = ((error.detach() < identity) | (valid < 0.5)).to(error.dtype)
-            rec_weight = keep if rec_weight is None else rec_weight * keep
+            keep = (error.detach() < identity) | (valid < 0.5)
+            if cfg.auto_mask_reduction == "all":
+                # monodepth2: a dropped pixel still counts, with the unwarped error (no gradient to depth
+                # or pose), so Eq. (8) stays a mean over every pixel.
+                error = torch.where(keep, error, identity)
+            else:
+                keep = keep.to(error.dtype)
+                rec_weight = keep if rec_weight is None else rec_weight * keep
         mask = None
         if cfg.use_mask:
             mask = masks[s].float().flatten(0, 1).unsqueeze(1)
@@ -369,7 +382,7 @@ def train_step(
     precision = precision or Precision()
     nets.train()
     with precision.autocast():
-        out = forward_generator(nets, batch, cfg)
+        out = forward_generator(nets, batch, cfg, step)
     stats: dict[str, float] = {}
     gan_on = cfg.use_gan and nets.disc is not None and opts.disc is not None and step >= cfg.gan_warmup_steps
     terms = dict(out.terms)
