@@ -278,7 +278,7 @@ def test_bidirectional_loss_supervises_the_source_depth():
         overrides = [f"bidirectional={bidirectional}", f"use_scale={not bidirectional}",
                      "photometric_space=unit"]
         cfg = resolve_config("sc-sfmlearner", overrides)
-        return float(_generator_terms(tgt, srcs, K, [disp], pose, None, cfg).terms["rec"])
+        return float(_generator_terms(tgt, srcs, K, [disp], pose, None, cfg, cfg.auto_mask).terms["rec"])
 
     exact = rec(True, 1.0)
     assert exact < 0.02  # both directions reconstruct with the true depths
