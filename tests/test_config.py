@@ -64,3 +64,28 @@ def test_config_files_with_a_base_preset(tmp_path):
     bad.write_text("- just\n- a list\n")
     with pytest.raises(MgdepthError, match="mapping"):
         resolve_config(str(bad))
+
+
+def test_the_shipped_preset_is_the_config_the_shipped_weights_were_trained_with():
+    import dataclasses
+
+    from mgdepth.assets import shipped_checkpoint
+    from mgdepth.checkpoint import load_networks
+
+    try:
+        checkpoint = shipped_checkpoint()
+    except MgdepthError as err:
+        pytest.skip(f"the shipped model is missing from this checkout: {err}")
+    _, trained = load_networks(checkpoint)
+    preset = resolve_config("shipped")
+    # How its run was stopped, not what it learnt: epochs=44 with max_steps=6000 ends where 24 epochs of
+    # 250 steps end, and its lr_drop_step=6000 never acted before the last step.
+    stopping = {"epochs", "max_steps", "lr_drop_step"}
+    differ = {
+        f.name: (getattr(trained, f.name), getattr(preset, f.name))
+        for f in dataclasses.fields(Config)
+        if getattr(trained, f.name) != getattr(preset, f.name)
+    }
+    assert set(differ) <= stopping, differ
+    assert trained.max_steps == preset.epochs * preset.epoch_size == 6000
+    assert trained.lr_drop_step >= trained.max_steps

@@ -366,10 +366,31 @@ PRESETS: dict[str, dict[str, Any]] = {
     "beta-0.25": dict(beta=0.25),
     "416x128": dict(height=128, width=416),
     "640x192": dict(height=192, width=640),
-    # Small enough to train on a 2-core CPU: ResNet-18 DepthNet at 64x224 (divisible by 32).
-    # The shipped model's recipe (docs/shipped_model.md): the paper's objective at 224x64 with a
-    # ResNet-18, a wide disparity range started at 1, out-of-view pixels left out of Eq. (8) and
-    # monodepth2's auto-mask (the two extensions are in docs/method.md).
+    # The shipped model's recipe (docs/shipped_model.md, issue 11): the paper's full objective at 224x64,
+    # one stage from random weights, 6,000 steps at the constant lr, with the documented switches
+    # (docs/method.md): out-of-view pixels given the largest error, SC-SfMLearner's PoseResNet, the loss on
+    # normalised images, and monodepth2's auto-mask from step 1,000 (from step 0 it stalls the start).
+    "shipped": dict(
+        depth_encoder="resnet18",
+        height=64,
+        width=224,
+        num_workers=1,
+        epochs=24,
+        epoch_size=250,
+        val_batches=8,
+        val_draw="fixed",
+        checkpoint_every=250,
+        keep_every=500,
+        max_disparity=100.0,
+        init_disparity=1.0,
+        rec_valid_mask="max_error",
+        pose_encoder="resnet18",
+        photometric_space="normalized",
+        auto_mask=True,
+        auto_mask_from_step=1000,
+    ),
+    # Small enough to train on a 2-core CPU: ResNet-18 DepthNet at 64x224 (divisible by 32), out-of-view
+    # pixels left out of Eq. (8) and the auto-mask from step 0: the demo's --from-scratch recipe.
     "cpu-small": dict(
         depth_encoder="resnet18",
         height=64,
