@@ -339,6 +339,11 @@ _TABLE1 = {
     "bmp": dict(),
     "masknet-noskip": dict(mask_skips=False),
 }
+# Small enough to train on a 2-core CPU: a ResNet-18 DepthNet at 224x64 (divisible by 32) with a wide
+# disparity range started at 1 (docs/method.md), batch 4 (the default).
+_SMALL_WORLD = dict(
+    depth_encoder="resnet18", height=64, width=224, num_workers=1, max_disparity=100.0, init_disparity=1.0
+)
 PRESETS: dict[str, dict[str, Any]] = {
     **_TABLE1,
     # SC-SfMLearner's recipe in this framework (Bian et al., their train.py defaults): the basic+scale row
@@ -371,38 +376,26 @@ PRESETS: dict[str, dict[str, Any]] = {
     # (docs/method.md): out-of-view pixels given the largest error, SC-SfMLearner's PoseResNet, the loss on
     # normalised images, and monodepth2's auto-mask from step 1,000 (from step 0 it stalls the start).
     "shipped": dict(
-        depth_encoder="resnet18",
-        height=64,
-        width=224,
-        num_workers=1,
+        **_SMALL_WORLD,
         epochs=24,
         epoch_size=250,
         val_batches=8,
         val_draw="fixed",
         checkpoint_every=250,
         keep_every=500,
-        max_disparity=100.0,
-        init_disparity=1.0,
         rec_valid_mask="max_error",
         pose_encoder="resnet18",
         photometric_space="normalized",
         auto_mask=True,
         auto_mask_from_step=1000,
     ),
-    # Small enough to train on a 2-core CPU: ResNet-18 DepthNet at 64x224 (divisible by 32), out-of-view
-    # pixels left out of Eq. (8) and the auto-mask from step 0: the demo's --from-scratch recipe.
+    # Out-of-view pixels left out of Eq. (8) and the auto-mask from step 0: the demo's --from-scratch recipe.
     "cpu-small": dict(
-        depth_encoder="resnet18",
-        height=64,
-        width=224,
-        batch_size=4,
-        num_workers=1,
+        **_SMALL_WORLD,
         epochs=20,
         epoch_size=200,
         val_batches=4,
         log_every=10,
-        max_disparity=100.0,
-        init_disparity=1.0,
         rec_valid_mask="always",
         auto_mask=True,
     ),
