@@ -349,6 +349,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # SC-SfMLearner's recipe in this framework (Bian et al., their train.py defaults): the basic+scale row
     # with first-order edge-aware smoothness at 0.1, Eq. (6) at 0.5, one scale, out-of-view pixels dropped,
     # their PoseResNet and their normalised images in the loss (docs/training.md: both measured gains).
+    # Two of their train.py's masks stay off: --with-auto-mask (default 0 there) and --with-mask (default 1,
+    # our self_discovered_mask; measured to change nothing at 933 steps, docs/training.md E16).
     "sc-sfmlearner": dict(
         use_gan=False,
         use_mask=False,
