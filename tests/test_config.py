@@ -79,8 +79,8 @@ def test_the_shipped_preset_is_the_config_the_shipped_weights_were_trained_with(
     _, trained = load_networks(checkpoint)
     preset = resolve_config("shipped")
     # How its run was stopped, not what it learnt: epochs=44 with max_steps=6000 ends where 24 epochs of
-    # 250 steps end, and its lr_drop_step=6000 never acted before the last step.
-    stopping = {"epochs", "max_steps", "lr_drop_step"}
+    # 250 steps end.
+    stopping = {"epochs", "max_steps"}
     differ = {
         f.name: (getattr(trained, f.name), getattr(preset, f.name))
         for f in dataclasses.fields(Config)
@@ -88,4 +88,4 @@ def test_the_shipped_preset_is_the_config_the_shipped_weights_were_trained_with(
     }
     assert set(differ) <= stopping, differ
     assert trained.max_steps == preset.epochs * preset.epoch_size == 6000
-    assert trained.lr_drop_step >= trained.max_steps
+    assert trained.lr_drop_step == preset.lr_drop_step == 5000

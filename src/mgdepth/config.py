@@ -374,9 +374,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "416x128": dict(height=128, width=416),
     "640x192": dict(height=192, width=640),
     # The shipped model's recipe (docs/shipped_model.md, issue 11): the paper's full objective at 224x64,
-    # one stage from random weights, 6,000 steps at the constant lr, with the documented switches
-    # (docs/method.md): out-of-view pixels given the largest error, SC-SfMLearner's PoseResNet, the loss on
-    # normalised images, and monodepth2's auto-mask from step 1,000 (from step 0 it stalls the start).
+    # one stage from random weights, 6,000 steps, with the documented switches (docs/method.md): out-of-view
+    # pixels given the largest error, SC-SfMLearner's PoseResNet, the loss on normalised images, monodepth2's
+    # auto-mask from step 1,000 (from step 0 it stalls the start), and lr / 4 for the last 1,000 steps (at
+    # the paper's constant lr PoseNet's rotations swing from one copy to the next).
     "shipped": dict(
         **_SMALL_WORLD,
         epochs=24,
@@ -390,6 +391,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         photometric_space="normalized",
         auto_mask=True,
         auto_mask_from_step=1000,
+        lr_drop_step=5000,
     ),
     # Out-of-view pixels left out of Eq. (8) and the auto-mask from step 0: the demo's --from-scratch recipe.
     "cpu-small": dict(
