@@ -7,7 +7,8 @@ Run from a world rendered by ``mgdepth prepare world`` (test scenes), e.g.
         --test-scenes 3 --frames-per-scene 240 --seed 9000
     python benchmarks/bench_metric_scale.py --world /tmp/w --json metric_scale.json
 
-The per-frame and per-sequence figures come from ``mgdepth eval-depth --scaling camera-height``, the
+The per-frame and per-sequence figures come from ``mgdepth eval-depth --scaling camera-height`` (and
+``--sequence-scale parallax`` for the parallax scale), the
 trajectories from ``predict-trajectory --camera-height`` and ``eval-pose --align none|scale``; the
 pitch cases re-render every ``--pitch-every``-th frame of the first test scene with the camera
 turned about its x axis (the ground truth re-rendered with it). Default model: the shipped one.
@@ -39,8 +40,10 @@ def run_cli(argv: list[str]) -> str:
 
 def depth_figures(world: Path, checkpoint: Path, out: Path, fit_flags: list[str]) -> dict:
     figures = {}
-    for scope in ("frame", "sequence"):
-        path = out / f"eval_camera_height_{scope}.json"
+    runs = {"frame": ("frame", []), "sequence": ("sequence", []),
+            "parallax": ("sequence", ["--sequence-scale", "parallax"])}
+    for name, (scope, extra) in runs.items():
+        path = out / f"eval_camera_height_{name}.json"
         run_cli(
             [
                 "eval-depth",
@@ -56,11 +59,12 @@ def depth_figures(world: Path, checkpoint: Path, out: Path, fit_flags: list[str]
                 scope,
                 "--json",
                 str(path),
+                *extra,
                 *fit_flags,
             ]
         )
         r = json.loads(path.read_text())
-        figures[scope] = {
+        figures[name] = {
             k: r[k]
             for k in (
                 "metrics",
@@ -78,7 +82,7 @@ def depth_figures(world: Path, checkpoint: Path, out: Path, fit_flags: list[str]
 
 
 def trajectory_figures(
-    world: Path, checkpoint: Path, out: Path, fit_flags: list[str], refine_steps: int
+    world: Path, checkpoint: Path, out: Path, fit_flags: list[str], refine_steps: int, translation: str
 ) -> dict:
     from mgdepth.data.prepared import read_split
 
@@ -98,11 +102,18 @@ def trajectory_figures(
                 "--no-progress",
                 "--refine-steps",
                 str(refine_steps),
+                "--metric-translation",
+                translation,
                 *fit_flags,
             ]
         )
         info = json.loads((out / f"{scene}_metric_metric.json").read_text())
-        row = {"scale": info["scale"], "frames_refused": info["frames_refused"]}
+        row = {
+            "metric_scale": info["scale"],  # "none" / "scale" below are the two alignments
+            "frames_refused": info["frames_refused"],
+            "length_factor": info["length_factor"],
+            "steps_with_factor": info["steps_with_factor"],
+        }
         for align in ("none", "scale"):
             path = out / f"{scene}_pose_{align}.json"
             gt = world / scene / "poses.txt"
@@ -119,6 +130,16 @@ def trajectory_figures(
         row["t_err_ratio"] = row["none"]["t_err"] / row["scale"]["t_err"]
         rows[scene] = row
     return rows
+
+
+def parallax_errors(depth: dict) -> dict:
+    """Per scene: the sequence scale's error against the median of its frames' true scales, with the
+    road-plane scale and with the parallax scale (``eval-depth --sequence-scale parallax``)."""
+    return {
+        scene: {"road_plane": row["road_plane_scale_error"], "parallax": row["scale_error"]}
+        for scene, row in depth["parallax"]["sequences"].items()
+        if row.get("scale") is not None
+    }
 
 
 def pitch_figures(world: Path, checkpoint: Path, angles: list[float], every: int, fit_options: dict) -> dict:
@@ -184,6 +205,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--refine-steps", type=int, default=0, help="predict-trajectory's photometric refinement"
     )
+    parser.add_argument(
+        "--metric-translation",
+        default="sequence",
+        choices=("sequence", "frame", "posenet"),
+        help="predict-trajectory's --metric-translation (default sequence)",
+    )
     args = parser.parse_args(argv)
     fit_flags = [] if args.camera_pitch is None else ["--camera-pitch", str(args.camera_pitch)]
     fit_options = {} if args.camera_pitch is None else {"camera_pitch_deg": args.camera_pitch}
@@ -196,16 +223,20 @@ def main(argv: list[str] | None = None) -> int:
         "checkpoint": str(checkpoint),
         "camera_pitch": args.camera_pitch,
         "refine_steps": args.refine_steps,
+        "metric_translation": args.metric_translation,
     }
     start = time.monotonic()
     if "depth" not in args.skip:
         result["depth"] = depth_figures(args.world, checkpoint, args.out, fit_flags)
         print(json.dumps(result["depth"], indent=1, default=float)[:3000])
+        result["parallax_sequence_scale_error"] = parallax_errors(result["depth"])
+        print("sequence scale error, road plane / parallax:", result["parallax_sequence_scale_error"])
     if "trajectory" not in args.skip:
         result["trajectory"] = trajectory_figures(
-            args.world, checkpoint, args.out, fit_flags, args.refine_steps
+            args.world, checkpoint, args.out, fit_flags, args.refine_steps, args.metric_translation
         )
         print(json.dumps(result["trajectory"], indent=1))
+
     if "pitch" not in args.skip:
         result["pitch"] = pitch_figures(args.world, checkpoint, args.pitch, args.pitch_every, fit_options)
         print(json.dumps(result["pitch"], indent=1))

@@ -297,7 +297,8 @@ def test_predict_depth_refuses_frames_without_road_until_a_scale_exists(tmp_path
 
     args = argparse.Namespace(
         out=tmp_path, camera_height=1.3, max_tilt=15.0, pointcloud=None, pointcloud_max_depth=None,
-        scale_per="sequence", overwrite=False, intrinsics=None, hfov=None, calibration=None, colmap=None,
+        scale_per="sequence", sequence_scale="road", overwrite=False, intrinsics=None, hfov=None,
+        calibration=None, colmap=None,
     )
     metric = DepthMetric(args, single_image=False)
     camera = Camera(intrinsics(), "test", (H, W))
@@ -320,6 +321,74 @@ def test_predict_depth_refuses_frames_without_road_until_a_scale_exists(tmp_path
     assert per_frame.finish(seq / "000002", wall, camera) is None
 
 
+def test_predict_depth_parallax_sequence_scale_is_the_metric_trajectorys(world, tmp_path, capsys):
+    """--sequence-scale parallax: every frame of the folder gets the parallax_depth_scale of the
+    sequence's metric trajectory (the API's), and depth_info.json records it beside the road's."""
+    from mgdepth.api import load_model
+    from mgdepth.assets import shipped_checkpoint
+    from mgdepth.data.prepared import load_scene
+    from mgdepth.io import read_image
+
+    scene = load_scene(world / "world_test_000")
+    out = tmp_path / "pred"
+    code = main(["predict-depth", str(world / "world_test_000"), "--out", str(out), "--format", "npy",
+                 "--no-colour", "--camera-height", "1.65", "--camera-pitch", "0", "--sequence-scale",
+                 "parallax", "--intrinsics", str(world / "world_test_000/cam.txt"), "--no-progress",
+                 "--device", "cpu"])
+    assert code == 0
+    assert "scaled by their parallax" in capsys.readouterr().out
+    info = json.loads((out / "depth_info.json").read_text())
+    assert info["sequence_scale"] == "parallax"
+    entry = info["parallax"]["world_test_000"]
+    model = load_model(shipped_checkpoint(), device="cpu")
+    frames = [read_image(f) for f in scene.frames]
+    api = model.predict_metric_trajectory(frames, scene.intrinsics, 1.65, parallax=True, camera_pitch_deg=0.0)
+    assert entry["scale"] == pytest.approx(api.parallax_depth_scale, rel=1e-6)
+    assert entry["road_plane_scale"] == pytest.approx(api.scale, rel=1e-6)
+    assert entry["scale"] == pytest.approx(api.scale * api.length_factor / api.image_length_factor, rel=1e-9)
+    for frame, image in zip(scene.frames, frames, strict=True):
+        record = info["frames"][f"world_test_000/{frame.stem}"]
+        assert record["scale"] == pytest.approx(entry["scale"], rel=1e-9)
+        written = np.load(out / "world_test_000" / f"{frame.stem}_depth.npy")
+        np.testing.assert_allclose(written, model.predict_depth(image) * entry["scale"], rtol=1e-4)
+
+
+def test_eval_depth_parallax_sequence_scale(world, tmp_path, capsys):
+    """eval-depth --sequence-scale parallax scores each scene at its metric trajectory's parallax
+    scale (the API's), keeps the road-plane scale beside it, and refuses what it cannot do."""
+    from mgdepth.api import load_model
+    from mgdepth.assets import shipped_checkpoint
+    from mgdepth.data.prepared import load_scene
+    from mgdepth.io import read_image
+
+    out = tmp_path / "ev.json"
+    base = ["eval-depth", "--checkpoint", str(shipped_checkpoint()), "--data", str(world), "--protocol",
+            "generic", "--scaling", "camera-height", "--camera-pitch", "0", "--device", "cpu"]
+    assert main([*base, "--sequence-scale", "parallax", "--json", str(out)]) == 0
+    assert "by their parallax scale" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    model = load_model(shipped_checkpoint(), device="cpu")
+    for name in ("world_test_000", "world_test_001"):
+        scene = load_scene(world / name)
+        api = model.predict_metric_trajectory([read_image(f) for f in scene.frames], scene.intrinsics, 1.65,
+                                              parallax=True, camera_pitch_deg=0.0)
+        seq = report["sequences"][name]
+        assert seq["scale_from"] == "parallax"
+        assert seq["scale"] == pytest.approx(api.parallax_depth_scale, rel=1e-6)
+        assert seq["scale_error"] == pytest.approx(seq["scale"] / seq["true_scale"] - 1, rel=1e-9)
+        assert seq["road_plane_scale"] == pytest.approx(np.median(seq_scales(report, name)), rel=1e-9)
+        for record in report["per_image"]:
+            if record["sequence"] == name:
+                assert record["scale"] == pytest.approx(seq["scale"], rel=1e-12)
+    assert main([*base, "--sequence-scale", "parallax", "--scale-per", "frame"]) == 2
+    assert "--sequence-scale parallax needs --scale-per sequence" in capsys.readouterr().err
+
+
+def seq_scales(report: dict, name: str) -> list[float]:
+    return [r["frame_scale"] for r in report["per_image"] + report["refused"]
+            if r["sequence"] == name and r["frame_scale"] is not None]
+
+
 def test_predict_depth_camera_height_needs_intrinsics(world, tmp_path, capsys):
     code = main(["predict-depth", str(world / "world_test_000" / "000000.png"), "--out", str(tmp_path / "p"),
                  "--camera-height", "1.65", "--no-progress", "--device", "cpu"])
@@ -332,16 +401,27 @@ def test_predict_trajectory_camera_height_scales_the_translations(world, tmp_pat
     from mgdepth.poses import read_kitti_poses
 
     scene = world / "world_test_001"
-    plain, metric = tmp_path / "plain.txt", tmp_path / "metric.txt"
+    plain, metric, searched = tmp_path / "plain.txt", tmp_path / "metric.txt", tmp_path / "searched.txt"
     common = ["--no-progress", "--device", "cpu"]
     assert main(["predict-trajectory", str(scene), "--out", str(plain), *common]) == 0
     assert main(["predict-trajectory", str(scene), "--out", str(metric), "--camera-height", "1.65",
-                 "--no-progress", "--device", "cpu"]) == 0
+                 "--metric-translation", "posenet", *common]) == 0
     printed = capsys.readouterr().out
     assert "intrinsics from the prepared scene's cam.txt" in printed and "path length" in printed
+    assert "PoseNet's translation lengths" in printed
     info = json.loads((tmp_path / "metric_metric.json").read_text())
     assert info["units"] == "metres" and info["frames_with_plane"] + info["frames_refused"] == 5
     assert info["scale"] == pytest.approx(np.median(info["frame_scales"]))
+    assert info["translation"] == "posenet" and info["length_factor"] is None
     a, b = read_kitti_poses(plain).poses, read_kitti_poses(metric).poses
     np.testing.assert_allclose(b[:, :3, :3], a[:, :3, :3], atol=1e-6)
     np.testing.assert_allclose(b[:, :3, 3], a[:, :3, 3] * info["scale"], rtol=1e-4, atol=1e-6)
+    # The default: the same poses with every translation times one factor searched against the road.
+    assert main(["predict-trajectory", str(scene), "--out", str(searched), "--camera-height", "1.65",
+                 *common]) == 0
+    info = json.loads((tmp_path / "searched_metric.json").read_text())
+    assert info["translation"] == "sequence" and len(info["step_factors"]) == 4
+    factor = info["length_factor"] if info["length_factor"] is not None else 1.0
+    c = read_kitti_poses(searched).poses
+    np.testing.assert_allclose(c[:, :3, :3], a[:, :3, :3], atol=1e-6)
+    np.testing.assert_allclose(c[:, :3, 3], a[:, :3, 3] * info["scale"] * factor, rtol=1e-4, atol=1e-6)

@@ -232,3 +232,34 @@ def test_report_says_when_the_runs_data_cannot_be_scored(report_run, tmp_path, c
         assert "has no poses.txt" in notes[0] and "rendered held-out world instead" in notes[0]
     finally:
         (run / "run.json").unlink()
+
+
+def test_report_on_the_built_in_world_scores_the_metric_trajectory_unaligned(tmp_path):
+    """On the built-in world (camera 1.65 m above the road, mounted level) the report adds PoseNet's
+    trajectory in metres from the camera height, scored with no alignment, beside the other rows."""
+    from mgdepth.api import load_model
+    from mgdepth.assets import shipped_checkpoint
+    from mgdepth.evaluation.odometry import evaluate_trajectory
+    from mgdepth.report import evaluate, held_out_data, render_html
+
+    data = held_out_data(tmp_path / "data", 64, 224, scenes=(1, 0, 1), frames=6, test_frames=24)
+    model = load_model(shipped_checkpoint(), device="cpu")
+    ev = evaluate(model, data, refine_steps=0)
+    metric = ev.trajectory["metric"]
+    assert metric["camera_height"] == 1.65 and metric["depth_scale"] > 0
+    assert metric["length_factor"] is not None and 0.7 < metric["length_factor"] < 1.5
+    # Recomputed through the API and the odometry metrics: the row is the unaligned metric trajectory.
+    from mgdepth.data.prepared import load_scene
+    from mgdepth.evaluation.odometry import anchor
+    from mgdepth.io import read_image
+
+    scene = load_scene(data.root / data.test_scenes[0], data.test_scenes[0])
+    api = model.predict_metric_trajectory([read_image(f) for f in scene.frames], scene.intrinsics, 1.65,
+                                          camera_pitch_deg=0.0)
+    gt = anchor(np.asarray(scene.poses, dtype=np.float64))
+    assert metric["ate"] == pytest.approx(evaluate_trajectory(gt, api.poses, align_mode="none")["ate"])
+    assert metric["ate"] != pytest.approx(ev.trajectory["model"]["ate"])
+    page = render_html(ev, tmp_path / "run")
+    assert "in metres from the camera height (1.65 m), no alignment" in page
+    assert "searched against the road" in page
+    assert "metric" in ev.summary()["trajectory"]

@@ -44,10 +44,23 @@ from mgdepth.geometry import (
 )
 from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.losses import boolean_mask, mask_processing
-from mgdepth.metric_scale import NoGroundPlaneError, check_camera_height, estimate_scale
+from mgdepth.metric_scale import (
+    DEFAULT_INLIER_THRESHOLD,
+    DEFAULT_REGION,
+    NoGroundPlaneError,
+    SequenceScale,
+    check_camera_height,
+    estimate_scale,
+    road_pixels,
+)
+from mgdepth.metric_trajectory import (
+    MetricTrajectory,
+    check_translation_mode,
+    metric_relative_poses,
+)
 from mgdepth.networks.fuse import finest_only, prepare_for_inference
 from mgdepth.perf import resolve_device
-from mgdepth.pose_refine import refine_relative_poses
+from mgdepth.pose_refine import refine_relative_poses, sequence_length_factor, translation_length_factors
 from mgdepth.poses import rigid_inverse
 from mgdepth.trajectory import COMBINE_MODES, chain_relative_poses, combine_snippet_transforms
 
@@ -56,6 +69,7 @@ __all__ = [
     "DepthPoseModel",
     "MaskPrediction",
     "MetricDepth",
+    "MetricTrajectory",
     "chain_relative_poses",
     "combine_snippet_transforms",
     "load_model",
@@ -125,11 +139,13 @@ class _KeptFrames:
     frame_hw: tuple[int, int] = (0, 0)
 
 
-def _checked_intrinsics(intrinsics) -> np.ndarray:
+def _checked_intrinsics(
+    intrinsics, needed_by: str = "pose refinement", instead: str = "refine_steps=0"
+) -> np.ndarray:
     if intrinsics is None:
         raise MgdepthError(
-            "pose refinement needs the camera intrinsics (3x3, at the frames' own size); pass intrinsics=K "
-            "or use refine_steps=0."
+            f"{needed_by} needs the camera intrinsics (3x3, at the frames' own size); pass intrinsics=K "
+            f"or use {instead}."
         )
     K = np.asarray(intrinsics, dtype=np.float64)
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
@@ -418,6 +434,115 @@ class DepthPoseModel:
         refinement; see :meth:`predict_relative_poses` for ``refine_steps`` and ``intrinsics``)."""
         return chain_relative_poses(
             self.predict_relative_poses(frames, batch_size, combine, refine_steps, intrinsics)
+        )
+
+    def predict_metric_trajectory(
+        self,
+        frames: Iterable[np.ndarray],
+        intrinsics: np.ndarray,
+        camera_height: float = 1.65,
+        translation: str = "sequence",
+        batch_size: int = 8,
+        combine: str = "average",
+        refine_steps: int = 0,
+        scale_every: int = 1,
+        parallax: bool = False,
+        **fit_options,
+    ) -> MetricTrajectory:
+        """A trajectory in metres from the camera's height above the road (:mod:`mgdepth.metric_trajectory`).
+
+        The depth's scale is the median of the road-plane scales
+        (:func:`mgdepth.metric_scale.estimate_scale` with ``fit_options``) of every ``scale_every``-th
+        frame, fitted to the DepthNet's depth at the network size; ``translation`` ("sequence", "frame"
+        or "posenet") says how the translations' length is set against the road. ``parallax=True`` also
+        searches every step over all in-view pixels (twice the search's time) for
+        ``image_length_factor`` and ``parallax_depth_scale``. ``intrinsics``: 3x3 at the frames' own
+        size. Keeps every frame at the network size (h*w*3 bytes each) until the end; raises
+        :class:`MgdepthError` when no frame has a road plane."""
+        camera_height = check_camera_height(camera_height)
+        check_translation_mode(translation)
+        if isinstance(scale_every, bool) or not isinstance(scale_every, int) or scale_every < 1:
+            raise MgdepthError(f"scale_every must be an integer >= 1, got {scale_every!r}")
+        if combine not in COMBINE_MODES:
+            raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
+        if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
+            raise MgdepthError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+        K = _checked_intrinsics(intrinsics, "a metric trajectory", "predict_trajectory (network units)")
+        kept = _KeptFrames()
+        relative = combine_snippet_transforms(self._snippet_transforms(frames, batch_size, kept), combine)
+        if refine_steps:
+            relative = self._refine(relative, kept, K, refine_steps, batch_size)
+        K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
+        road_options = {
+            "region": fit_options.get("region", DEFAULT_REGION),
+            "inlier_threshold": fit_options.get("inlier_threshold", DEFAULT_INLIER_THRESHOLD),
+        }
+        sequence, reasons = SequenceScale(), []
+        step_factors = np.full(len(relative), np.nan)
+        image_factors = np.full(len(relative), np.nan)  # the same search over every in-view pixel
+        K_t = torch.as_tensor(K_net, dtype=torch.float32, device=self.device)
+        chunk = 2 * batch_size
+        for start in range(0, len(kept.images), chunk):
+            index = range(start, min(start + chunk, len(kept.images)))
+            images = torch.stack([kept.images[i] for i in index]).float() / 255.0
+            with torch.inference_mode():
+                depth = disparity_to_depth(self._disparity(images))
+            depth_np = depth[:, 0].double().cpu().numpy()
+            road = np.zeros(depth_np.shape, dtype=bool)
+            for k, i in enumerate(index):
+                fit_this = i % scale_every == 0
+                if not fit_this and translation == "posenet":
+                    continue
+                est = estimate_scale(depth_np[k], K_net, camera_height, **fit_options)
+                if fit_this:
+                    sequence.add(est)
+                    if not est.ok:
+                        reasons.append(f"frame {i}: {est.reason}")
+                if est.ok and translation != "posenet":
+                    road[k] = road_pixels(depth_np[k], K_net, est.plane, **road_options)
+            if translation == "posenet":
+                continue
+            # Pair i-1 -> i has frame i as its target (its depth and road) and frame i-1 as the source.
+            targets = [k for k, i in enumerate(index) if i >= 1 and road[k].any()]
+            if not targets:
+                continue
+            steps = [index[k] - 1 for k in targets]
+            sources = torch.stack([kept.images[i] for i in steps]).float() / 255.0
+            T = torch.as_tensor(rigid_inverse(relative[steps]), dtype=torch.float32, device=self.device)
+            weights = torch.as_tensor(road[targets][:, None], dtype=torch.float32, device=self.device)
+            step_factors[steps] = translation_length_factors(
+                images[targets], sources, depth[targets], T, K_t, weights, self.config.alpha3
+            ).numpy()
+            if not parallax:
+                continue
+            image_factors[steps] = translation_length_factors(
+                images[targets], sources, depth[targets], T, K_t, torch.ones_like(weights), self.config.alpha3
+            ).numpy()
+        scale = sequence.current
+        if scale is None:
+            first = reasons[0] if reasons else "no frame was fitted"
+            raise MgdepthError(
+                f"no frame of the sequence gave a road plane ({sequence.refused} refused; the first: "
+                f"{first}); a metric trajectory needs the road in view."
+            )
+        length_factor = image_factor = None
+        if translation != "posenet":
+            lengths = np.linalg.norm(relative[:, :3, 3], axis=1)
+            length_factor = sequence_length_factor(step_factors, lengths)
+            image_factor = sequence_length_factor(image_factors, lengths)
+        metric = metric_relative_poses(relative, scale, step_factors, length_factor, translation)
+        return MetricTrajectory(
+            poses=chain_relative_poses(metric),
+            relative=metric,
+            scale=scale,
+            translation=translation,
+            length_factor=length_factor,
+            step_factors=step_factors if translation != "posenet" else np.zeros(0),
+            image_length_factor=image_factor,
+            camera_height=camera_height,
+            frame_scales=list(sequence.scales),
+            frames_refused=sequence.refused,
+            refused_reasons=reasons,
         )
 
     # ------------------------------------------------------------------ masks

@@ -60,6 +60,9 @@ VAL_BATCHES = 8  # 32 images: fewer make the choice of "best" a coin toss
 # cores: evaluation took 1.1-2.3x the render time, docs/demo.md).
 RESERVE_PER_RENDER_S = 2.0
 MIN_RESERVE_S = 30.0
+# The report's metric trajectory searches each step's translation length (22 forward warps a pair): about
+# 0.11 s a pair on one thread, the cost of ~12 pose-refinement steps (docs/performance.md).
+METRIC_SEARCH_STEPS = 12
 MAX_RESERVE_FRACTION = 0.25  # of the budget
 
 
@@ -371,11 +374,10 @@ def _run_demo(opts: DemoOptions) -> DemoResult:
         render_s = time.monotonic() - render_start
         _write_run_files(run_dir, cfg, data_dir, opts, source)
         if opts.minutes > 0:
-            refine_s = 0.0
-            if opts.refine_steps:
-                device = resolve_device(opts.device)
-                pairs = opts.test_frames - 1
-                refine_s = estimate_refine_seconds(pairs, opts.refine_steps, cfg.height, cfg.width, device)
+            # The refined trajectory's steps and the metric trajectory's length search.
+            device = resolve_device(opts.device)
+            steps = opts.refine_steps + METRIC_SEARCH_STEPS
+            refine_s = estimate_refine_seconds(opts.test_frames - 1, steps, cfg.height, cfg.width, device)
             reserve = evaluation_reserve(budget, render_s, refine_s)
             deadline = bar.start + budget - reserve
             what = "train from scratch" if source is None else "fine-tune"

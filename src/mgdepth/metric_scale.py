@@ -300,6 +300,25 @@ def estimate_scale(depth: np.ndarray, K: np.ndarray, camera_height: float, **fit
     return ScaleEstimate(camera_height / plane.height, plane)
 
 
+def road_pixels(
+    depth: np.ndarray,
+    K: np.ndarray,
+    plane: GroundPlane,
+    region: float = DEFAULT_REGION,
+    inlier_threshold: float = DEFAULT_INLIER_THRESHOLD,
+) -> np.ndarray:
+    """Boolean (H, W): the pixels of the fit's region that lie on ``plane`` within the fit's relative
+    threshold (``|n . X / height - 1| < inlier_threshold``) -- the pixels whose depth the camera
+    height makes metric."""
+    depth = np.asarray(depth, dtype=np.float64)
+    h = depth.shape[0]
+    top = min(int(np.floor(h * (1.0 - region))), h - 1)
+    on_plane = np.abs(backproject(depth, K) @ plane.normal / plane.height - 1.0) < inlier_threshold
+    on_plane &= np.isfinite(depth) & (depth > 0)
+    on_plane[:top] = False
+    return on_plane
+
+
 @dataclass
 class SequenceScale:
     """Robust running scale of one sequence: the median of the per-frame scales accepted so far.
@@ -341,4 +360,5 @@ __all__ = [
     "estimate_scale",
     "fit_ground_plane",
     "known_road_normal",
+    "road_pixels",
 ]

@@ -1,5 +1,9 @@
 """Photometric refinement of relative poses against the model's own depth (not in the paper).
 
+Two tools: :func:`refine_relative_poses` moves all six degrees of freedom of each pose;
+:func:`translation_length_factors` only searches the length of each translation against chosen pixels
+(the road, for a metric trajectory from the camera height).
+
 The PoseNet regresses a pose from two images in one forward pass; on a 224x64 world it stays far
 from the minimum of its own training objective (Eq. (4): 0.109 for the PoseNet's poses, 0.079 after
 refinement, docs/method.md). Here each pose is a free 6-vector, started at the PoseNet's estimate and
@@ -12,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from mgdepth import losses
@@ -77,6 +82,98 @@ def refine_relative_poses(
             opt.step()
         vec = torch.cat([start[:, :3] + unit * d_trans, start[:, 3:] + d_rot], dim=1).detach()
         return pose_vec_to_mat(vec, rotation_mode)
+
+
+# The searched length factors: a coarse log grid over 0.5x-2x (12 % apart), then a fine one (2.9 % apart)
+# around the coarse minimum; the fine minimum is refined by a parabola in log(factor).
+COARSE_FACTORS = torch.logspace(math.log10(0.5), math.log10(2.0), 13, dtype=torch.float64)
+FINE_STEPS = 9
+
+
+def _pixel_error(targets, sources, depth, T, K, weights, alpha3):
+    synth, valid = inverse_warp(sources, depth, T, K)  # Eq. (3)
+    w = weights * valid
+    error = losses.reconstruction_error(targets, synth, alpha3)  # Eq. (4)
+    return (error * w).flatten(1).sum(1) / w.flatten(1).sum(1).clamp(min=1.0), w.flatten(1).sum(1)
+
+
+def _search(targets, sources, depth, T, K, weights, alpha3, factors):
+    """(N, F) mean Eq. (4) error over the weighted in-view pixels for each factor (N, F), and the
+    (N,) smallest weighted pixel count over the factors."""
+    errors, counts = [], []
+    for j in range(factors.shape[1]):
+        Ts = T.clone()
+        Ts[:, :3, 3] = T[:, :3, 3] * factors[:, j : j + 1].to(T.dtype)
+        e, c = _pixel_error(targets, sources, depth, Ts, K, weights, alpha3)
+        errors.append(e.double())
+        counts.append(c)
+    return torch.stack(errors, 1), torch.stack(counts, 1).min(1).values
+
+
+def translation_length_factors(
+    targets: torch.Tensor,
+    sources: torch.Tensor,
+    target_depth: torch.Tensor,
+    T: torch.Tensor,
+    K: torch.Tensor,
+    weights: torch.Tensor,
+    alpha3: float = 0.85,
+    min_pixels: int = 50,
+) -> torch.Tensor:
+    """(N,) float64 factor f of each translation: ``T`` with its translation times f minimises the
+    mean of Eq. (4) over the ``weights`` pixels (e.g. the road) between the target and the source
+    warped with ``target_depth`` (Eq. (3)); rotation and depth are held. NaN where no factor in
+    0.5x-2x is a clear minimum (the error curve is flat or keeps falling at an end: a pair at rest,
+    too few weighted pixels in view, or motion the depth cannot explain).
+
+    Args:
+        targets, sources: (N,3,h,w) in [0, 1].
+        target_depth: (N,1,h,w) > 0, the depth of the targets in the units of ``T``'s translation.
+        T: (N,4,4) T_target->source.
+        K: (3,3) or (N,3,3) at (h, w).
+        weights: (N,1,h,w) >= 0, the pixels the error is taken over.
+        min_pixels: fewer weighted in-view pixels than this gives NaN.
+    """
+    n = T.shape[0]
+    for name, x in (("targets", targets), ("sources", sources), ("target_depth", target_depth),
+                    ("weights", weights)):
+        if x.shape[0] != n or x.dim() != 4:
+            raise MgdepthError(f"{name} must be (N,C,h,w) with N={n} pairs, got {tuple(x.shape)}")
+    if n == 0:
+        return torch.zeros(0, dtype=torch.float64)
+    with torch.inference_mode(), torch.autocast(device_type=targets.device.type, enabled=False):
+        targets, sources, depth = targets.float(), sources.float(), target_depth.float()
+        weights, T = weights.float(), T.float()
+        K = K.float().expand(n, 3, 3)
+        coarse = COARSE_FACTORS.to(targets.device).expand(n, -1)
+        e, _ = _search(targets, sources, depth, T, K, weights, alpha3, coarse)
+        k = e.argmin(1).clamp(1, coarse.shape[1] - 2)
+        step = math.log(float(COARSE_FACTORS[1] / COARSE_FACTORS[0]))
+        offsets = torch.linspace(-step, step, FINE_STEPS, dtype=torch.float64, device=targets.device)
+        fine = coarse.gather(1, k[:, None]) * torch.exp(offsets)[None]
+        e, counts = _search(targets, sources, depth, T, K, weights, alpha3, fine)
+        j = e.argmin(1)
+        inner = j.clamp(1, FINE_STEPS - 2)
+        rows = torch.arange(n, device=targets.device)
+        y0, y1, y2 = e[rows, inner - 1], e[rows, inner], e[rows, inner + 1]
+        curvature = y0 - 2 * y1 + y2
+        shift = torch.where(curvature > 0, 0.5 * (y0 - y2) / curvature.clamp(min=1e-12), 0.0).clamp(-1, 1)
+        fine_step = float(offsets[1] - offsets[0])
+        factor = fine[rows, inner] * torch.exp(shift * fine_step)
+        # A clear minimum: inside the fine grid (itself centred inside the coarse one, so a coarse
+        # minimum at an end of 0.5x-2x lands on a fine end too), the error rising on both sides.
+        clear = (j == inner) & (curvature > 0) & (counts >= min_pixels)
+        return torch.where(clear, factor, torch.nan).cpu()
+
+
+def sequence_length_factor(factors: np.ndarray, lengths: np.ndarray) -> float | None:
+    """One factor for a whole sequence: the path-length-weighted mean of the finite per-step factors
+    (the factor that makes the summed translation lengths agree), or None when none is finite."""
+    factors, lengths = np.asarray(factors, dtype=np.float64), np.asarray(lengths, dtype=np.float64)
+    ok = np.isfinite(factors) & (lengths > 0)
+    if not ok.any():
+        return None
+    return float((factors[ok] * lengths[ok]).sum() / lengths[ok].sum())
 
 
 def estimate_refine_seconds(

@@ -5,6 +5,7 @@ from ``--camera-height`` (per frame, or a running scale per folder/video), point
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
@@ -27,6 +28,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="sequence",
         help="with --camera-height: one running scale per folder or video (the median of its frames' "
         "road-plane scales so far; default), or each frame by its own road plane",
+    )
+    parser.add_argument(
+        "--sequence-scale",
+        choices=("road", "parallax"),
+        default="road",
+        help="with --camera-height and --scale-per sequence: road (default): the running median of the "
+        "frames' road-plane scales, one pass; parallax: a first pass over each folder or video runs "
+        "predict-trajectory's metric trajectory and takes the depth scale at which the whole image's "
+        "parallax agrees with the translation the road gives (docs/metric.md; needs a moving camera, "
+        "falls back to road otherwise)",
     )
     parser.add_argument(
         "--pointcloud",
@@ -69,6 +80,7 @@ class DepthMetric:
         self._cameras: dict[tuple[int, int], object] = {}
         self._undistorters: dict[tuple[int, int], object] = {}
         self.sequences: dict[str, object] = {}
+        self.parallax: dict[str, dict] = {}  # per sequence key, with --sequence-scale parallax
         self.records: dict[str, dict] = {}
         self.described: list[str] = []
         self.refused = 0
@@ -146,6 +158,48 @@ class DepthMetric:
             self._undistorters[key] = undistorter_for(camera)
         return self._undistorters[key](image), camera
 
+    def precompute_parallax_scales(self, plans, model, batch_size: int) -> None:
+        """``--sequence-scale parallax``: for every folder or video, a first pass through
+        :meth:`mgdepth.api.DepthPoseModel.predict_metric_trajectory` gives its ``parallax_depth_scale``;
+        a sequence without one (camera at rest, frames of several sizes) keeps the road's running scale."""
+        if self.height is None or self.args.scale_per != "sequence" or self.args.sequence_scale != "parallax":
+            return
+        from mgdepth.commands.predict_depth import frames_of
+
+        for plan in plans:
+            if plan.kind == "image":
+                continue
+            cameras: list = []
+
+            def frames(plan=plan, cameras=cameras):
+                for _, load, source in frames_of([plan]):
+                    image, camera = self.prepare(load(), source)
+                    cameras.append(camera)
+                    yield image
+
+            stream = frames()
+            first = next(stream, None)
+            if first is None:
+                continue
+            key = str(plan.out_dir.relative_to(self.out))
+            try:
+                result = model.predict_metric_trajectory(
+                    itertools.chain([first], stream), cameras[0].K, self.height, batch_size=batch_size,
+                    parallax=True, **self.fit_options,
+                )
+            except MgdepthError as err:
+                self.parallax[key] = {"scale": None, "reason": str(err)}
+                continue
+            finally:
+                stream.close()
+            summary = result.summary()
+            entry = {"road_plane_scale": result.scale, "scale": result.parallax_depth_scale}
+            for name in ("length_factor", "image_length_factor", "steps_with_factor", "steps"):
+                entry[name] = summary[name]
+            if result.parallax_depth_scale is None:
+                entry["reason"] = "no step's length could be searched (a camera at rest?): road scale kept"
+            self.parallax[key] = entry
+
     def finish(self, base: Path, depth: np.ndarray, camera) -> np.ndarray | None:
         """The depth to write (metric with --camera-height), or None for a refused frame."""
         from mgdepth.metric_scale import SequenceScale, estimate_scale
@@ -165,6 +219,8 @@ class DepthMetric:
         else:
             key = str(base.parent.relative_to(self.out))
             scale = self.sequences.setdefault(key, SequenceScale()).add(est)
+            if self.parallax.get(key, {}).get("scale") is not None:
+                scale = self.parallax[key]["scale"]
         record["frame_scale"] = est.scale
         if est.plane is not None:
             p = est.plane
@@ -202,6 +258,12 @@ class DepthMetric:
         text = f"metric depth from camera height {self.height:g} m ({describe_plane_fit(self.fit_options)})"
         if scales:
             text += f": scale median {np.median(scales):.4g} (min {min(scales):.4g}, max {max(scales):.4g})"
+        used = {k: v for k, v in self.parallax.items() if v.get("scale") is not None}
+        if used:
+            text += f"; {len(used)} sequence(s) scaled by their parallax with the road's translation"
+        if len(used) < len(self.parallax):
+            kept = len(self.parallax) - len(used)
+            text += f" ({kept} kept the road's scale: reasons in {self.out / INFO_NAME})"
         if self.refused:
             text += f"; {self.refused} frame(s) refused (no road plane; reasons in {self.out / INFO_NAME})"
         return text
@@ -223,7 +285,9 @@ class DepthMetric:
                 "plane_fit": self.fit_options if self.height is not None else None,
                 "png16": "uint16 = depth * 256",
                 "intrinsics_sources": self.described,
+                "sequence_scale": self.args.sequence_scale if self.height is not None else None,
                 "sequences": {k: s.summary() for k, s in self.sequences.items()},
+                **({"parallax": self.parallax} if self.parallax else {}),
                 "frames": frames,
             },
         )

@@ -117,6 +117,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --scaling camera-height: a running scale per scene/drive, as predict-depth writes it "
         "(default), or each frame's own",
     )
+    parser.add_argument(
+        "--sequence-scale", choices=("road", "parallax"), default="road",
+        help="with --scaling camera-height --scale-per sequence: road (default): the running road-plane "
+        "scale; parallax: the parallax scale of each scene's metric trajectory, as predict-depth "
+        "--sequence-scale parallax writes it (generic protocol, --checkpoint, consecutive test frames)",
+    )
     from mgdepth.commands.camera_options import add_plane_fit_arguments
 
     add_plane_fit_arguments(parser, "with --scaling camera-height")
@@ -354,6 +360,42 @@ def resolve_scaling(args: argparse.Namespace) -> str:
     return scaling
 
 
+def parallax_sequence_scales(samples: list, args: argparse.Namespace) -> dict[str, float]:
+    """``--sequence-scale parallax``: each scene's ``parallax_depth_scale`` from the metric trajectory
+    of its test frames (which must be consecutive frames of one camera)."""
+    from mgdepth.commands.camera_options import plane_fit_options
+    from mgdepth.evaluation.camera_height import sequence_of
+    from mgdepth.evaluation.predictions import load_depth_model
+
+    if args.scale_per != "sequence" or args.protocol != "generic" or args.checkpoint is None:
+        raise MgdepthError(
+            "--sequence-scale parallax needs --scale-per sequence, --protocol generic (scenes of "
+            "consecutive frames) and --checkpoint (the model's PoseNet and depth run over each scene)."
+        )
+    scenes: dict[str, list] = {}
+    for sample in samples:
+        scenes.setdefault(sequence_of(sample.name, args.protocol), []).append(sample)
+    model = load_depth_model(args.checkpoint, args.device)
+    scales = {}
+    for scene, members in scenes.items():
+        stems = [m.name.rsplit("/", 1)[-1] for m in members]
+        if not all(s.isdigit() for s in stems) or np.any(np.diff([int(s) for s in stems]) != 1):
+            raise MgdepthError(
+                f"--sequence-scale parallax: the test frames of {scene} are not consecutive numbered "
+                "frames; it needs the whole video of each scene."
+            )
+        K, hw = members[0].load_intrinsics()
+        result = model.predict_metric_trajectory(
+            (m.load_image() for m in members), K, args.camera_height, batch_size=args.batch_size,
+            parallax=True, **plane_fit_options(args),
+        )
+        if result.parallax_depth_scale is not None:
+            scales[scene] = result.parallax_depth_scale
+        else:
+            print(f"{scene}: no step's length could be searched (a camera at rest?): road-plane scale kept")
+    return scales
+
+
 def run_camera_height(args: argparse.Namespace) -> int:
     """eval-depth with each prediction scaled by its road plane (mgdepth.evaluation.camera_height)."""
     from tqdm import tqdm
@@ -372,8 +414,14 @@ def run_camera_height(args: argparse.Namespace) -> int:
     max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
     from mgdepth.commands.camera_options import describe_plane_fit, plane_fit_options
 
-    ev = CameraHeightEvaluation(args.camera_height, args.scale_per, args.protocol, plane_fit_options(args))
     samples = build_samples(args)
+    sequence_scales = None
+    if args.sequence_scale == "parallax":
+        samples = list(samples)
+        sequence_scales = parallax_sequence_scales(samples, args)
+    ev = CameraHeightEvaluation(
+        args.camera_height, args.scale_per, args.protocol, plane_fit_options(args), sequence_scales
+    )
     kept_names, kept_depths = [], []
     total = len(samples) if isinstance(samples, list) else None
     pairs = tqdm(_predictions_for(samples, args), total=total, unit="img", disable=None, leave=False)

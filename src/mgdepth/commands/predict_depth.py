@@ -252,6 +252,7 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = checkpoint_or_shipped(args.checkpoint)
     warn_if_shipped(checkpoint, "depth")
     model = load_model(checkpoint, device=args.device)
+    metric.precompute_parallax_scales(plans, model, args.batch_size)
     known = all(p.kind != "video" for p in plans)
     total = sum(1 if p.kind == "image" else len(p.files or []) for p in plans) if known else None
     written = skipped = 0

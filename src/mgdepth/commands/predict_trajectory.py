@@ -286,30 +286,37 @@ def run(args: argparse.Namespace) -> int:
         desc="predict trajectory",
         disable=args.no_progress or None,
     )
-    tap = None
     used = subsample(bar, args.every, kept)
-    if args.camera_height is not None:
-        from mgdepth.commands.camera_options import plane_fit_options
-
-        tap = tm.ScaleTap(model, K, args.camera_height, args.scale_every, args.batch_size,
-                          plane_fit_options(args))
-        used = tap(used)
+    metric, fit_options = None, None
     try:
-        poses = model.predict_trajectory(
-            used,
-            batch_size=args.batch_size,
-            combine=args.combine,
-            refine_steps=args.refine_steps,
-            intrinsics=K,
-        )
+        if args.camera_height is not None:
+            from mgdepth.commands.camera_options import plane_fit_options
+
+            fit_options = plane_fit_options(args)
+            metric = model.predict_metric_trajectory(
+                used,
+                K,
+                args.camera_height,
+                translation=args.metric_translation,
+                batch_size=args.batch_size,
+                combine=args.combine,
+                refine_steps=args.refine_steps,
+                scale_every=args.scale_every,
+                **fit_options,
+            )
+            poses = metric.poses
+        else:
+            poses = model.predict_trajectory(
+                used,
+                batch_size=args.batch_size,
+                combine=args.combine,
+                refine_steps=args.refine_steps,
+                intrinsics=K,
+            )
     finally:
         bar.close()
         seq.close()
-    units = "in network units"
-    if tap is not None:
-        scale = tap.scale()
-        poses = tm.metric_poses(poses, scale)
-        units = "m"
+    units = "in network units" if metric is None else "m"
     indices = np.asarray(kept, dtype=np.int64)
     stamps = frame_stamps(indices, counted[0], times, args.rate or seq.fps, args.times)
     if args.format == "tum":
@@ -321,15 +328,26 @@ def run(args: argparse.Namespace) -> int:
         f"{len(poses)} poses of {counted[0]} input frames -> {out} ({args.format}); "
         f"path length {steps.sum():.4g} {units}"
     )
-    if tap is not None:
+    if metric is not None:
         from mgdepth.commands.camera_options import describe_plane_fit
 
-        info = tm.write_scale_info(out, tap, scale, camera)
-        fitted, refused = tap.sequence.summary()["frames_with_plane"], tap.sequence.refused
+        info = tm.write_scale_info(out, metric, fit_options, camera)
+        summary = metric.summary()
+        if metric.translation == "posenet":
+            lengths = "PoseNet's translation lengths"
+        elif metric.length_factor is None:
+            lengths = "no step's length could be searched against the road: PoseNet's lengths kept"
+        else:
+            lengths = (
+                f"translation lengths x {metric.length_factor:.4g} against the road "
+                f"({summary['steps_with_factor']} of {summary['steps']} steps searched"
+                f"{', each its own' if metric.translation == 'frame' else ''})"
+            )
         print(
-            f"metric trajectory from camera height {tap.height:g} m ({describe_plane_fit(tap.fit_options)}): "
-            f"scale {scale:.4g} (median of "
-            f"{fitted} frames' road planes, {refused} refused) -> {info}"
+            f"metric trajectory from camera height {metric.camera_height:g} m "
+            f"({describe_plane_fit(fit_options)}): scale {metric.scale:.4g} (median of "
+            f"{summary['frames_with_plane']} frames' road planes, {summary['frames_refused']} refused), "
+            f"{lengths} -> {info}"
         )
     if args.plot is not None:
         truth = ground_truth_for_plot(gt, args.gt, seq.gt, indices, stamps, counted[0])

@@ -1,9 +1,9 @@
 """What ``predict-trajectory`` adds for the user's own camera: the camera from any intrinsics source,
 lens undistortion of every frame, and a metric trajectory from ``--camera-height``.
 
-The metric scale is the sequence's robust scale (:class:`mgdepth.metric_scale.SequenceScale`: the
-median of the per-frame road-plane scales of the DepthNet's depth). Depth and PoseNet translation
-share one scale (the view synthesis of Eq. (3) uses both), so the translations are multiplied by it.
+The metric trajectory is :meth:`mgdepth.api.DepthPoseModel.predict_metric_trajectory`: the sequence's
+robust road-plane scale of the DepthNet's depth, with each translation's length searched against the
+road pixels (``--metric-translation``, :mod:`mgdepth.metric_trajectory`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mgdepth.commands.camera_options import add_camera_arguments, add_camera_height_arguments
 
     add_camera_height_arguments(parser, "the trajectory")
+    from mgdepth.metric_trajectory import TRANSLATION_MODES
+
+    parser.add_argument(
+        "--metric-translation",
+        choices=TRANSLATION_MODES,
+        default="sequence",
+        help="with --camera-height: how the translations' length is set (default sequence: one factor "
+        "for the sequence, searched photometrically against the road pixels the camera height makes "
+        "metric; frame: each step its own factor; posenet: PoseNet's length times the depth's scale)",
+    )
     parser.add_argument(
         "--scale-every",
         type=int,
@@ -84,73 +94,21 @@ def camera_frames(args: argparse.Namespace, frames: Iterator[np.ndarray], scene_
     return frames, camera
 
 
-class ScaleTap:
-    """Passes frames through unchanged while estimating the road-plane scale of every
-    ``every``-th one, ``batch_size`` depth maps at a time."""
-
-    def __init__(self, model, K: np.ndarray, camera_height: float, every: int, batch_size: int,
-                 fit_options: dict) -> None:
-        from mgdepth.metric_scale import SequenceScale
-
-        self.model, self.K, self.height = model, K, camera_height
-        self.every, self.batch_size, self.fit_options = every, batch_size, dict(fit_options)
-        self.sequence = SequenceScale()
-        self.reasons: list[str] = []
-        self._buffer: list[np.ndarray] = []
-
-    def _flush(self) -> None:
-        from mgdepth.metric_scale import estimate_scale
-
-        if not self._buffer:
-            return
-        for depth in self.model.predict_depth(self._buffer, batch_size=self.batch_size):
-            est = estimate_scale(depth, self.K, self.height, **self.fit_options)
-            self.sequence.add(est)
-            if not est.ok:
-                self.reasons.append(est.reason)
-        self._buffer = []
-
-    def __call__(self, frames: Iterator[np.ndarray]) -> Iterator[np.ndarray]:
-        for index, frame in enumerate(frames):
-            if index % self.every == 0:
-                self._buffer.append(frame)
-                if len(self._buffer) == self.batch_size:
-                    self._flush()
-            yield frame
-        self._flush()
-
-    def scale(self) -> float:
-        s = self.sequence.current
-        if s is None:
-            reason = self.reasons[0] if self.reasons else "no frame was fitted"
-            raise MgdepthError(
-                f"no frame of the sequence gave a road plane ({self.sequence.refused} refused; the first: "
-                f"{reason}); a metric trajectory needs the road in view. Run without --camera-height."
-            )
-        return s
-
-
-def metric_poses(poses: np.ndarray, scale: float) -> np.ndarray:
-    """Camera-to-world poses with every translation multiplied by ``scale``."""
-    out = np.array(poses, dtype=np.float64, copy=True)
-    out[:, :3, 3] *= scale
-    return out
-
-
-def write_scale_info(out: Path, tap: ScaleTap, scale: float, camera) -> Path:
+def write_scale_info(out: Path, result, fit_options: dict, camera) -> Path:
+    """``<out>_metric.json``: the scale, the translation factor, every frame's scale and step's factor
+    (null where the search found none), the refusal reasons, the plane fit's options, the camera."""
     from mgdepth.io import atomic_write_json
 
     path = out.with_name(out.stem + "_metric.json")
+    factors = [float(f) if np.isfinite(f) else None for f in result.step_factors]
     atomic_write_json(
         path,
         {
-            "units": "metres",
-            "camera_height": tap.height,
-            "scale": scale,
-            **tap.sequence.summary(),
-            "frame_scales": tap.sequence.scales,
-            "refused_reasons": tap.reasons,
-            "plane_fit": tap.fit_options,
+            **result.summary(),
+            "frame_scales": result.frame_scales,
+            "step_factors": factors,
+            "refused_reasons": result.refused_reasons,
+            "plane_fit": fit_options,
             "intrinsics": camera.describe(),
         },
     )

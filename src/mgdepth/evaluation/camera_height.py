@@ -6,8 +6,9 @@ without median scaling. The same frames are also scored median-scaled, whose per
 ``median(gt) / median(pred)`` is the true scale the camera-height scale is compared with:
 
 * per frame: ``scale / true_scale - 1``;
-* per sequence: the sequence's scale (median of its frames' road-plane scales) against the median
-  of its frames' true scales.
+* per sequence: the sequence's scale (median of its frames' road-plane scales, or the parallax scale
+  of its metric trajectory with ``--sequence-scale parallax``) against the median of its frames' true
+  scales.
 """
 
 from __future__ import annotations
@@ -33,10 +34,16 @@ class CameraHeightEvaluation:
     """Accumulates the per-image records; :meth:`summary` gives the figures."""
 
     def __init__(
-        self, camera_height: float, scope: str, protocol: str, fit_options: dict | None = None
+        self,
+        camera_height: float,
+        scope: str,
+        protocol: str,
+        fit_options: dict | None = None,
+        sequence_scales: dict[str, float] | None = None,
     ) -> None:
         """``fit_options``: keyword arguments of :func:`mgdepth.metric_scale.fit_ground_plane`
-        (``max_tilt_deg``, ``camera_pitch_deg``, ...)."""
+        (``max_tilt_deg``, ``camera_pitch_deg``, ...). ``sequence_scales``: a fixed scale per sequence
+        (``--sequence-scale parallax``) applied in the sequence scope instead of the running road scale."""
         if scope not in SCOPES:
             raise MgdepthError(f"unknown scale scope {scope!r}; use sequence or frame")
         self.fit_options = dict(fit_options or {})
@@ -45,6 +52,7 @@ class CameraHeightEvaluation:
             raise MgdepthError(f"--max-tilt must be in (0, 90) degrees, got {max_tilt}")
         self.camera_height = check_camera_height(camera_height)
         self.scope, self.protocol = scope, protocol
+        self.sequence_scales = dict(sequence_scales or {})
         self._new_sequence = SequenceScale
         self.sequences: dict[str, SequenceScale] = {}
         self.true_scales: dict[str, list[float]] = {}
@@ -55,7 +63,7 @@ class CameraHeightEvaluation:
         seq = sequence_of(name, self.protocol)
         est = estimate_scale(pred, K, self.camera_height, **self.fit_options)
         running = self.sequences.setdefault(seq, self._new_sequence()).add(est)
-        scale = est.scale if self.scope == "frame" else running
+        scale = est.scale if self.scope == "frame" else self.sequence_scales.get(seq, running)
         reference = evaluate_depth_pair(pred, gt, median_scaling=True, **protocol_options)
         self.true_scales.setdefault(seq, []).append(reference["scale"])
         record = {
@@ -101,10 +109,15 @@ class CameraHeightEvaluation:
                 sequences[seq] = {"scale": None, "frames_refused": tracker.refused}
                 continue
             true = float(np.median(self.true_scales[seq]))
+            seq_scale = self.sequence_scales.get(seq, tracker.current)
             sequences[seq] = {
                 **tracker.summary(),
                 "true_scale": true,
-                "scale_error": tracker.current / true - 1.0,
+                "scale": seq_scale,
+                "scale_error": seq_scale / true - 1.0,
+                "road_plane_scale": tracker.current,
+                "road_plane_scale_error": tracker.current / true - 1.0,
+                "scale_from": "parallax" if seq in self.sequence_scales else "road plane",
             }
         seq_errors = np.array(
             [s["scale_error"] for s in sequences.values() if s.get("scale") is not None], dtype=np.float64
@@ -150,9 +163,11 @@ def format_summary(summary: dict) -> str:
             f"mean {f['mean']:+.1%}, max |e| {f['max_abs']:.1%} ({f['n']} frames with a road plane)"
         )
     if s["n"]:
+        parallax = sum(1 for q in summary["sequences"].values() if q.get("scale_from") == "parallax")
+        source = f", {parallax} by their parallax scale" if parallax else ""
         lines.append(
             f"sequence scale error: median |e| {s['median_abs']:.1%}, mean {s['mean']:+.1%}, "
-            f"max |e| {s['max_abs']:.1%} ({s['n']} sequences)"
+            f"max |e| {s['max_abs']:.1%} ({s['n']} sequences{source})"
         )
     if summary["n_refused"]:
         lines.append(f"{summary['n_refused']} image(s) refused (no road plane and no running scale yet)")

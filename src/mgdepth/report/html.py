@@ -111,6 +111,20 @@ def _grid(columns: int, headers: list[str], cells: list[str]) -> str:
     return f'<div class="grid" style="{style}">{heads}{"".join(cells)}</div>'
 
 
+def _metric_caption(ev: Evaluation) -> str:
+    m = ev.trajectory.get("metric")
+    if m is None:
+        return ""
+    factor = "none found" if m["length_factor"] is None else f"{m['length_factor']:.3f}"
+    return (
+        " In metres: depth scaled so the camera sits at its known height above the fitted road plane, "
+        f"translations times that scale ({m['depth_scale']:.4g}) and a length factor searched against the "
+        f"road ({factor}); t_err, r_err and ATE with no alignment, only both started at the first frame (a "
+        f"least-squares scale would still be "
+        f"{m['length_ratio']:.3f}; docs/metric.md)."
+    )
+
+
 def _metrics_section(ev: Evaluation) -> str:
     depth_rows = [("mgdepth", "model", ev.depth["model"])]
     depth_rows += [
@@ -120,6 +134,12 @@ def _metrics_section(ev: Evaluation) -> str:
     if "refined" in ev.trajectory:
         traj_rows.append(
             (f"mgdepth PoseNet + refinement ({ev.refine_steps} steps)", "model", ev.trajectory["refined"])
+        )
+    if "metric" in ev.trajectory:
+        m = ev.trajectory["metric"]
+        traj_rows.append(
+            (f"mgdepth PoseNet in metres from the camera height ({m['camera_height']:g} m), no alignment",
+             "model", m)
         )
     traj_rows.append((BASELINE_LABELS["straight"], "baseline", ev.trajectory["straight"]))
     length = _path_length(ev.gt_poses)
@@ -141,7 +161,9 @@ def _metrics_section(ev: Evaluation) -> str:
         "straight line of the same number of frames aligned the same way. PoseNet: its frame-to-frame "
         "poses chained (the paper's odometry); + refinement: each of those poses then moved by gradient "
         "steps on the photometric error of Eq. (4) against the DepthNet's depth (not in the paper; "
-        "docs/method.md).</p>"
+        "docs/method.md)."
+        + _metric_caption(ev)
+        + "</p>"
         + _pose_breakdown_table(ev)
         + (
             '<ul class="notes">' + "".join(f"<li>{_esc(n)}</li>" for n in ev.notes) + "</ul>"

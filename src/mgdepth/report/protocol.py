@@ -25,7 +25,7 @@ from mgdepth.api import load_model
 from mgdepth.checkpoint import read_manifest, resolve_checkpoint
 from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
-from mgdepth.data.world import held_out_seed, render_held_out_world
+from mgdepth.data.world import CAMERA_HEIGHT, held_out_seed, render_held_out_world
 from mgdepth.defaults import REFINE_STEPS
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import aggregate, evaluate_depth_pair
@@ -276,6 +276,29 @@ def _trajectory_metrics(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[str, flo
     return metrics, sim3["aligned_poses"]
 
 
+def _metric_trajectory_metrics(model, scene, gt: np.ndarray) -> dict[str, float]:
+    """The built-in world's camera is mounted level, CAMERA_HEIGHT above the road: PoseNet's trajectory
+    in metres from that alone (``predict-trajectory --camera-height``, docs/metric.md), scored with no
+    alignment at all; ``length_ratio`` is the least-squares scale that would still align it."""
+    metric = model.predict_metric_trajectory(
+        (read_image(f) for f in scene.frames), scene.intrinsics, CAMERA_HEIGHT, camera_pitch_deg=0.0
+    )
+    none = evaluate_trajectory(gt, metric.poses, align_mode="none")
+    scaled = evaluate_trajectory(gt, metric.poses, align_mode="scale")
+    return {
+        "t_err": none["t_err"],
+        "r_err": none["r_err"],
+        "n_segments": none["n_segments"],
+        "ate": none["ate"],
+        "rpe_trans": none["rpe_trans"],
+        "rpe_rot": none["rpe_rot"],
+        "camera_height": CAMERA_HEIGHT,
+        "depth_scale": metric.scale,
+        "length_factor": metric.length_factor,
+        "length_ratio": scaled["alignment"]["scale"],
+    }
+
+
 def evaluate(
     model, data: EvalData, stage: Stage = _no_stage, refine_steps: int = REFINE_STEPS
 ) -> Evaluation:
@@ -331,6 +354,12 @@ def evaluate(
         )
         trajectory["refined"], aligned["refined"] = _trajectory_metrics(gt, refined)
         pose_breakdown["refined"] = pose_error_breakdown(gt, refined)
+    if (data.root / "world.json").is_file():
+        stage("metric trajectory")
+        try:
+            trajectory["metric"] = _metric_trajectory_metrics(model, scene, gt)
+        except MgdepthError as err:  # e.g. an untrained model's depth has no road plane
+            notes.append(f"no metric trajectory from the camera height: {err}")
     trajectory["straight"], aligned["straight"] = line_metrics, line_aligned
     if model_metrics["n_segments"] == 0:
         notes.append(

@@ -1,0 +1,140 @@
+"""The metric trajectory's translation lengths, searched against the road (mgdepth.metric_trajectory)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mgdepth.errors import MgdepthError
+from mgdepth.metric_scale import fit_ground_plane, road_pixels
+from mgdepth.metric_trajectory import metric_relative_poses
+from mgdepth.pose_refine import sequence_length_factor, translation_length_factors
+
+
+@pytest.fixture(scope="module")
+def drive():
+    """Seven frames of the built-in world at 64x224 with their exact depth and poses."""
+    from mgdepth.data.world import render_sequence
+
+    seq = render_sequence(seed=31, num_frames=7, height=64, width=224)
+    return seq.intrinsics, [seq.render(i) for i in range(7)]
+
+
+def _pair(drive, target=1, source=0):
+    K, frames = drive
+    t, s = frames[target], frames[source]
+    T = np.linalg.inv(s.pose) @ t.pose  # T_target->source: target camera points into the source camera
+    image = lambda f: torch.as_tensor(f.image).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
+    depth = torch.as_tensor(t.depth)[None, None].float()
+    return K, image(t), image(s), depth, T, t
+
+
+def test_road_pixels_are_the_plane_of_the_lower_region_without_objects():
+    h, w, height = 32, 64, 1.5
+    K = np.array([[40.0, 0, 31.5], [0, 40.0, 15.5], [0, 0, 1]])
+    v = np.arange(h, dtype=np.float64)[:, None] - K[1, 2]
+    depth = np.where(v > 0, height * K[1, 1] / np.maximum(v, 1e-9), 500.0) * np.ones((1, w))
+    depth[24:30, 10:20] = 4.0  # a box standing on the road
+    plane = fit_ground_plane(depth, K, camera_pitch_deg=0.0)
+    assert plane.height == pytest.approx(height, rel=1e-6)
+    road = road_pixels(depth, K, plane)
+    assert not road[:16].any()  # above the region (the horizon and the sky)
+    assert not road[24:30, 10:20].any()  # the box is not road
+    assert road[16:][depth[16:] != 4.0].mean() > 0.95
+
+
+@pytest.mark.parametrize("true_factor", [1.1, 0.85])
+def test_search_recovers_a_mis_scaled_translation_on_the_exact_road(drive, true_factor):
+    """Exact depth and rotation, every translation shortened (or lengthened) by the same factor: the
+    road pixels say by how much. Per pair the photometric minimum scatters by about 3 % at 224x64 even
+    with the exact geometry (texture sampling), so the median over six pairs is checked."""
+    K, frames = drive
+    found = []
+    for i in range(1, len(frames)):
+        _, target, source, depth, T, frame = _pair(drive, i, i - 1)
+        assert np.linalg.norm(T[:3, 3]) > 0.3  # the drive moves enough for a parallax on the road
+        road = road_pixels(frame.depth, K, fit_ground_plane(frame.depth, K, camera_pitch_deg=0.0))
+        assert road.sum() > 1000 and (frame.classes[road] == 1).mean() > 0.95  # class 1: ground
+        wrong = T.copy()
+        wrong[:3, 3] /= true_factor
+        weights = torch.as_tensor(road)[None, None].float()
+        f = translation_length_factors(target, source, depth, torch.as_tensor(wrong)[None].float(),
+                                       torch.as_tensor(K).float(), weights)
+        assert f.shape == (1,) and f.dtype == torch.float64
+        found.append(float(f[0]))
+    assert np.isfinite(found).all()
+    assert np.median(found) == pytest.approx(true_factor, rel=0.02)
+    assert np.max(np.abs(np.asarray(found) / true_factor - 1)) < 0.05
+
+
+def test_search_gives_nan_without_pixels_or_motion(drive):
+    K, target, source, depth, T, frame = _pair(drive)
+    Ts = torch.as_tensor(np.stack([T, T]))
+    Ts[1, :3, 3] = 0.0  # at rest: the length changes nothing
+    weights = torch.ones(2, 1, *frame.depth.shape)
+    weights[0] = 0.0  # no pixel to compare
+    f = translation_length_factors(target.expand(2, -1, -1, -1), source.expand(2, -1, -1, -1),
+                                   depth.expand(2, -1, -1, -1), Ts.float(), torch.as_tensor(K).float(),
+                                   weights)
+    assert torch.isnan(f).all()
+    with pytest.raises(MgdepthError, match="weights must be"):
+        translation_length_factors(target, source, depth, Ts[:1].float(), torch.as_tensor(K).float(),
+                                   weights)
+
+
+def test_sequence_factor_is_the_path_length_weighted_mean_of_the_found_steps():
+    assert sequence_length_factor(np.array([1.1, np.nan, 1.3]), np.array([1.0, 5.0, 3.0])) == pytest.approx(
+        (1.1 * 1 + 1.3 * 3) / 4
+    )
+    assert sequence_length_factor(np.array([np.nan, np.nan]), np.array([1.0, 1.0])) is None
+
+
+def test_metric_relative_poses_by_mode():
+    rel = np.tile(np.eye(4), (3, 1, 1))
+    rel[:, :3, 3] = [[0, 0, -1.0], [0, 0, -2.0], [0.5, 0, -1.0]]
+    steps = np.array([1.2, np.nan, 0.9])
+    seq = metric_relative_poses(rel, 10.0, steps, 1.05, "sequence")
+    np.testing.assert_allclose(seq[:, :3, 3], rel[:, :3, 3] * 10.5)
+    frame = metric_relative_poses(rel, 10.0, steps, 1.05, "frame")
+    np.testing.assert_allclose(frame[:, :3, 3], rel[:, :3, 3] * np.array([12.0, 10.5, 9.0])[:, None])
+    pose = metric_relative_poses(rel, 10.0, steps, 1.05, "posenet")
+    np.testing.assert_allclose(pose[:, :3, 3], rel[:, :3, 3] * 10.0)
+    np.testing.assert_allclose(seq[:, :3, :3], rel[:, :3, :3])
+    with pytest.raises(MgdepthError, match="translation='road'"):
+        metric_relative_poses(rel, 10.0, steps, 1.05, "road")
+
+
+def test_api_metric_trajectory_applies_its_factors(drive):
+    """The shipped model on the three frames: the sequence mode is PoseNet's relative poses times the
+    scale and one factor; the frame mode takes each step's own factor where one was found."""
+    from mgdepth.api import load_model
+    from mgdepth.assets import shipped_checkpoint
+
+    K, frames = drive
+    images = [f.image for f in frames[:3]]
+    model = load_model(shipped_checkpoint(), device="cpu")
+    plain = model.predict_relative_poses(images)
+    seq = model.predict_metric_trajectory(images, K, 1.65, camera_pitch_deg=0.0)
+    assert seq.scale == pytest.approx(np.median(seq.frame_scales)) and len(seq.frame_scales) == 3
+    assert seq.step_factors.shape == (2,) and seq.poses.shape == (3, 4, 4)
+    assert seq.length_factor is not None and 0.8 < seq.length_factor < 1.3
+    factor = seq.length_factor if seq.length_factor is not None else 1.0
+    np.testing.assert_allclose(seq.relative[:, :3, 3], plain[:, :3, 3] * seq.scale * factor, rtol=1e-6)
+    np.testing.assert_allclose(seq.relative[:, :3, :3], plain[:, :3, :3], atol=1e-9)
+    frame = model.predict_metric_trajectory(images, K, 1.65, translation="frame", camera_pitch_deg=0.0)
+    expected = np.where(np.isfinite(frame.step_factors), frame.step_factors, factor)
+    np.testing.assert_allclose(frame.relative[:, :3, 3], plain[:, :3, 3] * (seq.scale * expected)[:, None],
+                               rtol=1e-6)
+    assert seq.image_length_factor is None and seq.parallax_depth_scale is None  # parallax=False
+    with_parallax = model.predict_metric_trajectory(images, K, 1.65, parallax=True, camera_pitch_deg=0.0)
+    np.testing.assert_allclose(with_parallax.relative, seq.relative, rtol=1e-9)  # the same trajectory
+    assert with_parallax.parallax_depth_scale == pytest.approx(
+        seq.scale * seq.length_factor / with_parallax.image_length_factor, rel=1e-9
+    )
+    posenet = model.predict_metric_trajectory(images, K, 1.65, translation="posenet", camera_pitch_deg=0.0)
+    assert posenet.length_factor is None and posenet.summary()["translation"] == "posenet"
+    with pytest.raises(MgdepthError, match="intrinsics"):
+        model.predict_metric_trajectory(images, None, 1.65)
+    with pytest.raises(MgdepthError, match="scale_every"):
+        model.predict_metric_trajectory(images, K, 1.65, scale_every=0)
