@@ -353,6 +353,29 @@ def test_predict_depth_parallax_sequence_scale_is_the_metric_trajectorys(world, 
         np.testing.assert_allclose(written, model.predict_depth(image) * entry["scale"], rtol=1e-4)
 
 
+def test_predict_depth_parallax_falls_back_to_the_road_scale_without_a_trajectory(world, tmp_path, capsys):
+    """Two frames are too few for the PoseNet's 3-frame snippets: the folder keeps the road's running
+    scale, says why, and every frame is still written in metres."""
+    import shutil
+
+    folder = tmp_path / "two"
+    folder.mkdir()
+    for name in ("000000.png", "000001.png"):
+        shutil.copy(world / "world_test_000" / name, folder / name)
+    out = tmp_path / "pred"
+    code = main(["predict-depth", str(folder), "--out", str(out), "--format", "npy", "--no-colour",
+                 "--camera-height", "1.65", "--camera-pitch", "0", "--sequence-scale", "parallax",
+                 "--intrinsics", str(world / "world_test_000/cam.txt"), "--no-progress", "--device", "cpu"])
+    assert code == 0
+    assert "kept the road's scale" in capsys.readouterr().out
+    info = json.loads((out / "depth_info.json").read_text())
+    entry = info["parallax"]["two"]
+    assert entry["scale"] is None and "sequence_length" in entry["reason"]
+    road = info["sequences"]["two"]["scale"]
+    assert info["frames"]["two/000001"]["scale"] == pytest.approx(road)
+    assert (out / "two" / "000000_depth.npy").is_file() and (out / "two" / "000001_depth.npy").is_file()
+
+
 def test_eval_depth_parallax_sequence_scale(world, tmp_path, capsys):
     """eval-depth --sequence-scale parallax scores each scene at its metric trajectory's parallax
     scale (the API's), keeps the road-plane scale beside it, and refuses what it cannot do."""
