@@ -136,5 +136,9 @@ def test_api_metric_trajectory_applies_its_factors(drive):
     assert posenet.length_factor is None and posenet.summary()["translation"] == "posenet"
     with pytest.raises(MgdepthError, match="intrinsics"):
         model.predict_metric_trajectory(images, None, 1.65)
+    every2 = model.predict_metric_trajectory(images, K, 1.65, scale_every=2, camera_pitch_deg=0.0)
+    assert len(every2.frame_scales) + every2.frames_refused == 2  # frames 0 and 2
+    assert np.isnan(every2.step_factors[0])  # the step into frame 1 is not searched
+    assert every2.step_factors[1] == pytest.approx(seq.step_factors[1], rel=1e-9, nan_ok=True)
     with pytest.raises(MgdepthError, match="scale_every"):
         model.predict_metric_trajectory(images, K, 1.65, scale_every=0)

@@ -454,7 +454,8 @@ class DepthPoseModel:
         The depth's scale is the median of the road-plane scales
         (:func:`mgdepth.metric_scale.estimate_scale` with ``fit_options``) of every ``scale_every``-th
         frame, fitted to the DepthNet's depth at the network size; ``translation`` ("sequence", "frame"
-        or "posenet") says how the translations' length is set against the road. ``parallax=True`` also
+        or "posenet") says how the translations' length is set against the road, searched on the steps
+        into those frames. ``parallax=True`` also
         searches every step over all in-view pixels (twice the search's time) for
         ``image_length_factor`` and ``parallax_depth_scale``. ``intrinsics``: 3x3 at the frames' own
         size. Keeps every frame at the network size (h*w*3 bytes each) until the end; raises
@@ -490,14 +491,12 @@ class DepthPoseModel:
             depth_np = depth[:, 0].double().cpu().numpy()
             road = np.zeros(depth_np.shape, dtype=bool)
             for k, i in enumerate(index):
-                fit_this = i % scale_every == 0
-                if not fit_this and translation == "posenet":
+                if i % scale_every:  # fitted, and searched into, every scale_every-th frame only
                     continue
                 est = estimate_scale(depth_np[k], K_net, camera_height, **fit_options)
-                if fit_this:
-                    sequence.add(est)
-                    if not est.ok:
-                        reasons.append(f"frame {i}: {est.reason}")
+                sequence.add(est)
+                if not est.ok:
+                    reasons.append(f"frame {i}: {est.reason}")
                 if est.ok and translation != "posenet":
                     road[k] = road_pixels(depth_np[k], K_net, est.plane, **road_options)
             if translation == "posenet":

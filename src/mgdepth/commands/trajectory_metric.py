@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="with --camera-height: fit the road plane on every N-th frame used (default 1)",
+        help="with --camera-height: fit the road plane on every N-th frame used, and search the "
+        "translation length of the step into it (default 1)",
     )
     add_camera_arguments(
         parser,
