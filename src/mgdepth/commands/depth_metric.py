@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "frames' road-plane scales, one pass; parallax: a first pass over each folder or video runs "
         "predict-trajectory's metric trajectory and takes the depth scale at which the whole image's "
         "parallax agrees with the translation the road gives (docs/metric.md; needs a moving camera, "
-        "falls back to road otherwise)",
+        "falls back to road otherwise; measured with --camera-pitch, worse with the free plane fit)",
     )
     parser.add_argument(
         "--pointcloud",

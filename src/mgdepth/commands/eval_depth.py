@@ -121,7 +121,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sequence-scale", choices=("road", "parallax"), default="road",
         help="with --scaling camera-height --scale-per sequence: road (default): the running road-plane "
         "scale; parallax: the parallax scale of each scene's metric trajectory, as predict-depth "
-        "--sequence-scale parallax writes it (generic protocol, --checkpoint, consecutive test frames)",
+        "--sequence-scale parallax writes it (generic protocol, --checkpoint, consecutive test frames; "
+        "measured with --camera-pitch)",
     )
     from mgdepth.commands.camera_options import add_plane_fit_arguments
 
