@@ -139,6 +139,13 @@ class _KeptFrames:
     frame_hw: tuple[int, int] = (0, 0)
 
 
+def _check_pose_options(combine: str, refine_steps: int) -> None:
+    if combine not in COMBINE_MODES:
+        raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
+    if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
+        raise MgdepthError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+
+
 def _checked_intrinsics(
     intrinsics, needed_by: str = "pose refinement", instead: str = "refine_steps=0"
 ) -> np.ndarray:
@@ -384,16 +391,18 @@ class DepthPoseModel:
         frame i+1 (:mod:`mgdepth.pose_refine`, not in the paper); it needs ``intrinsics``, the 3x3
         camera matrix at the frames' own size, and keeps every frame at the network size (h*w*3 bytes
         each) until the end."""
-        if combine not in COMBINE_MODES:
-            raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
-        if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
-            raise MgdepthError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
-        K = None
-        if refine_steps:
-            K = _checked_intrinsics(intrinsics)
+        _check_pose_options(combine, refine_steps)
+        K = _checked_intrinsics(intrinsics) if refine_steps else None
         kept = _KeptFrames() if refine_steps else None
+        return self._relative_poses(frames, batch_size, combine, refine_steps, K, kept)
+
+    def _relative_poses(
+        self, frames, batch_size: int, combine: str, refine_steps: int, K, kept: _KeptFrames | None
+    ) -> np.ndarray:
+        """PoseNet's combined T_{i->i+1}, refined when ``refine_steps`` (then ``kept`` and ``K`` are set);
+        ``kept``, when given, is filled with every frame at the network size."""
         relative = combine_snippet_transforms(self._snippet_transforms(frames, batch_size, kept), combine)
-        if kept is None:
+        if not refine_steps:
             return relative
         return self._refine(relative, kept, K, refine_steps, batch_size)
 
@@ -464,15 +473,10 @@ class DepthPoseModel:
         check_translation_mode(translation)
         if isinstance(scale_every, bool) or not isinstance(scale_every, int) or scale_every < 1:
             raise MgdepthError(f"scale_every must be an integer >= 1, got {scale_every!r}")
-        if combine not in COMBINE_MODES:
-            raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
-        if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
-            raise MgdepthError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+        _check_pose_options(combine, refine_steps)
         K = _checked_intrinsics(intrinsics, "a metric trajectory", "predict_trajectory (network units)")
         kept = _KeptFrames()
-        relative = combine_snippet_transforms(self._snippet_transforms(frames, batch_size, kept), combine)
-        if refine_steps:
-            relative = self._refine(relative, kept, K, refine_steps, batch_size)
+        relative = self._relative_poses(frames, batch_size, combine, refine_steps, K, kept)
         K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
         road_options = {
             "region": fit_options.get("region", DEFAULT_REGION),

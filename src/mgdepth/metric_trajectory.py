@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.metric_scale import SequenceScale
 
 TRANSLATION_MODES = ("sequence", "frame", "posenet")
 
@@ -52,15 +53,12 @@ class MetricTrajectory:
 
     def summary(self) -> dict:
         """JSON-ready figures (no arrays but the step factors' count)."""
-        s = np.asarray(self.frame_scales, dtype=np.float64)
         found = np.isfinite(self.step_factors)
+        fits = SequenceScale(list(self.frame_scales), self.frames_refused).summary()
         return {
             "units": "metres",
             "camera_height": self.camera_height,
-            "scale": self.scale,
-            "frames_with_plane": len(s),
-            "frames_refused": self.frames_refused,
-            **({"std_over_median": float(np.std(s / np.median(s)))} if len(s) else {}),
+            **fits,  # scale (= self.scale), frames_with_plane, frames_refused, std_over_median
             "translation": self.translation,
             "length_factor": self.length_factor,
             "image_length_factor": self.image_length_factor,

@@ -385,7 +385,7 @@ def parallax_sequence_scales(samples: list, args: argparse.Namespace) -> dict[st
                 f"--sequence-scale parallax: the test frames of {scene} are not consecutive numbered "
                 "frames; it needs the whole video of each scene."
             )
-        K, hw = members[0].load_intrinsics()
+        K, _ = members[0].load_intrinsics()  # at the images' own size
         result = model.predict_metric_trajectory(
             (m.load_image() for m in members), K, args.camera_height, batch_size=args.batch_size,
             parallax=True, **plane_fit_options(args),
