@@ -251,6 +251,7 @@ def test_predict_depth_camera_height_writes_metres_and_says_so(world, tmp_path, 
     printed = capsys.readouterr().out
     assert "intrinsics from intrinsics file" in printed
     assert "metric depth from camera height 1.65 m" in printed
+    assert "--sequence-scale parallax with --camera-pitch" in printed  # the more accurate scale, named
     info = json.loads((out / "depth_info.json").read_text())
     assert info["units"] == "metres" and info["camera_height"] == 1.65 and info["scale_per"] == "sequence"
     model = load_model(shipped_checkpoint(), device="cpu")
@@ -323,11 +324,13 @@ def test_predict_depth_refuses_frames_without_road_until_a_scale_exists(tmp_path
 
 def test_predict_depth_parallax_sequence_scale_is_the_metric_trajectorys(world, tmp_path, capsys):
     """--sequence-scale parallax: every frame of the folder gets the parallax_depth_scale of the
-    sequence's metric trajectory (the API's), and depth_info.json records it beside the road's."""
+    sequence's metric trajectory (the API's, with the default photometric refinement of its poses), and
+    depth_info.json records it beside the road's."""
     from mgdepth.api import load_model
     from mgdepth.assets import shipped_checkpoint
     from mgdepth.data.prepared import load_scene
     from mgdepth.io import read_image
+    from mgdepth.metric_trajectory import PARALLAX_REFINE_STEPS
 
     scene = load_scene(world / "world_test_000")
     out = tmp_path / "pred"
@@ -336,13 +339,16 @@ def test_predict_depth_parallax_sequence_scale_is_the_metric_trajectorys(world, 
                  "parallax", "--intrinsics", str(world / "world_test_000/cam.txt"), "--no-progress",
                  "--device", "cpu"])
     assert code == 0
-    assert "scaled by their parallax" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "scaled by their parallax" in printed and "--sequence-scale parallax with" not in printed
     info = json.loads((out / "depth_info.json").read_text())
     assert info["sequence_scale"] == "parallax"
     entry = info["parallax"]["world_test_000"]
     model = load_model(shipped_checkpoint(), device="cpu")
     frames = [read_image(f) for f in scene.frames]
-    api = model.predict_metric_trajectory(frames, scene.intrinsics, 1.65, parallax=True, camera_pitch_deg=0.0)
+    assert entry["refine_steps"] == PARALLAX_REFINE_STEPS > 0
+    api = model.predict_metric_trajectory(frames, scene.intrinsics, 1.65, refine_steps=PARALLAX_REFINE_STEPS,
+                                          parallax=True, camera_pitch_deg=0.0)
     assert entry["scale"] == pytest.approx(api.parallax_depth_scale, rel=1e-6)
     assert entry["road_plane_scale"] == pytest.approx(api.scale, rel=1e-6)
     assert entry["scale"] == pytest.approx(api.scale * api.length_factor / api.image_length_factor, rel=1e-9)
@@ -378,7 +384,8 @@ def test_predict_depth_parallax_falls_back_to_the_road_scale_without_a_trajector
 
 def test_eval_depth_parallax_sequence_scale(world, tmp_path, capsys):
     """eval-depth --sequence-scale parallax scores each scene at its metric trajectory's parallax
-    scale (the API's), keeps the road-plane scale beside it, and refuses what it cannot do."""
+    scale (the API's; here with PoseNet's unrefined poses), keeps the road-plane scale beside it, and
+    refuses what it cannot do."""
     from mgdepth.api import load_model
     from mgdepth.assets import shipped_checkpoint
     from mgdepth.data.prepared import load_scene
@@ -387,7 +394,8 @@ def test_eval_depth_parallax_sequence_scale(world, tmp_path, capsys):
     out = tmp_path / "ev.json"
     base = ["eval-depth", "--checkpoint", str(shipped_checkpoint()), "--data", str(world), "--protocol",
             "generic", "--scaling", "camera-height", "--camera-pitch", "0", "--device", "cpu"]
-    assert main([*base, "--sequence-scale", "parallax", "--json", str(out)]) == 0
+    unrefined = ["--sequence-scale", "parallax", "--parallax-refine-steps", "0"]
+    assert main([*base, *unrefined, "--json", str(out)]) == 0
     assert "by their parallax scale" in capsys.readouterr().out
     report = json.loads(out.read_text())
     model = load_model(shipped_checkpoint(), device="cpu")
@@ -405,6 +413,8 @@ def test_eval_depth_parallax_sequence_scale(world, tmp_path, capsys):
                 assert record["scale"] == pytest.approx(seq["scale"], rel=1e-12)
     assert main([*base, "--sequence-scale", "parallax", "--scale-per", "frame"]) == 2
     assert "--sequence-scale parallax needs --scale-per sequence" in capsys.readouterr().err
+    assert main([*base, "--sequence-scale", "parallax", "--parallax-refine-steps", "-1"]) == 2
+    assert "--parallax-refine-steps must be >= 0" in capsys.readouterr().err
 
 
 def seq_scales(report: dict, name: str) -> list[float]:

@@ -24,6 +24,9 @@ from mgdepth.errors import MgdepthError
 from mgdepth.metric_scale import SequenceScale
 
 TRANSLATION_MODES = ("sequence", "frame", "posenet")
+# The parallax scale's poses are refined photometrically first: with PoseNet's own rotations the image-wide
+# search absorbs a rotation error (docs/metric.md: within 2 % on 12 of 13 drives at 0, 13 of 13 at 30).
+PARALLAX_REFINE_STEPS = 30
 
 
 @dataclass

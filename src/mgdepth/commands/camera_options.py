@@ -78,6 +78,30 @@ def add_plane_fit_arguments(parser: argparse.ArgumentParser, when: str) -> None:
     )
 
 
+def add_parallax_refine_argument(parser: argparse.ArgumentParser) -> None:
+    """``--parallax-refine-steps``: the photometric pose refinement of the parallax scale's pass."""
+    from mgdepth.metric_trajectory import PARALLAX_REFINE_STEPS
+
+    parser.add_argument(
+        "--parallax-refine-steps",
+        type=int,
+        default=PARALLAX_REFINE_STEPS,
+        metavar="N",
+        help="with --sequence-scale parallax: refine each step's pose photometrically for N steps "
+        f"before the length searches (default {PARALLAX_REFINE_STEPS}; 0: PoseNet's poses, faster, "
+        "more often off by more than 2 %% where PoseNet's rotation is off; docs/metric.md)",
+    )
+
+
+def parallax_refine_steps(args: argparse.Namespace) -> int:
+    from mgdepth.errors import MgdepthError
+
+    steps = args.parallax_refine_steps
+    if steps < 0:
+        raise MgdepthError(f"--parallax-refine-steps must be >= 0, got {steps}")
+    return steps
+
+
 def describe_plane_fit(options: dict) -> str:
     """How the road plane is fitted, for the commands' summaries."""
     if options.get("camera_pitch_deg") is None:

@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "parallax agrees with the translation the road gives (docs/metric.md; needs a moving camera, "
         "falls back to road otherwise; measured with --camera-pitch, worse with the free plane fit)",
     )
+    from mgdepth.commands.camera_options import add_parallax_refine_argument
+
+    add_parallax_refine_argument(parser)
     parser.add_argument(
         "--pointcloud",
         type=Path,
@@ -62,13 +65,18 @@ class DepthMetric:
     docstring). ``prepare`` runs before the network, ``finish`` after it."""
 
     def __init__(self, args: argparse.Namespace, single_image: bool) -> None:
-        from mgdepth.commands.camera_options import camera_sources_given, plane_fit_options
+        from mgdepth.commands.camera_options import (
+            camera_sources_given,
+            parallax_refine_steps,
+            plane_fit_options,
+        )
         from mgdepth.metric_scale import check_camera_height
 
         self.args = args
         self.out: Path = args.out
         self.height = None if args.camera_height is None else check_camera_height(args.camera_height)
         self.fit_options = plane_fit_options(args)
+        self.parallax_refine_steps = parallax_refine_steps(args)
         if args.pointcloud_max_depth is not None and not args.pointcloud_max_depth > 0:
             raise MgdepthError(f"--pointcloud-max-depth must be positive, got {args.pointcloud_max_depth}")
         if args.pointcloud is not None and args.pointcloud.suffix.lower() != ".ply":
@@ -185,7 +193,7 @@ class DepthMetric:
             try:
                 result = model.predict_metric_trajectory(
                     itertools.chain([first], stream), cameras[0].K, self.height, batch_size=batch_size,
-                    parallax=True, **self.fit_options,
+                    refine_steps=self.parallax_refine_steps, parallax=True, **self.fit_options,
                 )
             except MgdepthError as err:
                 self.parallax[key] = {"scale": None, "reason": str(err)}
@@ -193,7 +201,8 @@ class DepthMetric:
             finally:
                 stream.close()
             summary = result.summary()
-            entry = {"road_plane_scale": result.scale, "scale": result.parallax_depth_scale}
+            entry = {"road_plane_scale": result.scale, "scale": result.parallax_depth_scale,
+                     "refine_steps": self.parallax_refine_steps}
             for name in ("length_factor", "image_length_factor", "steps_with_factor", "steps"):
                 entry[name] = summary[name]
             if result.parallax_depth_scale is None:
@@ -266,6 +275,10 @@ class DepthMetric:
             text += f" ({kept} kept the road's scale: reasons in {self.out / INFO_NAME})"
         if self.refused:
             text += f"; {self.refused} frame(s) refused (no road plane; reasons in {self.out / INFO_NAME})"
+        if self.sequences and self.args.scale_per == "sequence" and self.args.sequence_scale == "road":
+            text += ("; the road plane's sequence scale measured 2-6 % high on the built-in world: "
+                     "--sequence-scale parallax with --camera-pitch scales by the video's parallax instead "
+                     "(within 2 % there; docs/metric.md)")
         return text
 
     def write_info(self) -> None:

@@ -124,8 +124,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sequence-scale parallax writes it (generic protocol, --checkpoint, consecutive test frames; "
         "measured with --camera-pitch)",
     )
-    from mgdepth.commands.camera_options import add_plane_fit_arguments
+    from mgdepth.commands.camera_options import add_parallax_refine_argument, add_plane_fit_arguments
 
+    add_parallax_refine_argument(parser)
     add_plane_fit_arguments(parser, "with --scaling camera-height")
     parser.add_argument(
         "--min-depth", type=float, default=1e-3, help="lower depth bound in metres (default 1e-3)"
@@ -364,7 +365,7 @@ def resolve_scaling(args: argparse.Namespace) -> str:
 def parallax_sequence_scales(samples: list, args: argparse.Namespace) -> dict[str, float]:
     """``--sequence-scale parallax``: each scene's ``parallax_depth_scale`` from the metric trajectory
     of its test frames (which must be consecutive frames of one camera)."""
-    from mgdepth.commands.camera_options import plane_fit_options
+    from mgdepth.commands.camera_options import parallax_refine_steps, plane_fit_options
     from mgdepth.evaluation.camera_height import sequence_of
     from mgdepth.evaluation.predictions import load_depth_model
 
@@ -388,7 +389,7 @@ def parallax_sequence_scales(samples: list, args: argparse.Namespace) -> dict[st
         K, _ = members[0].load_intrinsics()  # at the images' own size
         result = model.predict_metric_trajectory(
             (m.load_image() for m in members), K, args.camera_height, batch_size=args.batch_size,
-            parallax=True, **plane_fit_options(args),
+            refine_steps=parallax_refine_steps(args), parallax=True, **plane_fit_options(args),
         )
         if result.parallax_depth_scale is not None:
             scales[scene] = result.parallax_depth_scale
