@@ -298,8 +298,8 @@ def test_predict_depth_refuses_frames_without_road_until_a_scale_exists(tmp_path
 
     args = argparse.Namespace(
         out=tmp_path, camera_height=1.3, max_tilt=15.0, pointcloud=None, pointcloud_max_depth=None,
-        scale_per="sequence", sequence_scale="road", overwrite=False, intrinsics=None, hfov=None,
-        calibration=None, colmap=None,
+        scale_per="sequence", sequence_scale="road", parallax_refine_steps=30, overwrite=False,
+        intrinsics=None, hfov=None, calibration=None, colmap=None,
     )
     metric = DepthMetric(args, single_image=False)
     camera = Camera(intrinsics(), "test", (H, W))
