@@ -10,6 +10,7 @@ any time.
 
     python tools/learning_curve.py RUN --data world64c --pose-data world64c world9000 --out RUN/curve
     python tools/learning_curve.py RUN --data world64c --out RUN/curve --table   # print the table only
+    python tools/learning_curve.py RUN --data world64c --steps 5000 6000         # only these copies
 """
 
 from __future__ import annotations
@@ -136,13 +137,16 @@ def main() -> None:
     ap.add_argument("--out", type=Path, help="the per-copy figures' folder (default RUN/learning_curve)")
     ap.add_argument("--watch", type=float, default=0.0, help="poll every S seconds until the run stops")
     ap.add_argument("--table", action="store_true", help="only print the table of what is scored")
+    ap.add_argument("--steps", type=int, nargs="+", help="score only the copies of these steps")
     args = ap.parse_args()
+    wanted = set(args.steps) if args.steps else None
     out = args.out or args.run / "learning_curve"
     out.mkdir(parents=True, exist_ok=True)
     while not args.table:
         for step, checkpoint in kept_checkpoints(args.run / "checkpoints"):
             depth_file, pose_files = figure_files(out, step, args.pose_data)
-            if all(f.exists() for f in (depth_file, *pose_files)):
+            skipped = wanted is not None and step not in wanted
+            if skipped or all(f.exists() for f in (depth_file, *pose_files)):
                 continue
             t0 = time.perf_counter()
             depth = score_depth(checkpoint, args.data, depth_file)
