@@ -177,6 +177,37 @@ def test_discriminator_shortcut_shows_as_the_gap_with_the_border_removed():
     assert acc_v["d_acc"] == 0.5
 
 
+def test_real_fake_auc_against_hand_counted_pairs():
+    from mgdepth.evaluation.separability import real_fake_auc
+
+    # real 3 beats both fakes, 1 beats 0 only, 2 beats 0 and ties 2 (a half): 4.5 of 6 pairs
+    assert real_fake_auc([3.0, 1.0, 2.0], [0.0, 2.0]) == pytest.approx(4.5 / 6)
+    assert real_fake_auc(np.ones((2, 2)), np.ones(3)) == 0.5  # all tied: no separation
+    assert real_fake_auc([1.0, 2.0], [-1.0, 0.5]) == 1.0 and real_fake_auc([-1.0], [0.0]) == 0.0
+    assert np.isnan(real_fake_auc([], [1.0]))
+
+
+class _BorderRanker(torch.nn.Module):
+    """Calls every input real (logit > 0), but scores inputs with a defined left column higher: a border
+    shortcut that accuracy at logit 0 cannot see."""
+
+    def forward(self, x):
+        return 1.0 + (x[:, :, :, 0].abs().sum((1, 2)) > 0).float()
+
+
+def test_a_border_shortcut_of_a_discriminator_that_calls_everything_real_shows_in_the_auc():
+    B, S, H, W = 2, 2, 8, 8
+    tgt = torch.rand(B, 3, H, W) + 0.1
+    valid = torch.ones(B, S, 1, H, W)
+    valid[..., 0] = 0
+    synth = tgt[:, None].repeat(1, S, 1, 1, 1) * valid
+    out = GeneratorOutput([torch.ones(B, 1, H, W)], torch.zeros(B, S, 6), None, synth, valid)
+    acc = discriminator_accuracy(_BorderRanker(), out, {"tgt": tgt}, resolve_config("basic+scale+gan"))
+    assert acc["d_acc"] == 0.5 and acc["d_acc_no_border"] == 0.5  # accuracy: no gap ...
+    assert acc["d_auc"] == 1.0 and acc["d_auc_no_border"] == 0.5  # ... the AUC: the whole shortcut
+    assert acc["d_auc_shifted"] == 1.0  # exact but blurred reals have no border: ranked above the fakes
+
+
 class _BlurDetector(torch.nn.Module):
     """Says "real" exactly when the image is sharp (strong pixel-to-pixel differences inside it): a
     discriminator that tells images apart by the warp's bilinear blur, not by reconstruction."""
@@ -216,6 +247,7 @@ def test_a_resampling_shortcut_shows_in_shifted_reals_and_warp_fraction_removes_
     acc = discriminator_accuracy(detector, out, {"tgt": tgt}, cfg)
     assert acc["d_acc"] == 1.0 and acc["d_acc_no_border"] == 1.0  # no border, still perfect ...
     assert acc["d_shifted_real"] == 0.0  # ... because it calls a blurred real fake
+    assert acc["d_auc_shifted"] <= 0.5  # and does not rank an exact reconstruction above a fake
     fixed = resolve_config("basic+scale+gan", ["disc_real_resample=warp_fraction"])
     assert torch.allclose(adversarial_inputs(out, {"tgt": tgt}, fixed)[0], real_blurred, atol=1e-6)
     assert discriminator_accuracy(detector, out, {"tgt": tgt}, fixed)["d_acc"] == 0.5  # blur tells nothing

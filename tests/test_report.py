@@ -65,6 +65,7 @@ def test_report_command_writes_self_contained_html_and_metrics(report_run, tmp_p
     assert len(sources) == 3 * 4 + 2 * 8 + 2 + 2
     assert "Depth per class" in page and "What MaskNet masks" in page
     assert "out-of-view border zeroed in both" in page  # the discriminator-shortcut rows
+    assert "AUC (real above fake)" in page
     summary = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))
     by_class = summary["depth"]["by_class"]
     assert set(by_class["model"]) >= {"ground", "objects"} and "layout" in by_class

@@ -5,7 +5,8 @@
 * Discriminator accuracy on its real/fake inputs as trained (Eq. (11), Eq. (13) and Eq. (14), or
   Eq. (16)), and on the same inputs with the out-of-view border zeroed in both. A discriminator that
   tells them apart by the border of the warp, not by the reconstruction, loses that accuracy when the
-  border is removed.
+  border is removed; the area under the ROC curve of its logits shows the same free of the threshold
+  (:mod:`mgdepth.evaluation.separability`), also when it calls every input real.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from mgdepth.data.classes import MOVING_CAR, read_class_map
 from mgdepth.data.prepared import Scene, image_size, read_depth
 from mgdepth.evaluation.depth import resize_bilinear
 from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
+from mgdepth.evaluation.separability import real_fake_auc
 from mgdepth.geometry import half_pixel_shift
 from mgdepth.io import read_image
 
@@ -113,7 +115,11 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
             "accuracy_no_border": _accuracy(rv, fv),
             "real_accuracy_no_border": float((rv > 0).mean()),
             "fake_accuracy_no_border": float((fv < 0).mean()),
-            # The real target resampled half a pixel: called fake, D tells images by resampling blur.
+            "auc": real_fake_auc(r, f),
+            "auc_no_border": real_fake_auc(rv, fv),
+            # The real target resampled half a pixel: called fake, D tells images by resampling blur;
+            # ranked below the fakes (AUC < 0.5) although it reconstructs the target exactly, the same.
             "shifted_real_called_real": float((np.concatenate(shifted_l) > 0).mean()),
+            "auc_shifted": real_fake_auc(np.concatenate(shifted_l), f),
         }
     return MaskNetEvaluation(mask_coverage(masks, cats, theta), disc, len(masks), example)

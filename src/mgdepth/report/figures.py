@@ -20,7 +20,10 @@ from PIL import Image
 from mgdepth.run_folder import METRICS_FILE
 
 TRAIN_CURVES = ("total", "rec", "smooth", "scale", "mask", "gan")
-VAL_CURVES = ("photometric", "abs_rel", "abs_rel_objects", "objects_visible", "d_acc", "d_acc_no_border")
+VAL_CURVES = (
+    "photometric", "abs_rel", "abs_rel_objects", "objects_visible", "d_acc", "d_acc_no_border", "d_auc",
+    "d_auc_no_border",
+)
 
 
 # --------------------------------------------------------------------------- pictures

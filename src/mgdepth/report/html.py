@@ -315,19 +315,23 @@ def _masknet_tables(ev: Evaluation) -> str:
     if d:
         html += (
             "<h3>Discriminator on the same pairs</h3><table><thead><tr><th>inputs</th><th>accuracy</th>"
-            "<th>on real</th><th>on fake</th></tr></thead><tbody>"
+            "<th>on real</th><th>on fake</th><th>AUC (real above fake)</th></tr></thead><tbody>"
             f"<tr><td>as trained</td><td>{_fmt(d['accuracy'])}</td><td>{_fmt(d['real_accuracy'])}</td>"
-            f"<td>{_fmt(d['fake_accuracy'])}</td></tr>"
+            f"<td>{_fmt(d['fake_accuracy'])}</td><td>{_fmt(d.get('auc'))}</td></tr>"
             f"<tr><td>out-of-view border zeroed in both</td><td>{_fmt(d['accuracy_no_border'])}</td>"
-            f"<td>{_fmt(d['real_accuracy_no_border'])}</td><td>{_fmt(d['fake_accuracy_no_border'])}</td></tr>"
+            f"<td>{_fmt(d['real_accuracy_no_border'])}</td><td>{_fmt(d['fake_accuracy_no_border'])}</td>"
+            f"<td>{_fmt(d.get('auc_no_border'))}</td></tr>"
             "<tr><td>real target resampled half a pixel (no reconstruction error)</td><td></td>"
-            f"<td>{_fmt(d.get('shifted_real_called_real'))}</td><td></td></tr>"
+            f"<td>{_fmt(d.get('shifted_real_called_real'))}</td><td></td><td>{_fmt(d.get('auc_shifted'))}</td></tr>"
             "</tbody></table>"
             '<p class="caption">A discriminator that separates real from fake by the black border of the '
             "warp rather than by the reconstruction loses accuracy when the border is removed from both: "
-            "the gap between the two rows is the shortcut. The last row feeds it the real target shifted by "
-            "half a pixel, which blurs it as a warp does but reconstructs it exactly: a discriminator that "
-            "calls those fake tells images apart by resampling blur, not by reconstruction.</p>"
+            "the gap between the two rows is the shortcut. The AUC (the chance that a real input scores "
+            "above a fake one; 0.5 = no separation) shows that gap also when the discriminator calls every "
+            "input real or every input fake, where both accuracies are 0.5. The last row feeds it the real "
+            "target shifted by half a pixel, which blurs it as a warp does but reconstructs it exactly: a "
+            "discriminator that calls those fake, or ranks them below the fakes (AUC of shifted reals "
+            "against fakes below 0.5), tells images apart by resampling blur, not by reconstruction.</p>"
         )
     if mn.example is not None:
         m, cat = mn.example
@@ -554,7 +558,9 @@ def format_summary(ev: Evaluation) -> str:
         if d:
             text += (
                 f"\ndiscriminator accuracy {_fmt(d['accuracy'])}, "
-                f"border removed {_fmt(d['accuracy_no_border'])}, "
-                f"half-pixel-shifted real called real {_fmt(d.get('shifted_real_called_real'))}"
+                f"border removed {_fmt(d['accuracy_no_border'])} (AUC {_fmt(d.get('auc'))} / "
+                f"{_fmt(d.get('auc_no_border'))}), "
+                f"half-pixel-shifted real called real {_fmt(d.get('shifted_real_called_real'))} "
+                f"(AUC against the fakes {_fmt(d.get('auc_shifted'))})"
             )
     return text

@@ -20,6 +20,7 @@ from mgdepth.data.classes import CLASS_GROUPS
 from mgdepth.evaluation.depth import METRIC_KEYS, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.evaluation.object_contrast import evaluate_object_contrast
+from mgdepth.evaluation.separability import real_fake_auc
 from mgdepth.geometry import (
     depth_consistency_pair,
     disparity_to_depth,
@@ -329,7 +330,11 @@ def discriminator_accuracy(disc, out: GeneratorOutput, batch: dict[str, torch.Te
     """D's accuracy on its real/fake inputs, and on the same inputs with the out-of-view border zeroed
     in both: a discriminator that separates them by the border loses that accuracy when it is removed.
     ``d_shifted_real``: the fraction of half-pixel-shifted real targets it calls real (a discriminator
-    that tells images by resampling blur calls them fake).
+    that tells images by resampling blur calls them fake). ``d_auc`` / ``d_auc_no_border``: the same
+    separation free of the threshold (:func:`mgdepth.evaluation.separability.real_fake_auc`), which
+    still shows a border shortcut when D calls every input real. ``d_auc_shifted``: the AUC of the
+    shifted reals against the fakes; they reconstruct the target exactly, so a D that judges
+    reconstruction ranks them above the fakes (> 0.5) and one that judges blur below them.
     """
     target, synthesized, mask, disc_valid = gan_operands(out, batch, cfg)
     mode, theta = cfg.mask_processing, cfg.theta
@@ -346,6 +351,9 @@ def discriminator_accuracy(disc, out: GeneratorOutput, batch: dict[str, torch.Te
         "d_acc_real": float((r > 0).float().mean()),
         "d_acc_fake": float((f < 0).float().mean()),
         "d_acc_no_border": _accuracy(rv, fv),
+        "d_auc": real_fake_auc(r.cpu(), f.cpu()),
+        "d_auc_no_border": real_fake_auc(rv.cpu(), fv.cpu()),
+        "d_auc_shifted": real_fake_auc(sh.cpu(), f.cpu()),
         "d_shifted_real": float((sh > 0).float().mean()),
     }
 
