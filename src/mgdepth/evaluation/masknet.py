@@ -108,6 +108,7 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
     if real_l:
         r, f = np.concatenate(real_l), np.concatenate(fake_l)
         rv, fv = np.concatenate(real_nb), np.concatenate(fake_nb)
+        sh = np.concatenate(shifted_l)
         disc = {
             "accuracy": _accuracy(r, f),
             "real_accuracy": float((r > 0).mean()),
@@ -119,7 +120,7 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
             "auc_no_border": real_fake_auc(rv, fv),
             # The real target resampled half a pixel: called fake, D tells images by resampling blur;
             # ranked below the fakes (AUC < 0.5) although it reconstructs the target exactly, the same.
-            "shifted_real_called_real": float((np.concatenate(shifted_l) > 0).mean()),
-            "auc_shifted": real_fake_auc(np.concatenate(shifted_l), f),
+            "shifted_real_called_real": float((sh > 0).mean()),
+            "auc_shifted": real_fake_auc(sh, f),
         }
     return MaskNetEvaluation(mask_coverage(masks, cats, theta), disc, len(masks), example)

@@ -9,6 +9,7 @@ rank real above fake, 1 = every real above every fake.
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import rankdata
 
 
 def real_fake_auc(real_scores, fake_scores) -> float:
@@ -27,7 +28,5 @@ def real_fake_auc(real_scores, fake_scores) -> float:
     fake = np.asarray(fake_scores, dtype=np.float64).ravel()
     if real.size == 0 or fake.size == 0:
         return float("nan")
-    values, inverse, counts = np.unique(np.concatenate([real, fake]), return_inverse=True, return_counts=True)
-    average_rank = np.cumsum(counts) - (counts - 1) / 2.0  # 1-based ranks, ties share their mean
-    rank_sum = average_rank[inverse[: real.size]].sum()
+    rank_sum = rankdata(np.concatenate([real, fake]))[: real.size].sum()  # 1-based, ties share their mean
     return float((rank_sum - real.size * (real.size + 1) / 2.0) / (real.size * fake.size))
