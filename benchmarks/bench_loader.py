@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mgdepth.camera.intrinsics import resize_intrinsics
 from mgdepth.data.prepared import SnippetDataset, build_loader, set_loader_epoch
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
-from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.io import read_image
 from mgdepth.perf import gemm_gflops, peak_rss_mib
 

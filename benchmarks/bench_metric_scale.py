@@ -148,7 +148,7 @@ def pitch_figures(world: Path, checkpoint: Path, angles: list[float], every: int
     from mgdepth.api import load_model
     from mgdepth.data.prepared import read_split
     from mgdepth.data.world import render_sequence, scene_seed
-    from mgdepth.metric_scale import estimate_scale
+    from mgdepth.metric.road_plane import estimate_scale
 
     settings = json.loads((world / "world.json").read_text())
     h, w, n = settings["height"], settings["width"], settings["frames_per_scene"]

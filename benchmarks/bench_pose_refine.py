@@ -1,4 +1,5 @@
-"""Photometric pose refinement (mgdepth.pose_refine) speed: pairs*steps per second per size and chunk.
+"""Photometric pose refinement (mgdepth.inference.pose_refine) speed: pairs*steps per second
+per size and chunk.
 
 Random images, a constant depth and a forward motion: the cost does not depend on the content. Beside
 every timing it prints the fp32 GEMM GFLOP/s measured just before (the machine is shared and noisy;
@@ -16,8 +17,8 @@ import time
 
 import torch
 
+from mgdepth.inference.pose_refine import refine_relative_poses
 from mgdepth.perf import gemm_gflops, peak_rss_mib, resolve_device
-from mgdepth.pose_refine import refine_relative_poses
 
 
 def _inputs(pairs: int, height: int, width: int, device: torch.device):

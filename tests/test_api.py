@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from mgdepth.api import load_model
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import axis_angle_to_matrix, pose_vec_to_mat
-from mgdepth.trajectory import chain_relative_poses, combine_snippet_transforms
+from mgdepth.poses.trajectory import chain_relative_poses, combine_snippet_transforms
 from tests.helpers import (
     HW,
     build_tiny_networks,

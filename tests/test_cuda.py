@@ -106,7 +106,7 @@ def test_mixed_precision_steps_on_cuda_stay_finite_and_train(mode):
 
 
 def test_pose_refinement_on_cuda_equals_the_cpus():
-    from mgdepth.pose_refine import refine_relative_poses
+    from mgdepth.inference.pose_refine import refine_relative_poses
     from tests.test_pose_refine import _perturbed, _scene
 
     tgt, src, depth, truth, K = _scene()

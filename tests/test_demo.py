@@ -143,7 +143,7 @@ def test_shipped_model_beats_constant_depth():
     except MgdepthError as err:
         pytest.skip(f"the shipped model is missing from this checkout: {err}")
     from mgdepth.api import load_model
-    from mgdepth.baselines import constant_depth
+    from mgdepth.evaluation.baselines import constant_depth
     from mgdepth.evaluation.depth import aggregate, evaluate_depth_pair
 
     model = load_model(checkpoint, device="cpu")

@@ -13,7 +13,7 @@ import torch
 
 from mgdepth.cli import main
 from mgdepth.errors import MgdepthError
-from mgdepth.export import export_networks, max_relative_difference, run_exported
+from mgdepth.inference.export import export_networks, max_relative_difference, run_exported
 from tests.helpers import build_tiny_networks, save_tiny_run, tiny_model_config
 
 RTOL = 1e-4

@@ -280,7 +280,7 @@ def test_odometry_calib_txt(scratch, content):
 @FUZZ
 @given(content=file_contents(CAM_TXT) | mutated("P2: " + ODOM_CALIB.splitlines()[2].split(":", 1)[1]))
 def test_cam_txt(scratch, content):
-    from mgdepth.data.prepared import read_intrinsics
+    from mgdepth.camera.cam_txt import read_intrinsics
 
     K = parse_or_refuse(read_intrinsics, write(scratch / "cam.txt", content))
     if K is not None:
@@ -494,7 +494,7 @@ finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
     fx=st.floats(1e-3, 1e5), fy=st.floats(1e-3, 1e5), cx=finite, cy=finite, skew=st.floats(-10, 10)
 )
 def test_intrinsics_round_trip(scratch, fx, fy, cx, cy, skew):
-    from mgdepth.data.prepared import read_intrinsics
+    from mgdepth.camera.cam_txt import read_intrinsics
     from mgdepth.data.prepared_format import format_intrinsics
 
     K = np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])

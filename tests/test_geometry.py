@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from mgdepth import geometry as g
-from mgdepth import intrinsics as intr
+from mgdepth.camera import intrinsics as intr
 from tests.plane_scene import intrinsics, two_views
 
 

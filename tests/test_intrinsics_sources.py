@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from mgdepth.cli import main
-from mgdepth.errors import MgdepthError
-from mgdepth.intrinsics_sources import (
+from mgdepth.camera.sources import (
     exif_camera,
     read_colmap_cameras,
     read_opencv_calibration,
     resolve_camera,
 )
+from mgdepth.cli import main
+from mgdepth.errors import MgdepthError
 
 OPENCV_YAML = """%YAML:1.0
 ---
@@ -202,7 +202,7 @@ def test_prepare_video_takes_exif_from_a_folder_of_photos_and_says_so(tmp_path, 
     assert code == 0
     printed = capsys.readouterr().out
     assert "intrinsics from EXIF FocalLengthIn35mmFilm 24 mm" in printed
-    from mgdepth.data.prepared import read_intrinsics
+    from mgdepth.camera.cam_txt import read_intrinsics
 
     f = 24 * math.hypot(64, 48) / math.hypot(36, 24) * 0.5  # then resized by 1/2
     np.testing.assert_allclose(read_intrinsics(out / "frames" / "cam.txt")[0, 0], f, rtol=1e-6)
@@ -220,9 +220,9 @@ def test_prepare_video_without_any_camera_source_says_what_to_give(tmp_path, cap
 def test_prepare_video_undistorts_with_a_calibration_file(tmp_path, capsys):
     """A COLMAP OPENCV camera with distortion: the written frames are the undistorted input,
     resized; without distortion they are the input, resized."""
+    from mgdepth.camera.undistort import Undistorter
     from mgdepth.data.augment import resize_image
     from mgdepth.io import read_image
-    from mgdepth.undistort import Undistorter
 
     folder = frames_folder(tmp_path, size=(48, 64))
     colmap = tmp_path / "cameras.txt"

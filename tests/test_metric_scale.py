@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mgdepth.cli import main
-from mgdepth.metric_scale import (
+from mgdepth.metric.road_plane import (
     NoGroundPlaneError,
     ScaleEstimate,
     SequenceScale,
@@ -293,8 +293,8 @@ def test_predict_depth_refuses_frames_without_road_until_a_scale_exists(tmp_path
     scale. Each refusal is recorded with its reason."""
     import argparse
 
+    from mgdepth.camera.sources import Camera
     from mgdepth.commands.depth_metric import DepthMetric
-    from mgdepth.intrinsics_sources import Camera
 
     args = argparse.Namespace(
         out=tmp_path, camera_height=1.3, max_tilt=15.0, pointcloud=None, pointcloud_max_depth=None,
@@ -330,7 +330,7 @@ def test_predict_depth_parallax_sequence_scale_is_the_metric_trajectorys(world, 
     from mgdepth.assets import shipped_checkpoint
     from mgdepth.data.prepared import load_scene
     from mgdepth.io import read_image
-    from mgdepth.metric_trajectory import PARALLAX_REFINE_STEPS
+    from mgdepth.metric.trajectory import PARALLAX_REFINE_STEPS
 
     scene = load_scene(world / "world_test_000")
     out = tmp_path / "pred"

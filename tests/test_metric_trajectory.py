@@ -1,4 +1,4 @@
-"""The metric trajectory's translation lengths, searched against the road (mgdepth.metric_trajectory)."""
+"""The metric trajectory's translation lengths, searched against the road (mgdepth.metric.trajectory)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from mgdepth.errors import MgdepthError
-from mgdepth.metric_scale import fit_ground_plane, road_pixels
-from mgdepth.metric_trajectory import metric_relative_poses
-from mgdepth.pose_refine import sequence_length_factor, translation_length_factors
+from mgdepth.inference.pose_refine import sequence_length_factor, translation_length_factors
+from mgdepth.metric.road_plane import fit_ground_plane, road_pixels
+from mgdepth.metric.trajectory import metric_relative_poses
 
 
 @pytest.fixture(scope="module")

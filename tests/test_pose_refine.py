@@ -1,4 +1,5 @@
-"""mgdepth.pose_refine: photometric refinement recovers a known pose on an exactly rendered scene (from a
+"""mgdepth.inference.pose_refine: photometric refinement recovers a known pose on an exactly rendered scene
+(from a
 perturbed start, whatever the depth scale), leaves the start alone at 0 steps, refuses bad inputs; the
 API and the demo's time estimate use it."""
 
@@ -12,7 +13,7 @@ import torch
 
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import pose_vec_to_mat
-from mgdepth.pose_refine import estimate_refine_seconds, refine_relative_poses
+from mgdepth.inference.pose_refine import estimate_refine_seconds, refine_relative_poses
 from tests.plane_scene import intrinsics, texture
 
 MOTION = (0.05, 0.0, 0.5, 0.0, 0.004, 0.0)  # forward drive with a 0.23 degree yaw, as the world's

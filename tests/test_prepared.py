@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from mgdepth.camera.intrinsics import resize_intrinsics
 from mgdepth.config import Config, resolve_config
 from mgdepth.data.prepared import (
     SnippetDataset,
@@ -22,7 +23,6 @@ from mgdepth.data.prepared import (
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import euler_to_matrix, rotate_view
-from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.io import atomic_save_image, atomic_write_text
 from mgdepth.poses import read_poses
 from mgdepth.train.batches import build_datasets, turn_sources

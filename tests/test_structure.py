@@ -13,17 +13,33 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "mgdepth"
 
-# The command-line layer: it may import anything; nothing below it may import it.
+ARCHITECTURE = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
+# The command-line layer: the only one whose imports may sit inside functions (start-up time).
 CLI_LAYER = ("mgdepth.cli", "mgdepth.__main__", "mgdepth.commands")
-# Only these may import the training package: training itself, the demo (which fine-tunes) and the CLI.
-MAY_IMPORT_TRAIN = ("mgdepth.train", "mgdepth.demo", *CLI_LAYER)
-# The two bottom layers (docs/architecture.md): base modules import only each other; the data layer
-# imports base and data only.
-BASE = (
-    "mgdepth.config", "mgdepth.poses", "mgdepth.intrinsics", "mgdepth.undistort", "mgdepth.io",
-    "mgdepth.safe_paths", "mgdepth.limits", "mgdepth.errors", "mgdepth.defaults", "mgdepth.perf",
-)  # fmt: skip
-DATA = ("mgdepth.data", "mgdepth.intrinsics_sources")
+
+
+def _layer_rows() -> list[tuple[int, str, tuple[str, ...]]]:
+    """(level, layer, modules) of each row of docs/architecture.md's layer table: the one layer table."""
+    text = ARCHITECTURE.read_text(encoding="utf-8")
+    table = text[text.index("<!-- layers:") :]
+    rows = []
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].isdigit():
+            rows.append((int(cells[0]), cells[1], tuple(re.findall(r"`(mgdepth[\w.]*)`", cells[2]))))
+        elif rows and not line.startswith("|"):
+            break
+    return rows
+
+
+def _row_of(module: str, rows) -> tuple[int, str] | None:
+    """The row whose longest module prefix holds ``module``."""
+    best = None
+    for level, layer, names in rows:
+        for name in names:
+            if (module == name or module.startswith(name + ".")) and (best is None or len(name) > best[2]):
+                best = (level, layer, len(name))
+    return None if best is None else best[:2]
 
 
 def _module_name(path: Path) -> str:
@@ -75,35 +91,35 @@ def _edges() -> list[tuple[str, str, int, bool]]:
     return edges
 
 
-def test_no_library_module_imports_the_command_line():
-    upward = [
-        f"{src}:{line} imports {dst}"
-        for src, dst, line, _ in _edges()
-        if not _within(src, CLI_LAYER) and _within(dst, CLI_LAYER)
-    ]
-    assert not upward, "library -> commands/cli edges:\n" + "\n".join(upward)
+def test_the_layer_table_names_every_module_once():
+    rows = _layer_rows()
+    assert len(rows) >= 10, "docs/architecture.md's layer table was not found"
+    named = [n for _, _, names in rows for n in names]
+    assert len(named) == len(set(named)), "a module is named in two rows"
+    unplaced = sorted(m for m in _modules() if _row_of(m, rows) is None)
+    assert not unplaced, "modules in no row of docs/architecture.md's layer table:\n" + "\n".join(unplaced)
 
 
-def test_inference_does_not_depend_on_training():
-    upward = [
-        f"{src}:{line} imports {dst}"
-        for src, dst, line, _ in _edges()
-        if _within(dst, ("mgdepth.train",)) and not _within(src, MAY_IMPORT_TRAIN)
-    ]
-    assert not upward, "edges into mgdepth.train from outside it:\n" + "\n".join(upward)
+def test_imports_point_down_the_layers():
+    """An edge may stay in its row or go to a lower level; never up, never to a sibling row of its level
+    (function-local imports counted)."""
+    rows = _layer_rows()
+    bad = []
+    for src, dst, line, _ in _edges():
+        if dst == "mgdepth":  # the package itself: its version
+            continue
+        (src_level, src_layer), (dst_level, dst_layer) = _row_of(src, rows), _row_of(dst, rows)
+        if dst_level > src_level or (dst_level == src_level and dst_layer != src_layer):
+            bad.append(f"{src}:{line} ({src_layer}) imports {dst} ({dst_layer})")
+    assert not bad, "imports against docs/architecture.md's layers:\n" + "\n".join(bad)
 
 
-def test_the_data_and_base_layers_import_nothing_above_them():
-    upward = [
-        f"{src}:{line} imports {dst}"
-        for src, dst, line, _ in _edges()
-        if dst != "mgdepth"
-        and (
-            (_within(src, BASE) and not _within(dst, BASE))
-            or (_within(src, DATA) and not _within(dst, DATA + BASE))
-        )
-    ]
-    assert not upward, "edges out of the bottom layers:\n" + "\n".join(upward)
+def test_the_layer_rule_catches_an_upward_import():
+    rows = _layer_rows()
+    inference, report = _row_of("mgdepth.inference.model", rows), _row_of("mgdepth.report.html", rows)
+    training = _row_of("mgdepth.train.step", rows)
+    assert report[0] > inference[0]  # inference importing report/ would point up
+    assert training[0] == report[0] and training[1] != report[1]  # siblings: neither imports the other
 
 
 def test_function_local_imports_only_in_the_command_line_layer():
@@ -117,8 +133,8 @@ def test_function_local_imports_only_in_the_command_line_layer():
 
 def test_module_imports_have_no_cycles():
     graph: dict[str, set[str]] = {}
-    for src, dst, _, in_function in _edges():
-        if not in_function and src != dst:
+    for src, dst, _, _ in _edges():  # function-local imports count: a cycle hidden in a function is one
+        if src != dst:
             graph.setdefault(src, set()).add(dst)
     # A package's __init__ re-exporting its submodules is not a cycle with them.
     for src in graph:

@@ -1,14 +1,14 @@
 """Lens undistortion: a synthetic distorted grid (radial-tangential and fisheye) comes out straight.
 
 The distorted images are made here with OpenCV's published models written out in the test and
-inverted per pixel by fixed-point iteration, independently of mgdepth.undistort."""
+inverted per pixel by fixed-point iteration, independently of mgdepth.camera.undistort."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from mgdepth.undistort import Undistorter
+from mgdepth.camera.undistort import Undistorter
 
 H, W = 120, 160
 K = np.array([[110.0, 0, 79.5], [0, 110.0, 59.5], [0, 0, 1]])

@@ -7,9 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mgdepth.camera.cam_txt import read_intrinsics
 from mgdepth.cli import main
 from mgdepth.data.augment import resize_image
-from mgdepth.data.prepared import SnippetDataset, list_frames, read_intrinsics, read_split
+from mgdepth.data.prepared import SnippetDataset, list_frames, read_split
 from mgdepth.data.video import aspect_crop_box, subsample_keep
 from mgdepth.io import atomic_save_image, read_image
 

@@ -25,7 +25,7 @@ from mgdepth.api import load_model
 from mgdepth.data.classes import GROUND, read_class_map
 from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
 from mgdepth.io import read_image
-from mgdepth.metric_scale import estimate_scale
+from mgdepth.metric.road_plane import estimate_scale
 
 HEIGHT = 1.65
 BANDS = 4  # bands of rows in the lower half, bottom first

@@ -2,7 +2,8 @@
 poses refined first").
 
 For every test scene of each world (ground truth and poses needed), the translation-length search
-(:func:`mgdepth.pose_refine.translation_length_factors`) over the road pixels and over every in-view pixel,
+(:func:`mgdepth.inference.pose_refine.translation_length_factors`) over the road pixels and over every
+in-view pixel,
 with three sets of relative poses: PoseNet's, the true rotations with PoseNet's translations, and PoseNet's
 refined photometrically for ``--refine-steps`` steps. Each gives a parallax scale, ``road scale x road
 factor / image factor`` (the path-length-weighted factors, as the API aggregates them), whose error is taken
@@ -21,12 +22,12 @@ import numpy as np
 import torch
 
 from mgdepth.api import _KeptFrames, load_model
+from mgdepth.camera.intrinsics import resize_intrinsics
 from mgdepth.data.prepared import load_scene, read_depth, read_split
 from mgdepth.geometry import disparity_to_depth
-from mgdepth.intrinsics import resize_intrinsics
+from mgdepth.inference.pose_refine import sequence_length_factor, translation_length_factors
 from mgdepth.io import read_image
-from mgdepth.metric_scale import estimate_scale, road_pixels
-from mgdepth.pose_refine import sequence_length_factor, translation_length_factors
+from mgdepth.metric.road_plane import estimate_scale, road_pixels
 from mgdepth.poses import rigid_inverse
 
 HEIGHT = 1.65

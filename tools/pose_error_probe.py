@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from mgdepth.api import load_model
-from mgdepth.baselines import straight_line_trajectory
 from mgdepth.data.prepared import load_scene, read_split
+from mgdepth.evaluation.baselines import straight_line_trajectory
 from mgdepth.evaluation.odometry import evaluate_trajectory
 from mgdepth.evaluation.pose_breakdown import frame_to_frame, pose_error_breakdown
 from mgdepth.io import read_image

@@ -1,6 +1,7 @@
 """Is PoseNet's remaining rotation error the depth's fault? (issue 11)
 
-Refines PoseNet's frame-to-frame poses photometrically (:mod:`mgdepth.pose_refine`, Eq. (4), ``--steps``
+Refines PoseNet's frame-to-frame poses photometrically (:mod:`mgdepth.inference.pose_refine`, Eq. (4),
+``--steps``
 Adam steps per pair) once against the model's own depth and once against the true depth of the built-in
 world, median-scaled per frame to the model's depth (the true *shape* at the model's scale), and prints
 for each of two test drives the trajectory's t_err, the rotation scale and error per frame, the yaw slope
@@ -20,15 +21,15 @@ import torch
 from pose_error_probe import slope, yaw_pitch_deg
 
 from mgdepth.api import load_model
+from mgdepth.camera.intrinsics import resize_intrinsics
 from mgdepth.data.prepared import load_scene
 from mgdepth.evaluation.odometry import evaluate_trajectory
 from mgdepth.evaluation.pose_breakdown import frame_to_frame, pose_error_breakdown
 from mgdepth.geometry import disparity_to_depth
-from mgdepth.intrinsics import resize_intrinsics
+from mgdepth.inference.pose_refine import refine_relative_poses
 from mgdepth.io import read_image, read_npy
-from mgdepth.pose_refine import refine_relative_poses
 from mgdepth.poses import rigid_inverse
-from mgdepth.trajectory import chain_relative_poses
+from mgdepth.poses.trajectory import chain_relative_poses
 
 CHUNK = 32
 

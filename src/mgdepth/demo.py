@@ -7,7 +7,7 @@ Stages, all inside one wall-clock budget (default 10 minutes on a 2-core CPU):
    as ``mgdepth train --init-from``), or train a new model with ``from_scratch``, until the budget minus
    the evaluation's share is spent (the loop's ``deadline``);
 3. evaluate depth on the held-out test frames and the full trajectory of the test sequence, beside the
-   baselines of :mod:`mgdepth.baselines`;
+   baselines of :mod:`mgdepth.evaluation.baselines`;
 4. write the run folder (config, checkpoints, metrics.jsonl, TensorBoard events) plus ``report.html``
    and ``metrics.json`` (:mod:`mgdepth.report`).
 """
@@ -33,9 +33,9 @@ from mgdepth.config import apply_overrides, resolve_config
 from mgdepth.data.world import held_out_seed
 from mgdepth.defaults import DEMO_MINUTES, DEMO_SCENES, HELD_OUT_FRAMES, HELD_OUT_TEST_FRAMES, REFINE_STEPS
 from mgdepth.errors import MgdepthError
+from mgdepth.inference.pose_refine import estimate_refine_seconds
 from mgdepth.io import atomic_write_json
 from mgdepth.perf import fast_bf16, resolve_device
-from mgdepth.pose_refine import estimate_refine_seconds
 from mgdepth.report import evaluate_run, held_out_data, report_paths, write_outputs
 from mgdepth.run_folder import (
     CHECKPOINTS_DIR,

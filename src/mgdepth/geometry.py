@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-# Intrinsics in numpy (resize, crop, flip) are mgdepth.intrinsics; the batched torch scaling is here.
+# Intrinsics in numpy (resize, crop, flip) are mgdepth.camera.intrinsics; the batched torch scaling is here.
 
 
 def disparity_to_depth(disparity):

@@ -1,6 +1,6 @@
 """The camera options shared by ``prepare video``, ``predict-depth`` and ``predict-trajectory``:
-intrinsics from several sources (mgdepth.intrinsics_sources) and metric scale from a camera height
-(mgdepth.metric_scale). Argparse glue, like the preparers' own; no torch here (``mgdepth --help``
+intrinsics from several sources (mgdepth.camera.sources) and metric scale from a camera height
+(mgdepth.metric.road_plane). Argparse glue, like the preparers' own; no torch here (``mgdepth --help``
 builds these parsers)."""
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def add_camera_height_arguments(parser: argparse.ArgumentParser, what: str) -> N
 
 def add_plane_fit_arguments(parser: argparse.ArgumentParser, when: str) -> None:
     """``--max-tilt``, ``--camera-pitch``, ``--camera-roll``: how the road plane is fitted."""
-    from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG
+    from mgdepth.metric.road_plane import DEFAULT_MAX_TILT_DEG
 
     parser.add_argument(
         "--max-tilt",
@@ -80,7 +80,7 @@ def add_plane_fit_arguments(parser: argparse.ArgumentParser, when: str) -> None:
 
 def add_parallax_refine_argument(parser: argparse.ArgumentParser) -> None:
     """``--parallax-refine-steps``: the photometric pose refinement of the parallax scale's pass."""
-    from mgdepth.metric_trajectory import PARALLAX_REFINE_STEPS
+    from mgdepth.metric.trajectory import PARALLAX_REFINE_STEPS
 
     parser.add_argument(
         "--parallax-refine-steps",
@@ -111,7 +111,7 @@ def describe_plane_fit(options: dict) -> str:
 
 
 def plane_fit_options(args: argparse.Namespace) -> dict:
-    """The keyword arguments of :func:`mgdepth.metric_scale.fit_ground_plane` the options give,
+    """The keyword arguments of :func:`mgdepth.metric.road_plane.fit_ground_plane` the options give,
     checked (a bad value is an error naming the option)."""
     from mgdepth.errors import MgdepthError
 
@@ -134,9 +134,9 @@ def camera_sources_given(args: argparse.Namespace) -> bool:
 
 
 def camera_from_args(args: argparse.Namespace, hw: tuple[int, int], scene_K=None, exif_image=None):
-    """The :class:`mgdepth.intrinsics_sources.Camera` of frames of size ``hw``, or None."""
+    """The :class:`mgdepth.camera.sources.Camera` of frames of size ``hw``, or None."""
+    from mgdepth.camera.sources import resolve_camera
     from mgdepth.errors import MgdepthError
-    from mgdepth.intrinsics_sources import resolve_camera
 
     if getattr(args, "colmap_camera", None) is not None and getattr(args, "colmap", None) is None:
         raise MgdepthError("--colmap-camera picks a camera of --colmap CAMERAS_TXT; add --colmap.")

@@ -70,7 +70,7 @@ class DepthMetric:
             parallax_refine_steps,
             plane_fit_options,
         )
-        from mgdepth.metric_scale import check_camera_height
+        from mgdepth.metric.road_plane import check_camera_height
 
         self.args = args
         self.out: Path = args.out
@@ -156,7 +156,7 @@ class DepthMetric:
 
     def prepare(self, image: np.ndarray, source: Path | None):
         """(image to predict, its camera or None): undistorted when the camera has distortion."""
-        from mgdepth.undistort import undistorter_for
+        from mgdepth.camera.undistort import undistorter_for
 
         camera = self._camera(tuple(image.shape[:2]), source)
         if camera is None or not camera.distorted:
@@ -211,7 +211,7 @@ class DepthMetric:
 
     def finish(self, base: Path, depth: np.ndarray, camera) -> np.ndarray | None:
         """The depth to write (metric with --camera-height), or None for a refused frame."""
-        from mgdepth.metric_scale import SequenceScale, estimate_scale
+        from mgdepth.metric.road_plane import SequenceScale, estimate_scale
 
         name = str(base.relative_to(self.out))
         record: dict = {"units": self.units}
@@ -251,7 +251,7 @@ class DepthMetric:
     def write_extra(self, paths: dict[str, Path], depth: np.ndarray, image: np.ndarray, camera) -> None:
         if "ply" not in paths:
             return
-        from mgdepth.pointcloud import write_point_cloud
+        from mgdepth.metric.pointcloud import write_point_cloud
 
         comment = f"mgdepth predict-depth; units {self.units}; camera frame x right, y down, z forward"
         write_point_cloud(paths["ply"], depth, camera.K, image, self.args.pointcloud_max_depth, comment)

@@ -225,8 +225,8 @@ def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 def _depth_breakdowns(inputs, data: Path, max_depth: float) -> dict[str, dict[str, Any]]:
     """Per class group and per true-distance band: the predictions beside a constant depth and, when
     the folder has a training split with depth, the average-layout prior of its training frames."""
-    from mgdepth import baselines
     from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
+    from mgdepth.evaluation import baselines
     from mgdepth.evaluation.depth_classes import depth_breakdowns_with_baselines
     from mgdepth.io import resolve_under
 
@@ -402,10 +402,10 @@ def run_camera_height(args: argparse.Namespace) -> int:
     """eval-depth with each prediction scaled by its road plane (mgdepth.evaluation.camera_height)."""
     from tqdm import tqdm
 
+    from mgdepth.camera.intrinsics import resize_intrinsics
     from mgdepth.evaluation.camera_height import CameraHeightEvaluation, format_summary
     from mgdepth.evaluation.depth import DEFAULT_MAX_DEPTH, format_depth_table
     from mgdepth.evaluation.predictions import save_predictions
-    from mgdepth.intrinsics import resize_intrinsics
     from mgdepth.io import atomic_write_json
 
     if args.protocol == "make3d":

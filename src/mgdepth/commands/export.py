@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from mgdepth.checkpoint import load_networks, resolve_checkpoint
-    from mgdepth.export import export_networks, verify_export
+    from mgdepth.inference.export import export_networks, verify_export
 
     networks = tuple(n.strip() for n in args.networks.split(",") if n.strip())
     checkpoint = resolve_checkpoint(checkpoint_or_shipped(args.checkpoint))

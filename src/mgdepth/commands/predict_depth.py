@@ -239,8 +239,8 @@ def _refuse_overwriting_inputs(plans: list[InputPlan], fmt: str, colour: bool) -
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from mgdepth.api import load_model
     from mgdepth.commands.depth_metric import DepthMetric
+    from mgdepth.inference.model import load_model
 
     if args.batch_size < 1:
         raise MgdepthError(f"--batch-size must be at least 1, got {args.batch_size}")

@@ -232,8 +232,8 @@ def write_plot(
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from mgdepth.api import load_model
     from mgdepth.commands import trajectory_metric as tm
+    from mgdepth.inference.model import load_model
     from mgdepth.poses import (
         read_kitti_times,
         read_trajectory,

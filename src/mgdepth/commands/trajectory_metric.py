@@ -3,7 +3,7 @@ lens undistortion of every frame, and a metric trajectory from ``--camera-height
 
 The metric trajectory is :meth:`mgdepth.api.DepthPoseModel.predict_metric_trajectory`: the sequence's
 robust road-plane scale of the DepthNet's depth, with each translation's length searched against the
-road pixels (``--metric-translation``, :mod:`mgdepth.metric_trajectory`).
+road pixels (``--metric-translation``, :mod:`mgdepth.metric.trajectory`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mgdepth.commands.camera_options import add_camera_arguments, add_camera_height_arguments
 
     add_camera_height_arguments(parser, "the trajectory")
-    from mgdepth.metric_trajectory import TRANSLATION_MODES
+    from mgdepth.metric.trajectory import TRANSLATION_MODES
 
     parser.add_argument(
         "--metric-translation",
@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_arguments(args: argparse.Namespace) -> None:
-    from mgdepth.metric_scale import check_camera_height
+    from mgdepth.metric.road_plane import check_camera_height
 
     if args.camera_height is not None:
         check_camera_height(args.camera_height)
@@ -69,8 +69,8 @@ def check_arguments(args: argparse.Namespace) -> None:
 def camera_frames(args: argparse.Namespace, frames: Iterator[np.ndarray], scene_K, what: str):
     """(frames, camera or None): the camera of the first frame's size from the sources given
     (``scene_K``: a prepared scene's cam.txt); frames undistorted when it has distortion."""
+    from mgdepth.camera.undistort import undistorter_for
     from mgdepth.commands.camera_options import camera_from_args, camera_sources_given, missing_camera_message
-    from mgdepth.undistort import undistorter_for
 
     needed = bool(args.refine_steps) or args.camera_height is not None
     if not needed and not camera_sources_given(args):

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mgdepth.camera.intrinsics import crop_intrinsics, flip_intrinsics, resize_intrinsics
 from mgdepth.errors import MgdepthError
-from mgdepth.intrinsics import crop_intrinsics, flip_intrinsics, resize_intrinsics
 
 # RGB -> YIQ (NTSC); hue is a rotation of the (I, Q) chroma plane, luma Y is kept.
 _RGB_TO_YIQ = np.array(

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mgdepth.camera.intrinsics import crop_intrinsics, resize_intrinsics
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.data.preparers import complete_scene_matches, pick_val, resize_rgb
 from mgdepth.errors import MgdepthError
-from mgdepth.intrinsics import crop_intrinsics, resize_intrinsics
 from mgdepth.io import read_image
 from mgdepth.limits import MIN_FOCAL
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text

@@ -12,11 +12,11 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 from tqdm import tqdm
 
+from mgdepth.camera.intrinsics import resize_intrinsics
 from mgdepth.data.calib import VeloToImage
 from mgdepth.data.prepared_format import COMPLETE_MARKER, Frame, frame_name, scene_is_complete, write_scene
 from mgdepth.data.velodyne import resized_depth
 from mgdepth.errors import MgdepthError
-from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.io import read_image
 
 VAL_FRACTION = 0.1

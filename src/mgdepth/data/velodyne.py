@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mgdepth.camera.intrinsics import resize_intrinsics
 from mgdepth.data.calib import VeloToImage, read_raw_velo_to_image
 from mgdepth.errors import MgdepthError
-from mgdepth.intrinsics import resize_intrinsics
 from mgdepth.safe_paths import read_regular_bytes
 
 

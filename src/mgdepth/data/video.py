@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from mgdepth.camera.intrinsics import crop_intrinsics, resize_intrinsics
 from mgdepth.data.augment import resize_image
 from mgdepth.data.prepared_format import (
     Frame,
     write_split_files,
 )
 from mgdepth.errors import MgdepthError
-from mgdepth.intrinsics import crop_intrinsics, resize_intrinsics
 from mgdepth.io import read_image
 from mgdepth.safe_paths import require_regular_file
 

@@ -1,6 +1,6 @@
 """Depth evaluated at the scale a known camera height gives (``eval-depth --scaling camera-height``).
 
-Each prediction is scaled by the road plane fitted to it (:mod:`mgdepth.metric_scale`), per frame or
+Each prediction is scaled by the road plane fitted to it (:mod:`mgdepth.metric.road_plane`), per frame or
 by the running scale of its sequence (what ``predict-depth --camera-height`` writes), and then scored
 without median scaling. The same frames are also scored median-scaled, whose per-image ratio
 ``median(gt) / median(pred)`` is the true scale the camera-height scale is compared with:
@@ -17,7 +17,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import METRIC_KEYS, aggregate, evaluate_depth_pair
-from mgdepth.metric_scale import DEFAULT_MAX_TILT_DEG, SequenceScale, check_camera_height, estimate_scale
+from mgdepth.metric.road_plane import DEFAULT_MAX_TILT_DEG, SequenceScale, check_camera_height, estimate_scale
 
 SCOPES = ("sequence", "frame")
 
@@ -41,7 +41,7 @@ class CameraHeightEvaluation:
         fit_options: dict | None = None,
         sequence_scales: dict[str, float] | None = None,
     ) -> None:
-        """``fit_options``: keyword arguments of :func:`mgdepth.metric_scale.fit_ground_plane`
+        """``fit_options``: keyword arguments of :func:`mgdepth.metric.road_plane.fit_ground_plane`
         (``max_tilt_deg``, ``camera_pitch_deg``, ...). ``sequence_scales``: a fixed scale per sequence
         (``--sequence-scale parallax``) applied in the sequence scope instead of the running road scale."""
         if scope not in SCOPES:

@@ -16,9 +16,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from mgdepth import baselines
 from mgdepth.data.classes import CLASS_GROUPS
 from mgdepth.errors import MgdepthError
+from mgdepth.evaluation import baselines
 from mgdepth.evaluation.depth import (
     DEFAULT_MAX_DEPTH,
     DEFAULT_MIN_DEPTH,
@@ -96,7 +96,8 @@ def depth_breakdowns_with_baselines(
 ) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
     """``{"by_class": ..., "by_distance": ..., "object_contrast": ...}``, each ``source -> group ->
     metrics`` for the predictions ("model"), a constant depth and (given the average-layout ``prior``,
-    :func:`mgdepth.baselines.layout_prior`) the layout baseline, all on the same pixels. ``by_class`` and
+    :func:`mgdepth.evaluation.baselines.layout_prior`) the layout baseline, all on the same
+    pixels. ``by_class`` and
     ``object_contrast`` (:mod:`mgdepth.evaluation.object_contrast`) are empty without class maps. Each
     source's images are median-scaled once for both pixel breakdowns."""
     band_names, by_band = _distance_selector(DISTANCE_EDGES_M)

@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.odometry import evaluate_trajectory
 from mgdepth.poses import rigid_inverse
-from mgdepth.trajectory import chain_relative_poses
+from mgdepth.poses.trajectory import chain_relative_poses
 
 
 def frame_to_frame(poses: np.ndarray) -> np.ndarray:

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mgdepth import api
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import disparity_to_depth
+from mgdepth.inference import model as api
 from mgdepth.io import atomic_path, check_npz_member
 
 

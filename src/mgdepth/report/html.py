@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from mgdepth.baselines import BASELINE_LABELS
 from mgdepth.errors import MgdepthError
+from mgdepth.evaluation.baselines import BASELINE_LABELS
 from mgdepth.evaluation.depth import METRIC_BETTER, METRIC_KEYS, METRIC_LABELS, format_depth_table
 from mgdepth.io import atomic_write_json, atomic_write_text
 from mgdepth.report.figures import (

@@ -1,7 +1,8 @@
 """The run-evaluation protocol of the report, the same for ``mgdepth demo`` and ``mgdepth report``:
 
 * depth on up to ``DEPTH_FRAMES`` held-out test frames, generic protocol (per-image median scaling,
-  1e-3 < gt < 80 m), next to the constant-depth and average-layout baselines (:mod:`mgdepth.baselines`);
+  1e-3 < gt < 80 m), next to the constant-depth and average-layout baselines
+  (:mod:`mgdepth.evaluation.baselines`);
 * the full trajectory of the first test sequence: ATE after a Sim(3) (7-DoF Umeyama) alignment, KITTI
   t_err / r_err after a least-squares scale alignment, next to a constant-velocity straight line.
 
@@ -20,19 +21,19 @@ from typing import Any
 
 import numpy as np
 
-from mgdepth import baselines
-from mgdepth.api import load_model
 from mgdepth.checkpoint import read_manifest, resolve_checkpoint
 from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
 from mgdepth.data.world import CAMERA_HEIGHT, held_out_seed, render_held_out_world
 from mgdepth.defaults import REFINE_STEPS
 from mgdepth.errors import MgdepthError
+from mgdepth.evaluation import baselines
 from mgdepth.evaluation.depth import aggregate, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import depth_breakdowns_with_baselines
 from mgdepth.evaluation.masknet import evaluate_masknet
 from mgdepth.evaluation.odometry import anchor, evaluate_trajectory
 from mgdepth.evaluation.pose_breakdown import pose_error_breakdown
+from mgdepth.inference.model import load_model
 from mgdepth.io import finite_or_none, read_image, resolve_under
 from mgdepth.run_folder import run_data_root
 
@@ -305,7 +306,8 @@ def evaluate(
     """Evaluate a loaded :class:`mgdepth.api.DepthPoseModel` on ``data`` with the baselines.
 
     The trajectory is PoseNet's (row "model") and, with ``refine_steps`` > 0, also PoseNet's poses
-    refined photometrically against the DepthNet's depth (row "refined", :mod:`mgdepth.pose_refine`)."""
+    refined photometrically against the DepthNet's depth (row "refined",
+    :mod:`mgdepth.inference.pose_refine`)."""
     start = time.monotonic()
     notes: list[str] = []
     stage("evaluate depth")

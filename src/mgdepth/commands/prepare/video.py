@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mgdepth.camera.undistort import undistorter_for
 from mgdepth.commands.camera_options import add_camera_arguments, camera_from_args, missing_camera_message
 from mgdepth.data.prepared_format import OWNER_MARKER, remove_unfinished_scene, scene_is_complete, write_scene
 from mgdepth.data.video import (
@@ -21,11 +22,10 @@ from mgdepth.data.video import (
     prepared_frames,
 )
 from mgdepth.errors import MgdepthError
-from mgdepth.undistort import undistorter_for
 
 
 def input_camera(args: argparse.Namespace, in_hw: tuple[int, int], first_path: Path | None = None):
-    """The camera at the input resolution, from the first source given (mgdepth.intrinsics_sources:
+    """The camera at the input resolution, from the first source given (mgdepth.camera.sources:
     --intrinsics, --hfov, --calibration, --colmap, the first photo's EXIF)."""
     camera = camera_from_args(args, in_hw, exif_image=first_path)
     if camera is None:

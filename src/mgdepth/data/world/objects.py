@@ -28,6 +28,7 @@ from mgdepth.data.world.road import (
     generate_path,
 )
 from mgdepth.data.world.textures import FACADE_DENSITY, ROOF_DENSITY, TextureAtlas, TextureIds, make_textures
+from mgdepth.poses.se3 import rotation_x, rotation_y, rotation_z
 
 # --------------------------------------------------------------------------- objects
 
@@ -439,25 +440,11 @@ def plan_camera(rng: np.random.Generator, path: RoadPath, num_frames: int) -> tu
     height = CAMERA_HEIGHT + wave(0.01, (10, 30))
     poses = np.zeros((num_frames, 4, 4))
     for i in range(num_frames):
-        poses[i, :3, :3] = _rot_y(yaw[i]) @ _rot_x(pitch[i]) @ _rot_z(roll[i])
+        poses[i, :3, :3] = rotation_y(yaw[i]) @ rotation_x(pitch[i]) @ rotation_z(roll[i])
         poses[i, :3, 3] = (x[i], -height[i], z[i])
         poses[i, 3, 3] = 1.0
     return poses, s
 
-
-def _rot_x(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _rot_y(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 # --------------------------------------------------------------------------- the world

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from mgdepth.errors import MgdepthError
-from mgdepth.poses import average_rigid, rigid_inverse
+from mgdepth.poses.se3 import average_rigid, rigid_inverse
 
 COMBINE_MODES = ("average", "forward")
 

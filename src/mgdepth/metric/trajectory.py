@@ -1,11 +1,12 @@
 """A metric trajectory from the camera's height above the road (issue 13; not in the paper).
 
 Depth and PoseNet's translations share one scale in training (Eq. (3) uses both), but the camera
-height fixes only the road: ``scale`` (the sequence's median road-plane scale, :mod:`mgdepth.metric_scale`)
+height fixes only the road: ``scale`` (the sequence's median road-plane scale,
+:mod:`mgdepth.metric.road_plane`)
 makes the road's depth metric. PoseNet's translations come out a few per cent short against its own depth
 (docs/metric.md), and the rest of the image is not exactly in the road's scale, so each step's length
 is searched photometrically against the road pixels alone
-(:func:`mgdepth.pose_refine.translation_length_factors`): the length that the road -- the part made
+(:func:`mgdepth.inference.pose_refine.translation_length_factors`): the length that the road -- the part made
 metric -- agrees with. Modes (``translation``):
 
 * ``sequence`` (default): one factor for the whole sequence, the path-length-weighted mean of the steps'
@@ -21,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mgdepth.errors import MgdepthError
-from mgdepth.metric_scale import SequenceScale
+from mgdepth.metric.road_plane import SequenceScale
 
 TRANSLATION_MODES = ("sequence", "frame", "posenet")
 # The parallax scale's poses are refined photometrically first: with PoseNet's own rotations the image-wide

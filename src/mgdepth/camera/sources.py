@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mgdepth.data.prepared import read_intrinsics
+from mgdepth.camera.cam_txt import read_intrinsics
 from mgdepth.errors import MgdepthError
 from mgdepth.limits import MIN_FOCAL
 

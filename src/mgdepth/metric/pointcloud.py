@@ -13,7 +13,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_bytes
-from mgdepth.metric_scale import backproject
+from mgdepth.metric.road_plane import backproject
 
 
 def depth_to_points(

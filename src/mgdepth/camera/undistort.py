@@ -104,7 +104,7 @@ class Undistorter:
 
 
 def undistorter_for(camera) -> Undistorter | None:
-    """An :class:`Undistorter` for a :class:`mgdepth.intrinsics_sources.Camera` at its size, or
+    """An :class:`Undistorter` for a :class:`mgdepth.camera.sources.Camera` at its size, or
     None when it has no distortion."""
     if not camera.distorted:
         return None
