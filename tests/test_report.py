@@ -12,8 +12,9 @@ import re
 import numpy as np
 import pytest
 
+from mgdepth import cli
 from mgdepth.errors import MgdepthError
-from mgdepth.evaluation import baselines, cli
+from mgdepth.evaluation import baselines
 from mgdepth.evaluation.odometry import evaluate_trajectory
 from mgdepth.report import read_training_log, report_paths, run_data
 
