@@ -163,10 +163,25 @@ def load_networks(path: str | Path, device: str | torch.device = "cpu", strict: 
     weights = read_weights(checkpoint)
     cfg = config_from_metadata(weights[1], str(checkpoint))
     nets = build_networks(cfg)
+    modules = stored_networks(weights[1])
     load_weights(
-        nets, checkpoint, strict=strict, expected_architecture=architecture_string(nets, cfg), weights=weights
+        nets, checkpoint, modules=modules, strict=strict, expected_architecture=architecture_string(nets, cfg),
+        weights=weights,
     )
+    nets.absent = tuple(m for m in nets.modules() if modules is not None and m not in modules)
     return nets.to(torch.device(device)).eval(), cfg
+
+
+def stored_networks(metadata: dict[str, str]) -> list[str] | None:
+    """The networks a checkpoint declares it holds (a converted DepthNet-only peer model: ["depth"]);
+    None = every network of its config (what ``mgdepth train`` writes)."""
+    declared = metadata.get("networks")
+    if declared is None:
+        return None
+    names = [n for n in declared.split(",") if n]
+    if "depth" not in names or not set(names) <= set(MODULE_NAMES):
+        raise MgdepthError(f"the checkpoint declares the networks {declared!r}; expected depth[,pose[,disc]].")
+    return names
 
 
 def load_training_state(path: str | Path) -> dict[str, Any]:

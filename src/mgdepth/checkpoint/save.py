@@ -137,7 +137,8 @@ def _fsync_dir(path: Path) -> None:
 
 
 def _write_folder(
-    tmp: Path, nets, cfg: Config, progress: Progress, train_state: dict[str, Any] | None
+    tmp: Path, nets, cfg: Config, progress: Progress, train_state: dict[str, Any] | None,
+    origin: dict[str, Any] | None = None, networks: list[str] | None = None,
 ) -> None:
 
     tmp.mkdir(parents=True)
@@ -149,7 +150,12 @@ def _write_folder(
         "step": str(progress.step),
         "epoch": str(progress.epoch),
     }
-    safetensors.torch.save_file(_state_tensors(nets), str(tmp / WEIGHTS_FILE), metadata=metadata)
+    if origin is not None:  # a converted peer model: where its weights came from (mgdepth.peers)
+        metadata["origin"] = json.dumps(origin, sort_keys=True)
+    if networks is not None:  # only these networks are stored (a peer file may hold the DepthNet only)
+        metadata["networks"] = ",".join(networks)
+    tensors = _state_tensors(nets, networks)
+    safetensors.torch.save_file(tensors, str(tmp / WEIGHTS_FILE), metadata=metadata)
     files = [WEIGHTS_FILE]
     if train_state is not None:
         torch.save(
@@ -166,6 +172,8 @@ def _write_folder(
         "step": progress.step,
         "epoch": progress.epoch,
         "architecture": metadata["architecture"],
+        **({"origin": origin} if origin is not None else {}),
+        **({"networks": networks} if networks is not None else {}),
         "files": {
             name: {"bytes": (tmp / name).stat().st_size, "sha256": _sha256(tmp / name)} for name in files
         },
@@ -214,11 +222,16 @@ def save_checkpoint(
     cfg: Config,
     progress: Progress,
     train_state: dict[str, Any] | None = None,
+    origin: dict[str, Any] | None = None,
+    networks: list[str] | None = None,
 ) -> Path:
     """Write a checkpoint folder atomically (see the module docstring). ``train_state`` holds
-    ``optimizers``, ``schedulers``, ``scaler`` and ``rng``; None writes weights only. A failed write
-    (disk full, permissions) raises :class:`MgdepthError` and leaves the previous folder in place."""
-    return _publish(Path(folder), lambda tmp: _write_folder(tmp, nets, cfg, progress, train_state))
+    ``optimizers``, ``schedulers``, ``scaler`` and ``rng``; None writes weights only. ``origin`` records a
+    converted peer model's provenance; ``networks`` limits the stored networks (default all). A failed
+    write (disk full, permissions) raises :class:`MgdepthError` and leaves the previous folder in place."""
+    return _publish(
+        Path(folder), lambda tmp: _write_folder(tmp, nets, cfg, progress, train_state, origin, networks)
+    )
 
 
 def copy_checkpoint(source: str | Path, folder: str | Path) -> Path:

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
-from mgdepth.networks.depth import DispResNet
+from mgdepth.networks.depth import DECODER_CHANNELS, DispResNet
 from mgdepth.networks.discriminator import Discriminator
 from mgdepth.networks.pose_mask import PoseMaskNet
 from mgdepth.networks.pose_resnet import PoseResNet
@@ -27,6 +27,8 @@ class Networks:
     depth: DispResNet
     pose: PoseMaskNet | PoseResNet
     disc: Discriminator | None = None
+    # Networks a checkpoint did not hold (a converted DepthNet-only peer model: ("pose",)): built, not loaded.
+    absent: tuple[str, ...] = ()
 
     def generator_parameters(self) -> list[nn.Parameter]:
         """Depth + pose/mask parameters the generator optimiser updates (a frozen network has none)."""
@@ -56,15 +58,20 @@ class Networks:
 
 def build_networks(cfg: Config) -> Networks:
     """Networks for a config: depth encoder, scales, sources = sequence_length - 1, mask, skips, GAN."""
-    depth = DispResNet(cfg.depth_encoder, cfg.num_scales, max_disparity=cfg.max_disparity,
-                       init_disparity=cfg.init_disparity, decoder=cfg.depth_decoder)
-    pose_class = PoseResNet if cfg.pose_encoder == "resnet18" else PoseMaskNet
-    pose = pose_class(num_sources=cfg.sequence_length - 1, with_mask=cfg.use_mask, skips=cfg.mask_skips,
-                       num_scales=cfg.num_scales)
+    widths = DECODER_CHANNELS["resnet50"] if cfg.depth_decoder_widths == "full" else None
+    depth = DispResNet(cfg.depth_encoder, cfg.num_scales, decoder_channels=widths,
+                       max_disparity=cfg.max_disparity, init_disparity=cfg.init_disparity,
+                       decoder=cfg.depth_decoder, padding=cfg.depth_padding, upsample=cfg.depth_upsample,
+                       input_norm=cfg.depth_input_norm)
+    num_sources = cfg.sequence_length - 1
+    if cfg.pose_encoder == "resnet18":
+        pose = PoseResNet(num_sources, with_mask=cfg.use_mask, skips=cfg.mask_skips,
+                          num_scales=cfg.num_scales, decoder=cfg.pose_decoder)
+    else:
+        pose = PoseMaskNet(num_sources, with_mask=cfg.use_mask, skips=cfg.mask_skips,
+                           num_scales=cfg.num_scales)
     disc = Discriminator(cfg.disc_base_channels) if cfg.use_gan else None
     nets = Networks(depth=depth, pose=pose, disc=disc)
-    if cfg.freeze_depth:
-        depth.requires_grad_(False)
     if cfg.channels_last:
         for m in nets.modules().values():
             m.to(memory_format=torch.channels_last)

@@ -10,7 +10,11 @@ A ResNet encoder (torchvision layout: features at 1/2 ... 1/32) and one of two s
   to 1/1; disparities at 1/8, 1/4, 1/2 and 1/1 (all four are computed: each feeds the next).
 * ``sc-sfmlearner``: SC-SfMLearner's ``DispResNet`` decoder (monodepth2's ``DepthDecoder``): each level
   convolves at the coarse resolution, upsamples, concatenates the skip and convolves again (ELU, no batch
-  norm); coarser disparities do not feed finer levels.
+  norm); coarser disparities do not feed finer levels. The peers' own layers are options, so that their
+  trained models run here exactly (docs/peer_models.md): ``widths`` (``full``: their 16-256, where the
+  shipped ResNet-18 halves them), ``padding`` (``reflect``: their 3x3 convolutions pad by reflection),
+  ``upsample`` (``bilinear``: SC-Depth's decoder) and ``input_norm`` (``sc``: (x - 0.45) / 0.225, what
+  they were trained with; ``imagenet``: torchvision's ImageNet statistics).
 
 Disparity = (max_disparity - 0.01) * sigmoid(x) + 0.01; the default max_disparity 10.01 is
 SC-SfMLearner's (alpha 10, beta 0.01); GeoNet's ResNet-50 uses 5.01 (DISP_SCALING_RESNET50 = 5).
@@ -37,6 +41,15 @@ GEONET_CHANNELS = (16, 32, 64, 128, 256, 512)
 # ImageNet statistics: the usual input normalisation for ResNet encoders.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+# Input normalisations (mean, std per channel) on images in [0, 1]: torchvision's ImageNet statistics;
+# SC-SfMLearner's, monodepth2's and SC-Depth's (x - 0.45) / 0.225; none.
+INPUT_NORMS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
+    "imagenet": (IMAGENET_MEAN, IMAGENET_STD),
+    "sc": ((0.45,) * 3, (0.225,) * 3),
+    "none": ((0.0,) * 3, (1.0,) * 3),
+}
+PADDINGS = ("zeros", "reflect")
+UPSAMPLES = ("nearest", "bilinear")
 
 # Decoder widths, finest level first. ResNet-50 uses the monodepth2 / SC-SfMLearner widths. The ResNet-18
 # variant (for small machines) halves every level except the finest one: the decoder then costs
@@ -48,8 +61,16 @@ DECODER_CHANNELS: dict[str, tuple[int, int, int, int, int]] = {
 }
 
 
-def conv3x3(cin: int, cout: int) -> nn.Conv2d:
-    return nn.Conv2d(cin, cout, 3, padding=1)
+def conv3x3(cin: int, cout: int, padding: str = "zeros") -> nn.Conv2d:
+    """3x3, stride 1, bias; ``padding="reflect"`` is the peers' ``Conv3x3(use_refl=True)``
+    (ReflectionPad2d(1) then an unpadded convolution: the same numbers, the same tensor names)."""
+    return nn.Conv2d(cin, cout, 3, padding=1, padding_mode=padding)
+
+
+def _choice(value: str, allowed, what: str) -> str:
+    if value not in allowed:
+        raise MgdepthError(f"unknown DispResNet {what} {value!r}; choose {' or '.join(allowed)}")
+    return value
 
 
 def resolve_decoder(decoder: str, encoder: str) -> str:
@@ -110,7 +131,8 @@ class DispResNet(nn.Module):
     def __init__(self, encoder: str = "resnet50", num_scales: int = 4,
                  decoder_channels: tuple[int, ...] | None = None,
                  max_disparity: float = DISP_SCALING + MIN_DISP, init_disparity: float = 0.0,
-                 decoder: str = "auto") -> None:
+                 decoder: str = "auto", padding: str = "zeros", upsample: str = "nearest",
+                 input_norm: str = "imagenet") -> None:
         super().__init__()
         if not max_disparity > MIN_DISP:
             raise MgdepthError(f"max_disparity={max_disparity} must exceed the minimum {MIN_DISP}")
@@ -125,11 +147,18 @@ class DispResNet(nn.Module):
         self.num_scales = num_scales
         self.encoder = ResNetEncoder(encoder)
         enc = self.encoder.num_ch_enc
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        mean, std = INPUT_NORMS[_choice(input_norm, tuple(INPUT_NORMS), "input_norm")]
+        self.input_norm = input_norm
+        self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1), persistent=False)
+        self.padding = _choice(padding, PADDINGS, "padding")
+        self.upsample = _choice(upsample, UPSAMPLES, "upsample")
         if self.decoder == "geonet":
-            if decoder_channels is not None:
-                raise MgdepthError("decoder_channels is for the sc-sfmlearner decoder; GeoNet's are fixed")
+            if decoder_channels is not None or padding != "zeros" or upsample != "nearest":
+                raise MgdepthError(
+                    "decoder_channels, padding and upsample are options of the sc-sfmlearner decoder; "
+                    "GeoNet's are fixed"
+                )
             self.decoder_channels = GEONET_CHANNELS
             self.geonet = GeoNetDecoder(enc)
             # All four heads even for fewer scales: each disparity feeds the next finer level.
@@ -144,12 +173,12 @@ class DispResNet(nn.Module):
             self.upconvs = nn.ModuleList()
             cin = enc[4]
             for i in range(4, -1, -1):
-                self.iconvs.append(conv3x3(cin, dec[i]))
+                self.iconvs.append(conv3x3(cin, dec[i], padding))
                 skip = enc[i - 1] if i > 0 else 0
-                self.upconvs.append(conv3x3(dec[i] + skip, dec[i]))
+                self.upconvs.append(conv3x3(dec[i] + skip, dec[i], padding))
                 cin = dec[i]
             # disp_heads[s] predicts the disparity at scale s (resolution 1/2^s).
-            self.disp_heads = nn.ModuleList(conv3x3(dec[s], 1) for s in range(num_scales))
+            self.disp_heads = nn.ModuleList(conv3x3(dec[s], 1, padding) for s in range(num_scales))
         if init_disparity:
             # Start every pixel near ``init_disparity`` instead of the sigmoid's midpoint, so the scale
             # drift of early training does not pin near structures to the disparity ceiling.
@@ -172,7 +201,10 @@ class DispResNet(nn.Module):
         outs: list[torch.Tensor] = []
         for k, i in enumerate(range(4, -1, -1)):
             x = self.elu(self.iconvs[k](x))
-            x = F.interpolate(x, scale_factor=2.0, mode="nearest")
+            if self.upsample == "nearest":
+                x = F.interpolate(x, scale_factor=2.0, mode="nearest")
+            else:  # SC-Depth's decoder
+                x = F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
             if i > 0:
                 x = torch.cat([x, feats[i - 1]], dim=1)
             x = self.elu(self.upconvs[k](x))
