@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from mgdepth import losses
 from mgdepth.data.classes import MOVING_CAR, read_class_map
 from mgdepth.data.prepared import Scene, image_size, read_depth
 from mgdepth.evaluation.depth import resize_bilinear
 from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
-from mgdepth.evaluation.separability import real_fake_auc
+from mgdepth.evaluation.separability import separation
 from mgdepth.geometry import half_pixel_shift
 from mgdepth.io import read_image
 
@@ -33,28 +34,15 @@ class MaskNetEvaluation:
     example: tuple[np.ndarray, PixelCategories] | None = None  # (M, categories) of the middle pair
 
 
-def _accuracy(real: np.ndarray, fake: np.ndarray) -> float:
-    return 0.5 * (float((real > 0).mean()) + float((fake < 0).mean()))
-
-
-def _shifted_real(pred, mode: str) -> np.ndarray:
-    """The real input of ``mode`` made from the half-pixel-shifted target."""
-    target = torch.from_numpy(np.ascontiguousarray(pred.target)).permute(2, 0, 1)[None]
-    shifted = half_pixel_shift(target)[0].permute(1, 2, 0).numpy()
-    shifted = np.repeat(shifted[None], len(pred.synthesized), 0)
-    if mode == "boolean":
-        return pred.boolean_masks[..., None] * shifted
-    if mode == "float":
-        return pred.masks[..., None] * shifted
-    return shifted
-
-
-def _disc_inputs(pred, mode: str) -> tuple[np.ndarray, np.ndarray]:
-    if mode == "boolean":
-        return pred.masked_target, pred.masked_synthesized
-    if mode == "float":
-        return pred.float_masked_target, pred.masks[..., None] * pred.synthesized
-    return np.repeat(pred.target[None], len(pred.synthesized), 0), pred.synthesized
+def _disc_inputs(pred, mode: str, theta: float) -> np.ndarray:
+    """The discriminator's real, fake and half-pixel-shifted real inputs of one snippet, (3S,h,w,3), as
+    training builds them (:func:`mgdepth.losses.masked_gan_inputs`)."""
+    synthesized = torch.from_numpy(np.ascontiguousarray(pred.synthesized)).permute(0, 3, 1, 2)
+    target = torch.from_numpy(np.ascontiguousarray(pred.target)).permute(2, 0, 1)[None].expand_as(synthesized)
+    mask = torch.from_numpy(np.ascontiguousarray(pred.masks)).unsqueeze(1)
+    real, fake = losses.masked_gan_inputs(target, synthesized, mask, mode, theta)
+    shifted, _ = losses.masked_gan_inputs(half_pixel_shift(target), synthesized, mask, mode, theta)
+    return torch.cat([real, fake, shifted]).permute(0, 2, 3, 1).numpy()
 
 
 def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvaluation | None:
@@ -94,9 +82,8 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
             ):
                 example = (m, cat)
         if model.discriminator is not None:
-            real, fake = _disc_inputs(pred, model.config.mask_processing)
+            real, fake, shifted = np.split(_disc_inputs(pred, model.config.mask_processing, theta), 3)
             v = pred.valid[..., None].astype(np.float32)
-            shifted = _shifted_real(pred, model.config.mask_processing)
             logits = model.discriminate(np.concatenate([real, fake, real * v, fake * v, shifted]))
             r, f, rv, fv, sh = np.split(logits, 5)
             shifted_l.append(sh)
@@ -106,21 +93,6 @@ def evaluate_masknet(model, scene: Scene, n_snippets: int = 16) -> MaskNetEvalua
             fake_nb.append(fv)
     disc = {}
     if real_l:
-        r, f = np.concatenate(real_l), np.concatenate(fake_l)
-        rv, fv = np.concatenate(real_nb), np.concatenate(fake_nb)
-        sh = np.concatenate(shifted_l)
-        disc = {
-            "accuracy": _accuracy(r, f),
-            "real_accuracy": float((r > 0).mean()),
-            "fake_accuracy": float((f < 0).mean()),
-            "accuracy_no_border": _accuracy(rv, fv),
-            "real_accuracy_no_border": float((rv > 0).mean()),
-            "fake_accuracy_no_border": float((fv < 0).mean()),
-            "auc": real_fake_auc(r, f),
-            "auc_no_border": real_fake_auc(rv, fv),
-            # The real target resampled half a pixel: called fake, D tells images by resampling blur;
-            # ranked below the fakes (AUC < 0.5) although it reconstructs the target exactly, the same.
-            "shifted_real_called_real": float((sh > 0).mean()),
-            "auc_shifted": real_fake_auc(sh, f),
-        }
+        logits = (real_l, fake_l, real_nb, fake_nb, shifted_l)
+        disc = separation(*(np.concatenate(x) for x in logits))
     return MaskNetEvaluation(mask_coverage(masks, cats, theta), disc, len(masks), example)

@@ -30,3 +30,36 @@ def real_fake_auc(real_scores, fake_scores) -> float:
         return float("nan")
     rank_sum = rankdata(np.concatenate([real, fake]))[: real.size].sum()  # 1-based, ties share their mean
     return float((rank_sum - real.size * (real.size + 1) / 2.0) / (real.size * fake.size))
+
+
+def separation(real, fake, real_no_border, fake_no_border, shifted_real) -> dict[str, float]:
+    """How a discriminator's logits (array-likes, any shape; > 0 means "real") separate its real from
+    its fake inputs: the one computation behind training's validation (``d_acc``, ``d_auc``, ...) and
+    the report's discriminator figures.
+
+    ``accuracy`` is the mean of the hit rates on real (logit > 0) and on fake (logit < 0) inputs;
+    ``*_no_border`` the same on the inputs with the out-of-view border zeroed in both (a discriminator
+    that separates them by the border loses that accuracy when it is removed); ``auc*`` the same free
+    of the threshold (:func:`real_fake_auc`), which still shows a border shortcut when it calls every
+    input real. ``shifted_real`` are the real targets resampled half a pixel: they reconstruct the
+    target exactly, with a warp's blur, so a discriminator that judges reconstruction calls them real
+    and ranks them above the fakes (``auc_shifted`` > 0.5), one that judges blur below them.
+    """
+    scores = (real, fake, real_no_border, fake_no_border, shifted_real)
+    r, f, rv, fv, sh = (np.asarray(x, dtype=np.float64).ravel() for x in scores)
+    return {
+        "accuracy": _accuracy(r, f),
+        "real_accuracy": float((r > 0).mean()),
+        "fake_accuracy": float((f < 0).mean()),
+        "accuracy_no_border": _accuracy(rv, fv),
+        "real_accuracy_no_border": float((rv > 0).mean()),
+        "fake_accuracy_no_border": float((fv < 0).mean()),
+        "auc": real_fake_auc(r, f),
+        "auc_no_border": real_fake_auc(rv, fv),
+        "shifted_real_called_real": float((sh > 0).mean()),
+        "auc_shifted": real_fake_auc(sh, f),
+    }
+
+
+def _accuracy(real: np.ndarray, fake: np.ndarray) -> float:
+    return 0.5 * (float((real > 0).mean()) + float((fake < 0).mean()))
