@@ -89,3 +89,77 @@ def test_the_shipped_preset_is_the_config_the_shipped_weights_were_trained_with(
     assert set(differ) <= stopping, differ
     assert trained.max_steps == preset.epochs * preset.epoch_size == 6000
     assert trained.lr_drop_step == preset.lr_drop_step == 5000
+
+
+# --------------------------------------------------------------------------- retired switches and variants
+
+
+@pytest.mark.parametrize("name", sorted(__import__("mgdepth.config").config.RETIRED))
+def test_a_retired_switch_loads_at_its_old_default_and_is_refused_otherwise(name, tmp_path):
+    import dataclasses
+
+    import yaml
+
+    from mgdepth.config import RETIRED, RETIRED_AT, apply_overrides, load_config_file
+
+    old = RETIRED[name].default
+    assert name not in {f.name for f in dataclasses.fields(Config)}
+    # a stored config (checkpoint, run folder) holds every key it had, the retired ones at their default
+    stored = tmp_path / "config.yaml"
+    stored.write_text(yaml.safe_dump({**Config().to_dict(), name: old}))
+    assert load_config_file(stored) == Config()
+    assert apply_overrides(Config(), {name: str(old).lower()}) == Config()  # as a key=value override
+    other = {bool: True, str: "full", int: 3, float: 1.0}[type(old)]
+    for source in ({name: other}, [f"{name}={other}"]):
+        with pytest.raises(MgdepthError, match=rf"'{name}' = .*retired on 2026-12-23.*{RETIRED_AT}"):
+            resolve_config("bmp", source)
+    stored.write_text(yaml.safe_dump({**Config().to_dict(), name: other}))
+    with pytest.raises(MgdepthError, match=rf"'{name}' = .* in {stored}: .*retired"):
+        load_config_file(stored)
+
+
+def test_an_old_run_folder_resumes_with_its_retired_keys_at_their_defaults(tmp_path):
+    import yaml
+
+    from mgdepth.config import RETIRED
+    from mgdepth.run_folder import CONFIG_FILE
+    from mgdepth.train.session import resume_config
+
+    run = tmp_path / "run"
+    run.mkdir()
+    old = {**resolve_config("cpu-small").to_dict(), **{k: r.default for k, r in RETIRED.items()}}
+    (run / CONFIG_FILE).write_text(yaml.safe_dump(old, sort_keys=False))
+    assert resume_config(run, ["max_steps=5"]) == resolve_config("cpu-small", ["max_steps=5"])
+
+
+def test_the_variant_keys_are_the_switches_tabled_in_docs_training_md():
+    import re
+    from pathlib import Path
+
+    from mgdepth.config import key_equation, key_variant, variant_keys
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "training.md").read_text(encoding="utf-8")
+    table = doc.split("## Switches not in the paper", 1)[1].split("\n## ", 1)[0]
+    tabled = {k for row in table.splitlines() if row.startswith("| `") for k in
+              re.findall(r"`([a-z0-9_]+)[=`]", row.split("|")[1])}
+    assert tabled == set(variant_keys())
+    for name in variant_keys():  # each names where it comes from and points to a measurement or says none
+        note = key_variant(name)
+        assert "docs/" in note or "not measured" in note or "preset" in note, (name, note)
+        for path in re.findall(r"docs/[\w/.]+\.md", note):
+            assert (Path(__file__).resolve().parents[1] / path).is_file(), (name, path)
+    assert key_equation("mask_processing") and "mask_processing" not in variant_keys()
+
+
+def test_every_config_key_is_exercised_by_some_test():
+    """A cheap static check: each key is named as a word in a test file other than this one (an
+    override, ``cfg.key``, a dict key), or marked there with ``# exercises: key``."""
+    import dataclasses
+    import re
+    from pathlib import Path
+
+    here = Path(__file__).resolve()
+    text = "\n".join(p.read_text(encoding="utf-8") for p in sorted(here.parent.rglob("*.py")) if p != here)
+    names = {f.name for f in dataclasses.fields(Config)}
+    missing = sorted(n for n in names if not re.search(rf"(?<![\w]){n}(?![\w])", text))
+    assert not missing, f"config keys that no test names: {missing}"

@@ -69,7 +69,7 @@ def _step_on(device: str, nets, cfg, batch, precision_mode: str = "none"):
 def test_a_training_step_of_the_full_model_on_cuda_gives_the_cpus_losses_and_gradients():
     from mgdepth.networks import build_networks
 
-    cfg = tiny_config("bmp", rec_valid_mask="max_error", pose_encoder="resnet18", loss_resolution="full")
+    cfg = tiny_config("bmp", rec_valid_mask="max_error", pose_encoder="resnet18")
     torch.manual_seed(0)
     nets = build_networks(cfg)
     batch = plane_batch()

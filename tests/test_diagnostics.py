@@ -12,7 +12,7 @@ from mgdepth.data.world import render_sequence, render_world_dataset
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.evaluation.mask_coverage import PixelCategories, mask_coverage, pixel_categories
-from mgdepth.train.step import GeneratorOutput, adversarial_inputs, discriminator_accuracy
+from mgdepth.train.step import GeneratorOutput, discriminator_accuracy
 
 
 def test_world_writes_a_class_map_that_agrees_with_depth_and_motion(tmp_path):
@@ -222,7 +222,7 @@ class _BlurDetector(torch.nn.Module):
         return (detail > self.threshold).float() * 2 - 1
 
 
-def test_a_resampling_shortcut_shows_in_shifted_reals_and_warp_fraction_removes_it():
+def test_a_resampling_shortcut_shows_in_shifted_reals():
     from mgdepth.geometry import sample
 
     B, S, H, W = 2, 2, 12, 16
@@ -234,12 +234,11 @@ def test_a_resampling_shortcut_shows_in_shifted_reals_and_warp_fraction_removes_
         uv = torch.stack([u + du, v + dv], -1)[None].expand(B * S, -1, -1, -1)
         return (2 * uv + 1) / torch.tensor([W, H]) - 1
 
-    grid = grid_at(2.4, 0.3)  # a warp by (2.4, 0.3) px
-    # the synthesised view: the target's content, interpolated as that warp interpolates
+    # the synthesised view of a warp by (2.4, 0.3) px: the target's content, interpolated as that warp does
     real_blurred = sample(tgt.repeat_interleave(S, 0), grid_at(0.4, 0.3))
     synth = real_blurred.reshape(B, S, 3, H, W)
     valid = torch.ones(B, S, 1, H, W)
-    out = GeneratorOutput([torch.ones(B, 1, H, W)], torch.zeros(B, S, 6), None, synth, valid, {}, grid)
+    out = GeneratorOutput([torch.ones(B, 1, H, W)], torch.zeros(B, S, 6), None, synth, valid)
     sharp = float((tgt[..., :, 1:] - tgt[..., :, :-1]).abs().mean())
     blurred = float((synth[..., :, 1:] - synth[..., :, :-1]).abs().mean())
     detector = _BlurDetector(0.5 * (sharp + blurred))
@@ -248,9 +247,6 @@ def test_a_resampling_shortcut_shows_in_shifted_reals_and_warp_fraction_removes_
     assert acc["d_acc"] == 1.0 and acc["d_acc_no_border"] == 1.0  # no border, still perfect ...
     assert acc["d_shifted_real"] == 0.0  # ... because it calls a blurred real fake
     assert acc["d_auc_shifted"] <= 0.5  # and does not rank an exact reconstruction above a fake
-    fixed = resolve_config("basic+scale+gan", ["disc_real_resample=warp_fraction"])
-    assert torch.allclose(adversarial_inputs(out, {"tgt": tgt}, fixed)[0], real_blurred, atol=1e-6)
-    assert discriminator_accuracy(detector, out, {"tgt": tgt}, fixed)["d_acc"] == 0.5  # blur tells nothing
 
 
 def test_out_of_view_pixels_take_the_largest_error_and_masknet_equilibrium_is_below_theta():

@@ -145,46 +145,9 @@ def _shifted_grid(h, w, du, dv):
     return (2 * uv + 1) / torch.tensor([w, h], dtype=torch.float64) - 1
 
 
-def test_resample_like_warp_gives_the_real_image_the_warps_interpolation_and_not_its_motion():
-    image = torch.rand(1, 3, 8, 12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    # a warp by (3.3, -1.25) px interpolates with the weights of (0.3, -0.25): the real image gets
-    # exactly the samples of a (0.3, -0.25) shift, not the 3-pixel motion
-    moved = g.resample_like_warp(image, _shifted_grid(8, 12, 3.3, -1.25))
-    assert torch.allclose(moved, g.sample(image, _shifted_grid(8, 12, 0.3, -0.25)))
-    # a warp by whole pixels leaves the real image as it is
-    assert torch.allclose(g.resample_like_warp(image, _shifted_grid(8, 12, 2.0, 1.0)), image)
-    # a fraction above one half is the same blur from the other side: 0.7 -> -0.3
-    assert torch.allclose(g.resample_like_warp(image, _shifted_grid(8, 12, 0.7, 0.0)),
-                          g.sample(image, _shifted_grid(8, 12, -0.3, 0.0)))
-
-
 def test_half_pixel_shift_is_the_bilinear_sample_half_a_pixel_on():
     image = torch.rand(2, 3, 6, 9, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     shifted = g.half_pixel_shift(image)
     inner = g.sample(image, _shifted_grid(6, 9, 0.5, 0.5).expand(2, -1, -1, -1))
     assert torch.allclose(shifted[..., :-1, :-1], inner[..., :-1, :-1])
     assert torch.allclose(shifted[..., 0, 0], image[..., :2, :2].mean((-1, -2)))
-
-
-def test_rotate_view_renders_what_the_turned_camera_sees():
-    from tests.plane_scene import render
-
-    H, W = 48, 64
-    K = intrinsics(H, W)
-    c2w = torch.eye(4, dtype=torch.float64)
-    img, _ = render(c2w, K, H, W)
-    R = g.euler_to_matrix(torch.tensor([0.01, 0.03, -0.02], dtype=torch.float64))
-    turned_c2w = c2w.clone()
-    turned_c2w[:3, :3] = c2w[:3, :3] @ R.T  # points of the turned camera are X' = R X
-    expected, _ = render(turned_c2w, K, H, W)
-    out = g.rotate_view(img[None], K[None], R[None])[0]
-    inner = (slice(None), slice(6, -6), slice(6, -6))  # away from the repeated edge
-    err = (out - expected)[inner].abs().mean()
-    unturned = (img - expected)[inner].abs().mean()
-    assert err < 0.05 * unturned and err < 2e-3  # bilinear interpolation of the texture
-    # the other direction is a different view: the test can fail
-    wrong = g.rotate_view(img[None], K[None], R.T[None])[0]
-    assert (wrong - expected)[inner].abs().mean() > 0.5 * unturned
-    assert torch.allclose(g.rotate_view(img[None], K[None], torch.eye(3, dtype=torch.float64)[None])[0], img,
-                          atol=1e-6)
-    assert g.rotate_view(img[None].float(), K[None], R[None]).dtype == torch.float32

@@ -144,11 +144,3 @@ def test_no_loss_pushes_the_depth_scale():
     s = losses.smoothness_loss(alpha * disp, torch.rand(1, 3, 16, 16, dtype=torch.float64))
     (grad_s,) = torch.autograd.grad(s, alpha)
     assert abs(float(grad_s)) < 1e-6 * float(s.detach())
-
-
-def test_self_discovered_mask_is_sc_sfmlearners_weight():
-    a = torch.tensor([[[[1.0, 2.0, 3.0, 4.0]]]])
-    b = torch.tensor([[[[1.0, 1.0, 9.0, 0.0]]]])
-    # 1 - |a - b| / (a + b): equal depths weigh 1, a zero (unsampled) depth weighs 0.
-    want = torch.tensor([[[[1.0, 1 - 1 / 3, 1 - 6 / 12, 0.0]]]])
-    assert torch.allclose(losses.self_discovered_mask(a, b), want)

@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from mgdepth.camera.intrinsics import resize_intrinsics
-from mgdepth.config import Config, resolve_config
 from mgdepth.data.prepared import (
     SnippetDataset,
     build_loader,
@@ -22,10 +21,8 @@ from mgdepth.data.prepared import (
 )
 from mgdepth.data.prepared_format import Frame, write_scene, write_split_files
 from mgdepth.errors import MgdepthError
-from mgdepth.geometry import euler_to_matrix, rotate_view
 from mgdepth.io import atomic_save_image, atomic_write_text
 from mgdepth.poses import read_poses
-from mgdepth.train.batches import build_datasets, turn_sources
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 H0, W0 = 24, 32  # stored frame size
@@ -102,82 +99,6 @@ def test_fixed_frame_stride(tmp_path: Path):
     assert grey_level(item["tgt"]) == pytest.approx(30, abs=0.01)
     assert [grey_level(s) for s in item["srcs"]] == pytest.approx([10, 50], abs=0.01)
     assert torch.all(item["depth"] == 4.0)  # the middle frame's depth
-
-
-def test_random_frame_stride_is_seeded_and_covers_the_range(tmp_path: Path):
-    make_scene(tmp_path, "long", 20, depth=True)
-    write_split_files(tmp_path, {"train": ["long"]})
-    ds = SnippetDataset(tmp_path, "train", height=16, width=24, frame_stride=1, frame_stride_max=3, seed=4)
-    assert len(ds) == 20 - 7 + 1  # every snippet start fits the largest stride
-    strides = [ds.stride_of(i) for i in range(len(ds))]
-    assert set(strides) == {1, 2, 3}
-    for i in range(len(ds)):  # the frames follow the drawn stride, the target stays in the middle
-        k, start = strides[i], int(ds.snippet_start[i])
-        names = [f"{j:06d}.png" for j in (start, start + k, start + 2 * k)]
-        assert [p.name for p in ds.snippet_paths(i)] == names
-    item = ds[3]
-    k = strides[3]
-    assert grey_level(item["tgt"]) == pytest.approx(10 * (3 + k), abs=0.01)
-    assert [grey_level(s) for s in item["srcs"]] == pytest.approx([30, 10 * (3 + 2 * k)], abs=0.01)
-    assert torch.all(item["depth"] == 3 + k + 1.0)
-    # (seed, epoch, index) decide the draw: another copy agrees, another epoch or seed differs
-    again = SnippetDataset(tmp_path, "train", height=16, width=24, frame_stride=1, frame_stride_max=3, seed=4)
-    assert [again.stride_of(i) for i in range(len(ds))] == strides
-    again.set_epoch(1)
-    assert [again.stride_of(i) for i in range(len(ds))] != strides
-    other = SnippetDataset(tmp_path, "train", height=16, width=24, frame_stride=1, frame_stride_max=3, seed=5)
-    assert [other.stride_of(i) for i in range(len(ds))] != strides
-    # the augmentation of a snippet does not depend on the stride draw (its own stream)
-    fixed = SnippetDataset(tmp_path, "train", height=16, width=24, augment=True, seed=4)
-    random = SnippetDataset(tmp_path, "train", height=16, width=24, augment=True, frame_stride_max=3, seed=4)
-    same = next(i for i in range(len(ds)) if strides[i] == 1)
-    assert torch.equal(fixed[same]["tgt"], random[same]["tgt"])
-    with pytest.raises(MgdepthError, match="frame_stride_max"):
-        SnippetDataset(tmp_path, "train", height=16, width=24, frame_stride=2, frame_stride_max=1)
-
-
-def test_random_frame_stride_is_for_training_only(tmp_path: Path):
-    make_scene(tmp_path, "long", 12)
-    write_split_files(tmp_path, {"train": ["long"], "val": ["long"]})
-    cfg = Config(height=32, width=32, frame_stride_max=3)
-    train_set, val_set = build_datasets(cfg, tmp_path)
-    assert train_set.frame_stride_max == 3 and val_set.frame_stride_max == 1
-    assert {val_set.stride_of(i) for i in range(len(val_set))} == {1}
-    with pytest.raises(MgdepthError, match="frame_stride_max"):
-        resolve_config("bmp", ["frame_stride=2", "frame_stride_max=1"])
-
-
-def test_rotation_augment_turns_the_sources_only_seeded_and_for_training(tmp_path: Path):
-    make_scene(tmp_path, "long", 8, textured=True)
-    write_split_files(tmp_path, {"train": ["long"], "val": ["long"]})
-    plain = SnippetDataset(tmp_path, "train", height=16, width=24, seed=3)
-    turned = SnippetDataset(tmp_path, "train", height=16, width=24, seed=3, rotation_augment_deg=2.0)
-    angles = turned.source_turn_angles(2)
-    assert angles.shape == (2, 3) and 0.1 < np.degrees(np.abs(angles)).max() <= 2.0
-    a, b = plain[2], turned[2]
-    assert "src_turn_angles" not in a  # off: the item is the paper's
-    np.testing.assert_allclose(b["src_turn_angles"].numpy(), angles, rtol=1e-6)
-    for key in a:  # the dataset only draws the turns; the training loop applies them
-        assert torch.equal(a[key], b[key]), key
-    # the batch the training step sees: each source turned by its own rotation, the target untouched
-    batch = {k: torch.stack([b[k], turned[3][k]]) for k in b}
-    out = turn_sources(batch)
-    assert torch.equal(out["tgt"], batch["tgt"])
-    for n in range(2):
-        R = euler_to_matrix(batch["src_turn_angles"][n])
-        expected = rotate_view(batch["srcs"][n], batch["K"][n].expand(2, 3, 3), R)
-        assert torch.allclose(out["srcs"][n], expected, atol=1e-6)
-    assert not torch.allclose(out["srcs"], batch["srcs"], atol=1e-3)
-    plain_batch = {k: v[None] for k, v in a.items()}
-    assert turn_sources(plain_batch) is plain_batch
-    again = SnippetDataset(tmp_path, "train", height=16, width=24, seed=3, rotation_augment_deg=2.0)
-    np.testing.assert_array_equal(again.source_turn_angles(2), angles)
-    again.set_epoch(1)
-    assert not np.array_equal(again.source_turn_angles(2), angles)
-    train_set, val_set = build_datasets(Config(height=32, width=32, rotation_augment_deg=1.0), tmp_path)
-    assert train_set.rotation_augment_deg == 1.0 and "src_turn_angles" not in val_set[0]
-    with pytest.raises(MgdepthError, match="rotation_augment_deg"):
-        resolve_config("bmp", ["rotation_augment_deg=-1"])
 
 
 def test_item_shapes_intrinsics_and_depth(root: Path):

@@ -269,40 +269,6 @@ def test_auto_mask_leaves_out_of_view_pixels_to_rec_valid_mask():
     assert torch.all(grad[~out_of_view] == 0)
 
 
-def test_freeze_depth_trains_the_pose_net_only():
-    settings = ["height=32", "width=64", "num_scales=2", "freeze_depth=true", "use_gan=false"]
-    cfg = resolve_config("cpu-small", settings)
-    torch.manual_seed(0)
-    nets = build_networks(cfg)
-    depth_before = {k: v.clone() for k, v in nets.depth.state_dict().items()}  # BN statistics too
-    pose_before = [p.clone() for p in nets.pose.parameters()]
-    result = train_step(nets, make_optimizers(nets, cfg), _batch(2, 2, 32, 64), cfg, step=0)
-    assert not result.skipped
-    assert all(torch.equal(depth_before[k], v) for k, v in nets.depth.state_dict().items())
-    assert any(not torch.equal(a, b) for a, b in zip(pose_before, nets.pose.parameters(), strict=True))
-    assert not nets.depth.training and nets.pose.training
-
-
-def test_full_resolution_loss_warps_every_scale_at_the_input_size():
-    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=3", "use_gan=false"]
-    batch = _batch(1, 2, 32, 64)
-    torch.manual_seed(0)
-    nets = build_networks(resolve_config("bmp", settings))
-    by_scale = forward_generator(nets, batch, resolve_config("bmp", settings))
-    full = forward_generator(nets, batch, resolve_config("bmp", [*settings, "loss_resolution=full"]))
-    assert [d.shape[-2:] for d in full.tgt_disps] == [torch.Size([32, 64])] * 3
-    assert [d.shape[-1] for d in by_scale.tgt_disps] == [64, 32, 16]
-    assert torch.equal(full.terms["smooth"], by_scale.terms["smooth"])  # smoothness stays per scale
-    assert not torch.allclose(full.terms["rec"], by_scale.terms["rec"])
-    one = [*settings[:3], "num_scales=1", "use_gan=false"]
-    torch.manual_seed(0)
-    nets1 = build_networks(resolve_config("bmp", one))
-    a = forward_generator(nets1, batch, resolve_config("bmp", one)).terms
-    b = forward_generator(nets1, batch, resolve_config("bmp", [*one, "loss_resolution=full"])).terms
-    assert all(torch.equal(a[k], b[k]) for k in a)
-
-
-
 def _ssim_l1(x, y, alpha=0.85, l1_clip=1.0):
     """Eq. (4) per pixel, written out again: 3x3 reflect-padded SSIM, C1 = 0.01^2, C2 = 0.03^2."""
     def mu(z):
@@ -336,3 +302,76 @@ def test_normalized_photometric_space_is_sc_sfmlearners_and_keeps_the_figures_in
     want = (_ssim_l1(tgt, synth) * valid).sum() / valid.sum()
     assert torch.allclose(norm.terms["rec"], want, rtol=1e-4)
     assert not torch.allclose(unit.terms["rec"], want, rtol=1e-2)
+
+
+def test_smooth_target_depth_smooths_the_depth_and_changes_eq_5_only():
+    from mgdepth import losses
+    from mgdepth.geometry import disparity_to_depth
+
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1"]
+    batch = _batch(1, 2, 32, 64)
+    torch.manual_seed(0)
+    cfg = resolve_config("basic", settings)
+    nets = build_networks(cfg)
+    on_disp = forward_generator(nets, batch, cfg)
+    on_depth = forward_generator(nets, batch, resolve_config("basic", [*settings, "smooth_target=depth"]))
+    disp = on_disp.tgt_disps[0]
+    assert torch.equal(on_disp.terms["smooth"], losses.smoothness_loss(disp, batch["tgt"], cfg.smooth_order))
+    want = losses.smoothness_loss(disparity_to_depth(disp), batch["tgt"], cfg.smooth_order)
+    assert torch.equal(on_depth.terms["smooth"], want)
+    assert not torch.allclose(on_depth.terms["smooth"], on_disp.terms["smooth"])
+    assert torch.equal(on_depth.terms["rec"], on_disp.terms["rec"])
+
+
+def test_scale_depth_norm_none_compares_raw_depths_in_eq_6_and_changes_it_only():
+    from mgdepth import losses
+
+    # mean (default): Eq. (6) is the same for both depth maps scaled together; none: it is not
+    g = torch.Generator().manual_seed(3)
+    a, b = torch.rand(2, 1, 16, 16, generator=g) + 0.5, torch.rand(2, 1, 16, 16, generator=g) + 0.5
+    v = torch.ones(2, 1, 16, 16)
+    mean = [losses.scale_consistency_loss(k * a, k * b, v, 0.2, "mean") for k in (1.0, 8.0)]
+    raw = [losses.scale_consistency_loss(k * a, k * b, v, 0.2, "none") for k in (1.0, 8.0)]
+    assert torch.allclose(mean[0], mean[1], rtol=1e-5) and not torch.allclose(raw[0], raw[1], rtol=0.1)
+    # and the step passes it to Eq. (6) and nowhere else
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1"]
+    batch = _batch(1, 2, 32, 64)
+    torch.manual_seed(0)
+    nets = build_networks(resolve_config("basic+scale", settings))
+    normed = forward_generator(nets, batch, resolve_config("basic+scale", settings)).terms
+    raw_cfg = resolve_config("basic+scale", [*settings, "scale_depth_norm=none"])
+    plain = forward_generator(nets, batch, raw_cfg).terms
+    assert not torch.allclose(normed["scale"], plain["scale"])
+    assert torch.equal(normed["rec"], plain["rec"]) and torch.equal(normed["smooth"], plain["smooth"])
+
+
+def test_optimiser_keys_reach_adam_the_clip_and_the_gan_warm_up():
+    from mgdepth.train.step import Precision
+
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1", "adam_beta1=0.5",
+                "adam_beta2=0.9", "gan_warmup_steps=2"]
+    cfg = resolve_config("basic+scale+gan", settings)
+    torch.manual_seed(0)
+    nets = build_networks(cfg)
+    opts = make_optimizers(nets, cfg)
+    assert opts.gen.param_groups[0]["betas"] == opts.disc.param_groups[0]["betas"] == (0.5, 0.9)
+    early = train_step(nets, opts, _batch(1, 2, 32, 64), cfg, step=1).losses
+    late = train_step(nets, opts, _batch(1, 2, 32, 64), cfg, step=2).losses
+    assert "gan" not in early and "disc" not in early and {"gan", "disc"} <= set(late)
+    # grad_clip: the update is made with the gradient norm clipped to it
+    p = torch.nn.Parameter(torch.zeros(4))
+    p.grad = torch.full((4,), 3.0)
+    Precision().step(torch.optim.SGD([p], lr=1.0), [p], grad_clip=0.5)
+    assert torch.allclose(p.detach().norm(), torch.tensor(0.5))
+
+
+def test_alpha3_and_alpha4_weigh_ssim_in_eq_4_and_eq_6_only():
+    settings = ["depth_encoder=resnet18", "height=32", "width=64", "num_scales=1"]
+    batch = _batch(1, 2, 32, 64)
+    torch.manual_seed(0)
+    nets = build_networks(resolve_config("basic+scale", settings))
+    base = forward_generator(nets, batch, resolve_config("basic+scale", settings)).terms
+    a3 = forward_generator(nets, batch, resolve_config("basic+scale", [*settings, "alpha3=0.0"])).terms
+    a4 = forward_generator(nets, batch, resolve_config("basic+scale", [*settings, "alpha4=1.0"])).terms
+    assert not torch.allclose(a3["rec"], base["rec"]) and torch.equal(a3["scale"], base["scale"])
+    assert not torch.allclose(a4["scale"], base["scale"]) and torch.equal(a4["rec"], base["rec"])

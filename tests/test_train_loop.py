@@ -572,33 +572,3 @@ def test_training_warns_when_bf16_would_be_emulated(monkeypatch, capsys):
     monkeypatch.setattr(mgdepth.perf, "fast_bf16", lambda device, cpuinfo=None: True)
     _warn_slow_bf16(resolve_config("bmp", {"amp": "bf16"}), cpu)
     assert capsys.readouterr().err == ""
-
-
-def test_training_turns_the_sources_and_spreads_the_frame_spacing(tmp_path, monkeypatch):
-    """rotation_augment_deg and frame_stride_max reach the step: the sources it trains on are the
-    dataset's turned by the drawn angles; validation stays untouched."""
-    from mgdepth.geometry import euler_to_matrix, rotate_view
-    from mgdepth.train import loop
-    from mgdepth.train.batches import build_datasets
-
-    data = write_tiny_dataset(tmp_path / "data", frames=7)
-    cfg = tiny_config(epochs=1, epoch_size=2, num_scales=1, rotation_augment_deg=1.0, frame_stride_max=2)
-    train, val = build_datasets(cfg, data)
-    assert train.frame_stride_max == 2 and val.frame_stride_max == 1 and val.rotation_augment_deg == 0
-    seen = []
-    real_step = loop.train_step
-
-    def spy(nets, opts, batch, *args, **kwargs):
-        seen.append({k: v.clone() for k, v in batch.items()})
-        return real_step(nets, opts, batch, *args, **kwargs)
-
-    monkeypatch.setattr(loop, "train_step", spy)
-    result = loop.run_training(cfg, tmp_path / "run", train, val, progress_bar=False)
-    assert result.last is not None and len(seen) == 2
-    for batch in seen:
-        for n, index in enumerate(batch["index"].tolist()):
-            item = train[index]
-            R = euler_to_matrix(item["src_turn_angles"])
-            expected = rotate_view(item["srcs"], item["K"].expand(len(R), 3, 3), R)
-            assert torch.allclose(batch["srcs"][n], expected, atol=1e-5)
-            assert torch.equal(batch["tgt"][n], item["tgt"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+import logging
 import math
 import re
 from dataclasses import dataclass
@@ -19,6 +20,8 @@ from typing import Any
 from mgdepth.errors import MgdepthError
 from mgdepth.limits import LIMITS
 from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text, shown
+
+log = logging.getLogger(__name__)
 
 MASK_PROCESSING = ("none", "float", "boolean")
 DEVICE_PATTERN = re.compile(r"auto|cpu|mps|cuda(:[0-9]{1,3})?")
@@ -33,13 +36,16 @@ def key(
     resume_safe: bool = False,
     rule: str | None = None,
     term: str | dict | None = None,
+    variant: str | None = None,
 ) -> Any:
     """A Config field with what the rest of the package needs to know about it, in its metadata:
     ``help`` (``--list-keys``), the paper ``equation`` it sets, its ``choices`` (checked by
     :meth:`Config.validate`; ``rule`` words the error), ``architecture`` (> 0: it decides which tensors
     exist, and its place in a checkpoint's architecture string) and ``resume_safe`` (a resumed run may
     change it and still follow the uninterrupted run's trajectory); ``term`` is Table 1's name for what
-the key turns on (a dict: per value), read by the ablation's row labels."""
+the key turns on (a dict: per value), read by the ablation's row labels. ``variant`` marks a switch that
+is not in the paper (its default is the paper's behaviour): one line saying whose recipe it is and
+where it was measured (``--list-keys`` lists these keys apart; docs/training.md tables them)."""
     meta = {
         "help": help,
         "equation": equation,
@@ -48,6 +54,7 @@ the key turns on (a dict: per value), read by the ablation's row labels."""
         "resume_safe": resume_safe,
         "rule": rule,
         "term": term,
+        "variant": variant,
     }
     return dataclasses.field(default=default, metadata=meta)
 
@@ -92,53 +99,57 @@ class Config:
         "out-of-view pixels in L_rec: auto (dropped when MaskNet is off) | always | never | max_error",
         "Eq. (4)",
         choices=("auto", "always", "never", "max_error"),
+        variant="SC-SfMLearner (always) and the shipped model (max_error); docs/method.md",
     )
     smooth_order: int = key(
         2, "Eq. (5) is second-order (paper); 1 = SC-SfMLearner/monodepth2's first order", "Eq. (5)",
         choices=(1, 2),
+        variant="SC-SfMLearner's and monodepth2's first order; the sc-sfmlearner preset",
     )
-    disc_valid_mask: bool = key(False, "not in the paper: also zero out-of-view pixels in both D inputs")
-    disc_real_resample: str = key(
-        "none", "not in the paper: resample the real D input with the fake's sub-pixel offsets, so that "
-        "bilinear blur cannot tell them apart: none (paper) | warp_fraction",
-        choices=("none", "warp_fraction"),
+    disc_valid_mask: bool = key(
+        False, "not in the paper: also zero out-of-view pixels in both D inputs",
+        variant="not measured",
     )
-    bidirectional: bool = key(False, "not in the paper: also reconstruct each source from the target (SC)")
+    bidirectional: bool = key(
+        False, "not in the paper: also reconstruct each source from the target (SC)",
+        variant="SC-SfMLearner; not measured",
+    )
     source_reduction: str = key(
         "mean", "Eq. (4) and Eq. (8) over sources: mean (paper) | min (monodepth2, per pixel)", "Eq. (8)",
         choices=("mean", "min"),
-    )
-    self_discovered_mask: bool = key(
-        False, "not in the paper: SC-SfMLearner's 1 - depth inconsistency weight on Eq. (4)", "Eq. (4)"
+        variant="monodepth2; docs/experiments/near_objects.md: no gain",
     )
     auto_mask: bool = key(
-        False, "not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)"
+        False, "not in the paper: monodepth2's auto-mask (drop what the unwarped source fits)",
+        variant="monodepth2; docs/experiments/auto_mask.md",
     )
-    auto_mask_from_step: int = key(0, "not in the paper: the auto-mask joins after this many steps")
+    auto_mask_from_step: int = key(
+        0, "not in the paper: the auto-mask joins after this many steps",
+        variant="the shipped model's 1,000; docs/experiments/auto_mask.md",
+    )
     auto_mask_reduction: str = key(
         "kept",
         "auto-mask's Eq. (8): mean over the kept pixels | all (monodepth2: every pixel, the unwarped"
         " error in place of the dropped ones)",
         "Eq. (8)",
         choices=("kept", "all"),
+        variant="monodepth2 (all); docs/experiments/auto_mask.md",
     )
     photometric_space: str = key(
         "unit", "Eq. (4) and Eq. (5) on images in [0, 1] (paper) | normalized (SC-SfMLearner's)", "Eq. (4)",
         choices=("unit", "normalized"),
+        variant="SC-SfMLearner; docs/experiments/what_made_it_learn.md",
     )
-    loss_resolution: str = key(
-        "scale", "Eq. (4) and Eq. (6) at each scale's size (paper) | full (monodepth2)", "Eq. (4)",
-        choices=("scale", "full"),
-    )
-    freeze_depth: bool = key(False, "not in the paper: train PoseNet/MaskNet only, DepthNet stays fixed")
     # ---- networks
     depth_encoder: str = key(
         "resnet50", "DispResNet encoder | resnet18 for small machines", choices=("resnet50", "resnet18"),
         architecture=1,
+        variant="ResNet-18 for small machines (the shipped model); docs/shipped_model.md",
     )
     depth_decoder: str = key(
         "auto", "geonet (GeoNet's disp_net_res50) | sc-sfmlearner; auto: geonet on resnet50",
         choices=("auto", "geonet", "sc-sfmlearner"), architecture=2,
+        variant="SC-SfMLearner's DispResNet decoder; docs/experiments/what_made_it_learn.md",
     )
     max_disparity: float = key(
         10.01, "DepthNet output 0.01 + (max - 0.01) sigmoid, SC-SfMLearner's (method.md)"
@@ -151,6 +162,7 @@ class Config:
     pose_encoder: str = key(
         "posexpnet", "PoseNet+MaskNet: posexpnet (paper) | resnet18 (SC-SfMLearner's PoseResNet, pairs)",
         choices=("posexpnet", "resnet18"), architecture=9,
+        variant="SC-SfMLearner's PoseResNet; docs/experiments/what_made_it_learn.md",
     )
     rotation_mode: str = key(
         "euler", "pose vector rotation: euler | axisangle", choices=("euler", "axisangle")
@@ -166,26 +178,23 @@ class Config:
         rule="must be 3 or 5 (target in the middle)",
     )
     frame_stride: int = key(1, "frames between snippet members; 1 = consecutive (paper)")
-    frame_stride_max: int = key(
-        0, "not in the paper: each training snippet's stride drawn from frame_stride..frame_stride_max "
-        "(more rotation per pair for PoseNet, docs/method.md); validation keeps frame_stride; 0 = off",
-    )
     augment: bool = key(True, "random scale, crop and flip of each snippet (intrinsics follow)")
-    rotation_augment_deg: float = key(
-        0.0, "not in the paper: each training source view is turned by a random rotation, uniform in "
-        "+-N degrees about each axis (exact without depth; docs/method.md); 0 = off",
-    )
     # ---- optimisation (Section IV-A)
     lr: float = key(2e-4, "Adam learning rate of DepthNet and PoseNet/MaskNet")
     disc_lr: float = key(2e-4, "Adam learning rate of the discriminator")
     lr_drop_step: int = key(
         0, "from this step on both learning rates are multiplied by lr_drop_factor; 0 = constant (paper)",
         resume_safe=True,
+        variant="the shipped model's 5,000; docs/experiments/lr_drop.md",
     )
-    lr_drop_factor: float = key(0.25, "what lr_drop_step multiplies both learning rates by", resume_safe=True)
+    lr_drop_factor: float = key(
+        0.25, "what lr_drop_step multiplies both learning rates by", resume_safe=True,
+        variant="with lr_drop_step; docs/experiments/lr_drop.md",
+    )
     lr_warmup_steps: int = key(
         0, "not in the paper: both learning rates rise linearly from 0 over this many steps (fine-tuning "
         "with fresh optimisers); 0 = off (paper)", resume_safe=True,
+        variant="fine-tuning with fresh optimisers; not measured",
     )
     adam_beta1: float = key(0.9, "Adam beta1")
     adam_beta2: float = key(0.999, "Adam beta2")
@@ -194,8 +203,11 @@ class Config:
     epoch_size: int = key(0, "steps per epoch; 0 = one pass over the training snippets")
     batch_size: int = key(4, "snippets per step")
     max_steps: int = key(0, "stop after this many steps in total; 0 = no limit", resume_safe=True)
-    gan_warmup_steps: int = key(0, "generator-only steps before the discriminator joins")
-    grad_clip: float = key(0.0, "gradient norm clip; 0 = none")
+    gan_warmup_steps: int = key(
+        0, "generator-only steps before the discriminator joins",
+        variant="not measured",
+    )
+    grad_clip: float = key(0.0, "gradient norm clip; 0 = none", variant="not measured")
     max_bad_steps: int = key(50, "NaN/Inf steps tolerated before the run stops", resume_safe=True)
     skip_bad_frames: bool = key(True, "an unreadable frame mid-run is logged and its snippet replaced")
     # ---- validation and checkpoints
@@ -257,9 +269,6 @@ class Config:
         need(self.width % 32 == 0 and self.width >= 32, "width", "must be a positive multiple of 32")
         for key in ("epochs", "batch_size", "frame_stride"):
             need(getattr(self, key) >= 1, key, "must be >= 1")
-        need(0.0 <= self.rotation_augment_deg <= 10.0, "rotation_augment_deg", "must be in [0, 10] degrees")
-        need(self.frame_stride_max == 0 or self.frame_stride_max >= self.frame_stride, "frame_stride_max",
-             "must be 0 (off) or >= frame_stride")
         for key in (
             "epoch_size",
             "max_steps",
@@ -324,6 +333,16 @@ def key_term(name: str) -> Any:
     return Config.__dataclass_fields__[name].metadata["term"]
 
 
+def variant_keys() -> tuple[str, ...]:
+    """The switches that are not in the paper (``key(..., variant=...)``), in declaration order."""
+    return tuple(f.name for f in dataclasses.fields(Config) if f.metadata["variant"])
+
+
+def key_variant(name: str) -> str | None:
+    """Whose recipe a variant key is and where it was measured, or None for the paper's keys."""
+    return Config.__dataclass_fields__[name].metadata["variant"]
+
+
 def key_equation(name: str) -> str | None:
     """The paper equation a key sets, e.g. ``"Eq. (12)"``, or None."""
     return Config.__dataclass_fields__[name].metadata["equation"]
@@ -349,8 +368,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # SC-SfMLearner's recipe in this framework (Bian et al., their train.py defaults): the basic+scale row
     # with first-order edge-aware smoothness at 0.1, Eq. (6) at 0.5, one scale, out-of-view pixels dropped,
     # their PoseResNet and their normalised images in the loss (docs/training.md: both measured gains).
-    # Two of their train.py's masks stay off: --with-auto-mask (default 0 there) and --with-mask (default 1,
-    # our self_discovered_mask; measured to change nothing at 933 steps, docs/training.md E16).
+    # Two of their train.py's masks stay off: --with-auto-mask (default 0 there) and --with-mask (default 1;
+    # measured to change nothing at 933 steps, docs/experiments/what_made_it_learn.md E16, and retired).
     "sc-sfmlearner": dict(
         use_gan=False,
         use_mask=False,
@@ -407,6 +426,45 @@ PRESETS: dict[str, dict[str, Any]] = {
 TABLE1_PRESETS = list(_TABLE1)
 
 
+# ---- retired switches
+# Switches that no preset used and that measured no gain, removed on 2026-12-23 (issue 35). Their
+# measurements stay in docs/experiments/; the code is in the repository's history at RETIRED_AT. A stored
+# config (a checkpoint's, a run folder's config.yaml) still holds them: at the old default the key is
+# dropped, as it changed nothing; any other value asked for a behaviour that no longer exists, and is
+# refused naming the key.
+RETIRED_ON = "2026-12-23"
+RETIRED_AT = "a3e88b1"  # the last commit that has them
+
+
+@dataclass(frozen=True)
+class Retired:
+    default: Any  # the value that ran the paper's path, which a stored config may still hold
+    record: str  # where the measurement that retired it is kept
+
+
+RETIRED: dict[str, Retired] = {
+    "freeze_depth": Retired(False, "docs/experiments/posenet_rotations.md"),
+    "loss_resolution": Retired("scale", "docs/experiments/full_resolution_losses.md"),
+    "rotation_augment_deg": Retired(0.0, "docs/experiments/rotation_augment_frame_stride.md"),
+    "frame_stride_max": Retired(0, "docs/experiments/rotation_augment_frame_stride.md"),
+    "self_discovered_mask": Retired(False, "docs/experiments/what_made_it_learn.md"),
+    "disc_real_resample": Retired("none", "docs/experiments/blur_free_discriminator.md"),
+}
+
+
+def _check_retired(key: str, raw: Any, source: str) -> None:
+    """Accept a retired key at its old default (it is dropped); refuse any other value, naming it."""
+    retired = RETIRED[key]
+    if _coerce(key, raw, type(retired.default)) == retired.default:
+        log.debug("config key %r in %s was retired on %s; its default is dropped", key, source, RETIRED_ON)
+        return
+    raise MgdepthError(
+        f"config key {key!r} = {shown(raw)} in {source}: this switch was retired on {RETIRED_ON} (no preset "
+        f"used it and it measured no gain, {retired.record}); only {key}={retired.default} (the paper's "
+        f"behaviour) is left. Remove the key, or check out commit {RETIRED_AT} to rerun with it."
+    )
+
+
 def _coerce(key: str, raw: Any, typ: type) -> Any:
     if isinstance(raw, typ) and not (typ is int and isinstance(raw, bool)):
         if typ is float and not math.isfinite(raw):  # YAML .inf/.nan and JSON Infinity/NaN arrive as floats
@@ -448,6 +506,9 @@ _TYPES = {
 def apply_overrides(cfg: Config, overrides: dict[str, Any], source: str = "override") -> Config:
     values = cfg.to_dict()
     for key, raw in overrides.items():
+        if key in RETIRED:
+            _check_retired(key, raw, source)
+            continue
         if key not in _TYPES:
             close = difflib.get_close_matches(key, _TYPES, n=3) if len(key) <= 100 else []
             hint = f" Did you mean {', '.join(close)}?" if close else " See `mgdepth train --list-keys`."
@@ -531,6 +592,7 @@ __all__ = [
     "key_equation",
     "key_help",
     "key_term",
+    "key_variant",
     "resume_safe_keys",
     "PRESETS",
     "TABLE1_PRESETS",
@@ -539,4 +601,5 @@ __all__ = [
     "parse_overrides",
     "preset",
     "resolve_config",
+    "variant_keys",
 ]

@@ -176,57 +176,11 @@ def sample(image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     )
 
 
-def resample_like_warp(image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """``image`` (N,C,H,W) bilinearly sampled at its own pixel centres moved by the sub-pixel part
-    (in [-0.5, 0.5]) of the warp ``grid`` (N,H,W,2, align_corners=False) at each pixel: the same
-    interpolation weights, hence the same blur, as the view synthesised with ``grid``, without its
-    content. For the discriminator's real input (``disc_real_resample=warp_fraction``, not in the paper;
-    docs/method.md): a discriminator otherwise tells real from fake by that blur alone."""
-    H, W = image.shape[-2:]
-    scale = torch.tensor([W, H], dtype=grid.dtype, device=grid.device)
-    pixels = ((grid + 1) * scale - 1) / 2  # grid -> pixel coordinates of the source
-    offset = pixels - torch.round(pixels)
-    v, u = torch.meshgrid(torch.arange(H, dtype=grid.dtype, device=grid.device),
-                          torch.arange(W, dtype=grid.dtype, device=grid.device), indexing="ij")
-    moved = torch.stack([u, v], -1) + offset
-    return sample(image, (2 * moved + 1) / scale - 1)
-
-
 def half_pixel_shift(image: torch.Tensor) -> torch.Tensor:
     """(N,C,H,W) image bilinearly resampled half a pixel right and down (the mean of each 2x2
     neighbourhood, the last row and column repeated): a view with a warp's blur and no reconstruction
     error, the probe of a discriminator that tells images apart by resampling."""
     return F.avg_pool2d(F.pad(image, (0, 1, 0, 1), mode="replicate"), 2, stride=1)
-
-
-def rotate_view(image: torch.Tensor, K: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
-    """The view of a camera turned by ``R`` about its centre, from its image: pixel p' of the new view
-    is sampled at p ~ K R^T K^-1 p'. A pure rotation needs no depth, so the result is exact up to
-    interpolation; what the turned camera sees beyond the old border repeats the edge pixels.
-
-    Convention: camera points of the new view are X' = R X, so a pose T_{t->s} becomes R T_{t->s}.
-
-    Args:
-        image: (B,C,H,W).
-        K: (B,3,3) intrinsics of both views.
-        R: (B,3,3) rotations.
-
-    Returns:
-        (B,C,H,W) in ``image``'s dtype.
-    """
-    if image.ndim != 4 or K.shape[-2:] != (3, 3) or R.shape[-2:] != (3, 3):
-        raise ValueError(
-            f"rotate_view takes (B,C,H,W), (B,3,3), (B,3,3); got {image.shape}, {K.shape}, {R.shape}"
-        )
-    B, _, H, W = image.shape
-    compute = torch.promote_types(image.dtype, torch.float32)
-    K = K.to(compute)
-    H_inv = K @ R.to(compute).transpose(-1, -2) @ torch.linalg.inv(K)
-    p = H_inv @ pixel_grid(H, W, compute, image.device)
-    uv = p[:, :2] / p[:, 2:3]
-    grid = pixels_to_grid(uv, H, W)
-    out = F.grid_sample(image.to(compute), grid, mode="bilinear", padding_mode="border", align_corners=False)
-    return out.to(image.dtype)
 
 
 def source_coordinates(

@@ -111,14 +111,6 @@ def smoothness_loss(disp_or_depth: torch.Tensor, image: torch.Tensor, order: int
     return (dxx.abs() * wx).mean() + (dyy.abs() * wy).mean()
 
 
-def self_discovered_mask(
-    projected_target_depth: torch.Tensor, warped_source_depth: torch.Tensor
-) -> torch.Tensor:
-    """SC-SfMLearner's weight mask (not in the paper): 1 - |D^t_s - D̂^s_s| / (D^t_s + D̂^s_s), in [0, 1]."""
-    a, b = _f32(projected_target_depth), _f32(warped_source_depth)
-    return 1 - ((a - b).abs() / (a + b).clamp_min(1e-7)).clamp(0, 1)
-
-
 def normalise_depth_pair(
     depth_a: torch.Tensor, depth_b: torch.Tensor, valid: torch.Tensor, mode: str
 ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -81,14 +81,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def list_keys() -> str:
-    """Every config key with its type, default and help text (mgdepth.config's field metadata)."""
+    """Every config key with its type, default and help text (mgdepth.config's field metadata): the
+    paper's keys, then the variants that are not in the paper, each with whose recipe it is."""
     import dataclasses
 
-    from mgdepth.config import Config, key_help
+    from mgdepth.config import Config, key_help, key_variant
 
-    rows = [(f.name, f.type, repr(f.default), key_help(f.name)) for f in dataclasses.fields(Config)]
-    width = max(len(r[0]) for r in rows)
-    return "\n".join(f"{n:<{width}}  {t:<5}  {d:<10}  {c}".rstrip() for n, t, d, c in rows)
+    fields = dataclasses.fields(Config)
+    width = max(len(f.name) for f in fields)
+
+    def row(f, note: str) -> str:
+        return f"{f.name:<{width}}  {f.type:<5}  {f.default!r:<10}  {note}".rstrip()
+
+    paper = [row(f, key_help(f.name)) for f in fields if not key_variant(f.name)]
+    variants = [row(f, f"{key_help(f.name)} [{key_variant(f.name)}]") for f in fields if key_variant(f.name)]
+    variants_head = "# variants: switches not in the paper; their defaults are the paper's (docs/training.md)"
+    return "\n".join(["# the paper's model, its training and the run", *paper, "", variants_head, *variants])
 
 
 def list_presets() -> str:

@@ -27,8 +27,6 @@ log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 SPLITS = ("train", "val", "test")
-STRIDE_STREAM = 0x57D  # separates the per-snippet stride draw from the augmentation's
-ROTATION_STREAM = 0x7E2  # and the sources' turns (rotation_augment_deg)
 
 
 # --------------------------------------------------------------------------- small text files
@@ -202,8 +200,6 @@ class SnippetDataset(torch.utils.data.Dataset):
         with_depth: bool = True,
         skip_unreadable: bool = False,
         frame_stride: int = 1,
-        frame_stride_max: int = 0,
-        rotation_augment_deg: float = 0.0,
     ) -> None:
         if split not in SPLITS:
             raise MgdepthError(f"split must be one of {SPLITS}, got {split!r}")
@@ -215,18 +211,10 @@ class SnippetDataset(torch.utils.data.Dataset):
             raise MgdepthError(f"seed must be >= 0, got {seed}")
         if frame_stride < 1:
             raise MgdepthError(f"frame_stride must be >= 1, got {frame_stride}")
-        if frame_stride_max and frame_stride_max < frame_stride:
-            raise MgdepthError(
-                f"frame_stride_max must be 0 or >= frame_stride={frame_stride}, got {frame_stride_max}"
-            )
         self.root = Path(root)
         # Frames of a snippet are frame_stride apart: more parallax between target and sources.
         self.frame_stride = int(frame_stride)
-        # A random stride per snippet widens the range of motions PoseNet regresses (docs/method.md).
-        self.frame_stride_max = int(frame_stride_max) or self.frame_stride
-        self.span = (int(sequence_length) - 1) * self.frame_stride_max + 1
-        # Sources seen from turned cameras: larger, varied rotations for PoseNet (docs/method.md).
-        self.rotation_augment_deg = float(rotation_augment_deg)
+        self.span = (int(sequence_length) - 1) * self.frame_stride + 1
         self.split = split
         self.out_hw = (int(height), int(width))
         self.sequence_length = int(sequence_length)
@@ -283,32 +271,10 @@ class SnippetDataset(torch.utils.data.Dataset):
             raise MgdepthError(f"epoch must be >= 0, got {epoch}")
         self._epoch.fill_(int(epoch))
 
-    def stride_of(self, index: int) -> int:
-        """Frames between the members of snippet ``index``: ``frame_stride``, or with ``frame_stride_max``
-        a draw from frame_stride..frame_stride_max seeded by (seed, epoch, index) on its own stream, so
-        the augmentation's draws are those of a fixed-stride run."""
-        if self.frame_stride_max == self.frame_stride:
-            return self.frame_stride
-        rng = np.random.default_rng([self.seed, self.epoch, int(index), STRIDE_STREAM])
-        return int(rng.integers(self.frame_stride, self.frame_stride_max + 1))
-
-    def source_turn_angles(self, index: int) -> np.ndarray:
-        """(S,3) Euler angles in radians (SfMLearner's R = Rx Ry Rz) by which the training loop turns
-        snippet ``index``'s sources (``rotation_augment_deg``; zeros when off): uniform in
-        +-rotation_augment_deg, seeded by (seed, epoch, index) on their own stream. The warp itself is
-        the model layer's (:func:`mgdepth.geometry.rotate_view`, applied by
-        :func:`mgdepth.train.batches.turn_sources`)."""
-        count = self.sequence_length - 1
-        if self.rotation_augment_deg <= 0:
-            return np.zeros((count, 3))
-        rng = np.random.default_rng([self.seed, self.epoch, int(index), ROTATION_STREAM])
-        return np.radians(rng.uniform(-self.rotation_augment_deg, self.rotation_augment_deg, (count, 3)))
-
-    def snippet_paths(self, index: int, stride: int | None = None) -> list[Path]:
-        """The frame files of snippet ``index`` in temporal order (the target is the middle one);
-        ``stride`` is :meth:`stride_of` unless the caller has drawn it already."""
+    def snippet_paths(self, index: int) -> list[Path]:
+        """The frame files of snippet ``index`` in temporal order (the target is the middle one)."""
         scene = self.scenes[int(self.snippet_scene[index])]
-        start, stride = int(self.snippet_start[index]), stride or self.stride_of(index)
+        start, stride = int(self.snippet_start[index]), self.frame_stride
         return scene.frames[start : start + (self.sequence_length - 1) * stride + 1 : stride]
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
@@ -338,9 +304,8 @@ class SnippetDataset(torch.utils.data.Dataset):
         scene_i = int(self.snippet_scene[index])
         scene, hw = self.scenes[scene_i], self.scene_hw[scene_i]
         start = int(self.snippet_start[index])
-        stride = self.stride_of(index)
-        mid = start + (self.sequence_length // 2) * stride
-        paths = self.snippet_paths(index, stride)
+        mid = start + (self.sequence_length // 2) * self.frame_stride
+        paths = self.snippet_paths(index)
         images = [_read(read_image, p) for p in paths]
         for path, image in zip(paths, images, strict=True):
             if image.shape[:2] != hw:
@@ -376,8 +341,6 @@ class SnippetDataset(torch.utils.data.Dataset):
             "has_classes": torch.tensor(has_classes),
             "index": torch.tensor(index, dtype=torch.int64),
         }
-        if self.rotation_augment_deg > 0:
-            item["src_turn_angles"] = torch.from_numpy(self.source_turn_angles(index).astype(np.float32))
         return item
 
 

@@ -39,7 +39,6 @@ from mgdepth.errors import MgdepthError
 from mgdepth.geometry import (
     disparity_to_depth,
     pose_vec_to_mat,
-    resample_like_warp,
     sample,
     source_coordinates,
 )
@@ -601,8 +600,6 @@ class DepthPoseModel:
             synth, valid = sample(src, grid), valid.to(src.dtype)
             mask = masks[0][0].float().unsqueeze(1)  # finest scale, (S,1,h,w)
             tgt_rep = tgt.expand(S, 3, *hw)
-            if self.config.disc_real_resample == "warp_fraction":  # what this discriminator saw as real
-                tgt_rep = resample_like_warp(tgt_rep, grid)
             # Eq. (13), Eq. (14)
             real_b, fake_b = mask_processing(tgt_rep, synth, mask, "boolean", self.config.theta)
             real_f, _ = mask_processing(tgt_rep, synth, mask, "float", self.config.theta)  # Eq. (16)

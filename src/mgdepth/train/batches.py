@@ -14,7 +14,6 @@ from torch.utils.data import DataLoader
 from mgdepth.config import Config
 from mgdepth.data.prepared import SnippetDataset
 from mgdepth.errors import MgdepthError
-from mgdepth.geometry import euler_to_matrix, rotate_view
 
 VAL_STREAM = 0x7A1  # separates the validation draw from the training order of the same epoch
 
@@ -26,9 +25,7 @@ def build_datasets(cfg: Config, data: Path, train_depth: bool = False):
     probes that compare against it."""
     common = dict(height=cfg.height, width=cfg.width, sequence_length=cfg.sequence_length, seed=cfg.seed,
                   skip_unreadable=cfg.skip_bad_frames, frame_stride=cfg.frame_stride)  # fmt: skip
-    train_set = SnippetDataset(data, "train", augment=cfg.augment, with_depth=train_depth,
-                               frame_stride_max=cfg.frame_stride_max,
-                               rotation_augment_deg=cfg.rotation_augment_deg, **common)  # fmt: skip
+    train_set = SnippetDataset(data, "train", augment=cfg.augment, with_depth=train_depth, **common)
     val_set = None
     if cfg.val_batches > 0 and (Path(data) / "val.txt").is_file():
         val_set = SnippetDataset(data, "val", augment=False, **common)
@@ -119,21 +116,6 @@ def _loader(dataset, batch_sampler, cfg: Config, device: torch.device, persisten
         worker_init_fn=_worker_init if workers > 0 else None,
         generator=torch.Generator(),  # keeps the loader's base-seed draw off the global RNG (exact resume)
     )
-
-
-def turn_sources(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The batch with each source view turned by its ``src_turn_angles`` (``rotation_augment_deg``, not
-    in the paper; docs/method.md): the view of a camera rotated about its centre, exact without depth,
-    so the pose from the target to that source becomes R T_{t->s}. A batch without the key is returned
-    as it is (validation, and training with the switch off)."""
-    if "src_turn_angles" not in batch:
-        return batch
-    srcs = batch["srcs"]
-    B, S = srcs.shape[:2]
-    R = euler_to_matrix(batch["src_turn_angles"].float()).flatten(0, 1)  # (B*S,3,3)
-    K = batch["K"].float().unsqueeze(1).expand(B, S, 3, 3).flatten(0, 1)
-    turned = rotate_view(srcs.flatten(0, 1), K, R).reshape(srcs.shape)
-    return {**batch, "srcs": turned}
 
 
 def to_device(

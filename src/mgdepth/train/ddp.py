@@ -98,7 +98,7 @@ def wrap_networks(nets, ctx: DistContext, device: torch.device):
 
     def wrap(module):
         if module is None or not any(p.requires_grad for p in module.parameters()):
-            return module  # DDP refuses a module with nothing to train (freeze_depth)
+            return module  # DDP refuses a module with nothing to train
         return DDP(module, device_ids=ids, output_device=ids[0] if ids else None)
 
     return dataclasses.replace(nets, depth=wrap(nets.depth), pose=wrap(nets.pose), disc=wrap(nets.disc))

@@ -36,7 +36,6 @@ from mgdepth.train.batches import (
     _loader,
     steps_per_epoch,
     to_device,
-    turn_sources,
     validation_batches,
 )
 from mgdepth.train.logging import RunLogger, training_images
@@ -424,7 +423,7 @@ def _train_epoch(run: _Run, run_nets, loader, epoch: int, device, stopper, deadl
     buffers = _buffers(run.nets)
     saved = None
     for batch in loader:
-        batch = turn_sources(to_device(batch, device, cfg.channels_last))
+        batch = to_device(batch, device, cfg.channels_last)
         keep = ctx.is_main and cfg.image_log_every > 0 and (progress.step + 1) % cfg.image_log_every == 0
         saved_buffers = _snapshot(buffers)
         set_learning_rates(run.opts, cfg, progress.step)

@@ -20,14 +20,13 @@ from mgdepth.data.classes import CLASS_GROUPS
 from mgdepth.evaluation.depth import METRIC_KEYS, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
 from mgdepth.evaluation.object_contrast import evaluate_object_contrast
-from mgdepth.evaluation.separability import real_fake_auc
+from mgdepth.evaluation.separability import separation
 from mgdepth.geometry import (
     depth_consistency_pair,
     disparity_to_depth,
     half_pixel_shift,
     invert_pose,
     pose_vec_to_mat,
-    resample_like_warp,
     sample,
     scale_intrinsics_torch,
     source_coordinates,
@@ -135,7 +134,6 @@ class GeneratorOutput:
     synthesized: torch.Tensor  # finest-scale Î_s, (B,S,3,H,W)
     valid: torch.Tensor  # finest-scale geometric validity, (B,S,1,H,W)
     terms: dict[str, torch.Tensor] = field(default_factory=dict)  # rec, smooth, [scale], [mask]
-    grid: torch.Tensor | None = None  # finest-scale sampling grid of Î_s, (B*S,H,W,2), detached
 
 
 def _resize(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
@@ -152,14 +150,18 @@ def auto_mask_on(cfg: Config, step: int | None) -> bool:
     return cfg.auto_mask and (step is None or step >= cfg.auto_mask_from_step)
 
 
+def needs_source_depth(cfg: Config) -> bool:
+    """DepthNet also runs on the sources: for Eq. (6) and for the bidirectional variant."""
+    return cfg.use_scale or cfg.bidirectional
+
+
 def forward_generator(
     nets, batch: dict[str, torch.Tensor], cfg: Config, step: int | None = None
 ) -> GeneratorOutput:
     """DepthNet, PoseNet and MaskNet on one batch, and the per-scale loss terms of Eq. (4), Eq. (5),
     Eq. (6) and Eq. (8). ``step`` only decides whether a delayed auto-mask has joined yet."""
     tgt, srcs, K = batch["tgt"], batch["srcs"], batch["K"].float()
-    with_src_depth = cfg.use_scale or cfg.bidirectional or cfg.self_discovered_mask
-    depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if with_src_depth else tgt
+    depth_input = torch.cat([tgt.unsqueeze(1), srcs], 1).flatten(0, 1) if needs_source_depth(cfg) else tgt
     disps = nets.depth(depth_input)
     poses, masks = nets.pose(tgt, srcs)
     # Geometry and losses run in float32 even under autocast: in bf16 a pixel coordinate near 200 is
@@ -169,113 +171,95 @@ def forward_generator(
 
 
 def _generator_terms(tgt, srcs, K, disps, poses, masks, cfg: Config, auto_mask: bool) -> GeneratorOutput:
-    B, S, C, H, W = srcs.shape
-    with_src_depth = cfg.use_scale or cfg.bidirectional or cfg.self_discovered_mask
-    T = pose_vec_to_mat(poses.float(), cfg.rotation_mode).flatten(0, 1)  # (B*S,4,4)
+    """The paper's per-scale objective, Eq. (3) to Eq. (8), averaged over the scales. Each extension
+    that is not in the paper is a named call below (docs/training.md lists the switches)."""
+    B, S, C = srcs.shape[:3]
+    T = pose_vec_to_mat(poses.float(), cfg.rotation_mode).flatten(0, 1)  # (B*S,4,4), T_t->s
     T_inv = invert_pose(T) if cfg.bidirectional else None
-    use_valid = use_valid_mask_in_rec(cfg)
-    # SC-SfMLearner clips the per-pixel L1 of its normalised images at 1 (= 0.225 in [0, 1] units).
-    l1_clip = 1.0 if cfg.photometric_space == "normalized" else None
-
     sums: dict[str, torch.Tensor] = {}
     tgt_disps: list[torch.Tensor] = []
-    synthesized = valid0 = grid0 = None
-    full = cfg.loss_resolution == "full"
     for s in range(cfg.num_scales):
-        disp = disps[s].float()
-        smooth_disp = disp
-        if full and disp.shape[-2:] != (H, W):
-            # monodepth2: every scale's disparity is upsampled and warps the full-size images.
-            disp = F.interpolate(disp, size=(H, W), mode="bilinear", align_corners=False)
-        h, w = disp.shape[-2:]
-        if with_src_depth:
-            disp = disp.reshape(B, 1 + S, 1, h, w)
-            disp_t, disp_s = disp[:, 0], disp[:, 1:].flatten(0, 1)
-        else:
-            disp_t, disp_s = disp, None
-        tgt_disps.append(disp_t)
-        tgt_s = _resize(tgt, (h, w)).float()
-        srcs_s = _resize(srcs.flatten(0, 1), (h, w)).float()
-        tgt_p, srcs_p = _photometric(tgt_s, cfg), _photometric(srcs_s, cfg)
-        K_s = scale_intrinsics_torch(K, w / W).repeat_interleave(S, 0)
-        depth_t = disparity_to_depth(disp_t).repeat_interleave(S, 0)
-        depth_s = disparity_to_depth(disp_s) if with_src_depth else None
-        coords = source_coordinates(depth_t, T, K_s)
+        x = _scale_inputs(tgt, srcs, K, disps[s].float(), cfg)
+        tgt_disps.append(x.disp_t)
+        coords = source_coordinates(x.depth_t, T, x.K)  # Eq. (3)
         grid, _, valid = coords
-        synth = sample(srcs_p, grid)
-        tgt_rep = tgt_p.repeat_interleave(S, 0)
-        error = losses.reconstruction_error(tgt_rep, synth, cfg.alpha3, l1_clip)  # Eq. (4)
-        consistency = None
-        if cfg.use_scale or cfg.self_discovered_mask:
-            consistency = depth_consistency_pair(depth_t, depth_s, T, K_s, coords=coords)  # Eq. (7)
-        if cfg.self_discovered_mask:
-            # Not in the paper (SC-SfMLearner's with_mask): pixels whose two depths disagree (moving
-            # objects, occlusions) weigh less in Eq. (4); not detached, as SC-SfMLearner.
-            error = error * losses.self_discovered_mask(*consistency[:2])
-        if cfg.rec_valid_mask == "max_error":
-            error = losses.out_of_view_error(error, valid)
-        rec_weight = valid if use_valid else None
+        synth = sample(x.srcs, grid)  # Î_s
+        error = losses.reconstruction_error(x.tgt_rep, synth, cfg.alpha3, x.l1_clip)  # Eq. (4)
+        error, weight = _out_of_view(error, valid, cfg)
         if auto_mask:
-            # Pixels that the unwarped source already explains better (objects moving with the camera,
-            # a standing camera) carry no depth information; monodepth2 leaves them out.
-            identity = losses.reconstruction_error(tgt_rep, srcs_p, cfg.alpha3, l1_clip)
-            # It decides in-view pixels only: out of view the unwarped source always wins, which would take
-            # the pixels MaskNet must learn to mask out of Eq. (8); rec_valid_mask rules them.
-            keep = (error.detach() < identity) | (valid < 0.5)
-            if cfg.auto_mask_reduction == "all":
-                # monodepth2: a dropped pixel still counts, with the unwarped error (no gradient to depth
-                # or pose), so Eq. (8) stays a mean over every pixel.
-                error = torch.where(keep, error, identity)
-            else:
-                keep = keep.to(error.dtype)
-                rec_weight = keep if rec_weight is None else rec_weight * keep
+            error, weight = _auto_mask(error, weight, valid, x, cfg)
         mask = None
         if cfg.use_mask:
-            mask = masks[s].float().flatten(0, 1).unsqueeze(1)
-            if mask.shape[-2:] != (h, w):  # loss_resolution=full: the scale's mask covers the full size
-                mask = F.interpolate(mask, size=(h, w), mode="bilinear", align_corners=False)
-            sums["mask"] = sums.get("mask", 0) + losses.mask_regularization(mask)
+            mask = masks[s].float().flatten(0, 1).unsqueeze(1)  # M_s from MaskNet
+            _add(sums, "mask", losses.mask_regularization(mask))  # L_mask
         if cfg.source_reduction == "min":
-            error, mask, rec_weight = _per_pixel_minimum(error, valid, mask, rec_weight, B, S)
+            error, mask, weight = _per_pixel_minimum(error, valid, mask, weight, B, S)
         if mask is not None:
-            rec = losses.masked_reconstruction_loss(error, mask, rec_weight)  # Eq. (8)
+            rec = losses.masked_reconstruction_loss(error, mask, weight)  # Eq. (8)
         else:
-            rec = losses.reconstruction_loss(error, rec_weight)  # Eq. (4)
-        # Smoothness stays at the scale's own size in both modes (as monodepth2 does).
-        smooth_t = (
-            smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 0] if with_src_depth else smooth_disp
-        )
-        smooth_map = smooth_t if cfg.smooth_target == "disparity" else disparity_to_depth(smooth_t)
-        smooth_hw = smooth_t.shape[-2:]
-        smooth_img = tgt_p if smooth_hw == (h, w) else _photometric(_resize(tgt, smooth_hw).float(), cfg)
+            rec = losses.reconstruction_loss(error, weight)  # Eq. (4)
         # Eq. (5), with GeoNet's per-scale decay
-        smooth = losses.smoothness_loss(smooth_map, smooth_img, cfg.smooth_order) / (2**s)
+        smooth = losses.smoothness_loss(_smoothed(x.disp_t, cfg), x.tgt, cfg.smooth_order) / (2**s)
         if cfg.bidirectional:
-            # Not in the paper (SC-SfMLearner): each source is also reconstructed from the target with
-            # its own depth, so every frame DepthNet sees is supervised, at the cost of a warp.
-            grid_r, _, valid_r = source_coordinates(depth_s, T_inv, K_s)
-            error_r = losses.reconstruction_error(srcs_p, sample(tgt_rep, grid_r), cfg.alpha3, l1_clip)
-            rec = 0.5 * (rec + losses.reconstruction_loss(error_r, valid_r))
-            smooth_src = smooth_disp.reshape(B, 1 + S, 1, *smooth_disp.shape[-2:])[:, 1:].flatten(0, 1)
-            smooth_src = smooth_src if cfg.smooth_target == "disparity" else disparity_to_depth(smooth_src)
-            src_img = _photometric(_resize(srcs.flatten(0, 1), smooth_src.shape[-2:]).float(), cfg)
-            smooth_r = losses.smoothness_loss(smooth_src, src_img, cfg.smooth_order) / (2**s)
-            smooth = 0.5 * (smooth + smooth_r)
-        sums["rec"] = sums.get("rec", 0) + rec
-        sums["smooth"] = sums.get("smooth", 0) + smooth
+            rec, smooth = _bidirectional(rec, smooth, x, T_inv, s, cfg)
+        _add(sums, "rec", rec)
+        _add(sums, "smooth", smooth)
         if cfg.use_scale:
-            d_ts, d_ss, v_scale = consistency
-            sums["scale"] = sums.get("scale", 0) + losses.scale_consistency_loss(  # Eq. (6)
-                d_ts, d_ss, v_scale, cfg.alpha4, cfg.scale_depth_norm
-            )
-        if s == 0:
-            # Î_s in [0, 1] for the discriminator and the figures, whatever space the loss used.
-            synth_unit = synth if cfg.photometric_space == "unit" else sample(srcs_s, grid)
-            synthesized = synth_unit.reshape(B, S, C, h, w)
+            d_ts, d_ss, v = depth_consistency_pair(x.depth_t, x.depth_s, T, x.K, coords=coords)  # Eq. (7)
+            scale = losses.scale_consistency_loss(d_ts, d_ss, v, cfg.alpha4, cfg.scale_depth_norm)  # Eq. (6)
+            _add(sums, "scale", scale)
+        if s == 0:  # the finest scale's Î_s, in [0, 1], and its validity: the discriminator's inputs
+            h, w = grid.shape[1:3]
+            synthesized = _unit_view(synth, grid, x, cfg).reshape(B, S, C, h, w)
             valid0 = valid.reshape(B, S, 1, h, w)
-            grid0 = grid.detach()
     terms = {k: v / cfg.num_scales for k, v in sums.items()}
-    return GeneratorOutput(tgt_disps, poses, masks, synthesized, valid0, terms, grid0)
+    return GeneratorOutput(tgt_disps, poses, masks, synthesized, valid0, terms)
+
+
+def _add(sums: dict[str, torch.Tensor], name: str, value: torch.Tensor) -> None:
+    sums[name] = sums.get(name, 0) + value
+
+
+@dataclass
+class _ScaleInputs:
+    """One scale's operands of the losses: I_t and I_s (in the loss's photometric space), the target
+    repeated once per source, the intrinsics and the target's (and, for Eq. (6), the sources') depth."""
+
+    tgt: torch.Tensor  # (B,3,h,w)
+    srcs: torch.Tensor  # (B*S,3,h,w)
+    srcs_unit: torch.Tensor  # (B*S,3,h,w), in [0, 1]
+    tgt_rep: torch.Tensor  # (B*S,3,h,w)
+    K: torch.Tensor  # (B*S,3,3)
+    disp_t: torch.Tensor  # (B,1,h,w)
+    disp_s: torch.Tensor | None  # (B*S,1,h,w)
+    depth_t: torch.Tensor  # (B*S,1,h,w), the target's depth once per source
+    depth_s: torch.Tensor | None  # (B*S,1,h,w)
+    l1_clip: float | None
+
+
+def _scale_inputs(tgt, srcs, K, disp: torch.Tensor, cfg: Config) -> _ScaleInputs:
+    B, S, C, H, W = srcs.shape
+    h, w = disp.shape[-2:]
+    if needs_source_depth(cfg):
+        disp = disp.reshape(B, 1 + S, 1, h, w)
+        disp_t, disp_s = disp[:, 0], disp[:, 1:].flatten(0, 1)
+    else:
+        disp_t, disp_s = disp, None
+    srcs_unit = _resize(srcs.flatten(0, 1), (h, w)).float()
+    tgt_p, srcs_p = _photometric(_resize(tgt, (h, w)).float(), cfg), _photometric(srcs_unit, cfg)
+    return _ScaleInputs(
+        tgt=tgt_p,
+        srcs=srcs_p,
+        srcs_unit=srcs_unit,
+        tgt_rep=tgt_p.repeat_interleave(S, 0),
+        K=scale_intrinsics_torch(K, w / W).repeat_interleave(S, 0),
+        disp_t=disp_t,
+        disp_s=disp_s,
+        depth_t=disparity_to_depth(disp_t).repeat_interleave(S, 0),
+        depth_s=None if disp_s is None else disparity_to_depth(disp_s),
+        # SC-SfMLearner clips the per-pixel L1 of its normalised images at 1 (= 0.225 in [0, 1] units).
+        l1_clip=1.0 if cfg.photometric_space == "normalized" else None,
+    )
 
 
 def _photometric(image: torch.Tensor, cfg: Config) -> torch.Tensor:
@@ -285,6 +269,52 @@ def _photometric(image: torch.Tensor, cfg: Config) -> torch.Tensor:
     if cfg.photometric_space == "normalized":
         return (image - SC_MEAN) / SC_STD
     return image
+
+
+def _unit_view(synth: torch.Tensor, grid: torch.Tensor, x: _ScaleInputs, cfg: Config) -> torch.Tensor:
+    """Î_s in [0, 1] for the discriminator and the figures, whatever space the loss used."""
+    return synth if cfg.photometric_space == "unit" else sample(x.srcs_unit, grid)
+
+
+def _smoothed(disp: torch.Tensor, cfg: Config) -> torch.Tensor:
+    """What Eq. (5) smooths: the disparity (``smooth_target=disparity``) or the depth."""
+    return disp if cfg.smooth_target == "disparity" else disparity_to_depth(disp)
+
+
+def _out_of_view(error: torch.Tensor, valid: torch.Tensor, cfg: Config):
+    """Eq. (4) at pixels whose sample falls outside the source (``rec_valid_mask``): kept as they are
+    for MaskNet to learn (paper), given the largest error (``max_error``) or left out. Returns
+    (error, pixel weight or None)."""
+    if cfg.rec_valid_mask == "max_error":
+        error = losses.out_of_view_error(error, valid)
+    return error, valid if use_valid_mask_in_rec(cfg) else None
+
+
+def _auto_mask(error, weight, valid, x: _ScaleInputs, cfg: Config):
+    """monodepth2's auto-mask (not in the paper): pixels that the unwarped source already explains
+    better (objects moving with the camera, a standing camera) carry no depth information and leave
+    Eq. (4). It decides in-view pixels only: out of view the unwarped source always wins, which would
+    take the pixels MaskNet must learn to mask out of Eq. (8); ``rec_valid_mask`` rules them. Returns
+    (error, pixel weight or None)."""
+    identity = losses.reconstruction_error(x.tgt_rep, x.srcs, cfg.alpha3, x.l1_clip)
+    keep = (error.detach() < identity) | (valid < 0.5)
+    if cfg.auto_mask_reduction == "all":
+        # monodepth2: a dropped pixel still counts, with the unwarped error (no gradient to depth or
+        # pose), so Eq. (8) stays a mean over every pixel.
+        return torch.where(keep, error, identity), weight
+    keep = keep.to(error.dtype)
+    return error, keep if weight is None else weight * keep
+
+
+def _bidirectional(rec, smooth, x: _ScaleInputs, T_inv: torch.Tensor, s: int, cfg: Config):
+    """SC-SfMLearner's two-way reconstruction (not in the paper): each source is also reconstructed
+    from the target with its own depth, so every frame DepthNet sees is supervised, at the cost of a
+    warp. Returns Eq. (4) and Eq. (5) averaged over both directions."""
+    grid_r, _, valid_r = source_coordinates(x.depth_s, T_inv, x.K)  # T_s->t
+    error_r = losses.reconstruction_error(x.srcs, sample(x.tgt_rep, grid_r), cfg.alpha3, x.l1_clip)
+    rec = 0.5 * (rec + losses.reconstruction_loss(error_r, valid_r))
+    smooth_r = losses.smoothness_loss(_smoothed(x.disp_s, cfg), x.srcs, cfg.smooth_order) / (2**s)
+    return rec, 0.5 * (smooth + smooth_r)
 
 
 def _per_pixel_minimum(error, valid, mask, weight, B: int, S: int):
@@ -305,8 +335,6 @@ def gan_operands(out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Conf
     (:func:`mgdepth.losses.masked_gan_loss`); ``valid`` is None unless ``disc_valid_mask``."""
     B, S, C, H, W = out.synthesized.shape
     target = batch["tgt"].float().repeat_interleave(S, 0)
-    if cfg.disc_real_resample == "warp_fraction" and out.grid is not None:
-        target = resample_like_warp(target, out.grid)
     synthesized = out.synthesized.flatten(0, 1)
     mask = out.masks[0].flatten(0, 1).unsqueeze(1) if out.masks is not None else None
     valid = out.valid.flatten(0, 1) if cfg.disc_valid_mask else None
@@ -325,17 +353,25 @@ def _accuracy(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> float:
     return 0.5 * float((real_logits > 0).float().mean() + (fake_logits < 0).float().mean())
 
 
+# The names of :func:`mgdepth.evaluation.separability.separation`'s figures in training's validation.
+VALIDATION_SEPARATION = {
+    "d_acc": "accuracy",
+    "d_acc_real": "real_accuracy",
+    "d_acc_fake": "fake_accuracy",
+    "d_acc_no_border": "accuracy_no_border",
+    "d_auc": "auc",
+    "d_auc_no_border": "auc_no_border",
+    "d_auc_shifted": "auc_shifted",
+    "d_shifted_real": "shifted_real_called_real",
+}
+
+
 @torch.no_grad()
 def discriminator_accuracy(disc, out: GeneratorOutput, batch: dict[str, torch.Tensor], cfg: Config):
-    """D's accuracy on its real/fake inputs, and on the same inputs with the out-of-view border zeroed
-    in both: a discriminator that separates them by the border loses that accuracy when it is removed.
-    ``d_shifted_real``: the fraction of half-pixel-shifted real targets it calls real (a discriminator
-    that tells images by resampling blur calls them fake). ``d_auc`` / ``d_auc_no_border``: the same
-    separation free of the threshold (:func:`mgdepth.evaluation.separability.real_fake_auc`), which
-    still shows a border shortcut when D calls every input real. ``d_auc_shifted``: the AUC of the
-    shifted reals against the fakes; they reconstruct the target exactly, so a D that judges
-    reconstruction ranks them above the fakes (> 0.5) and one that judges blur below them.
-    """
+    """D's separation of its real/fake inputs (:func:`mgdepth.evaluation.separability.separation`, the
+    report's figures too): accuracy and AUC on the inputs as trained, on the same inputs with the
+    out-of-view border zeroed in both, and on half-pixel-shifted real targets (``d_shifted_real``: the
+    fraction it calls real; ``d_auc_shifted``: their AUC against the fakes)."""
     target, synthesized, mask, disc_valid = gan_operands(out, batch, cfg)
     mode, theta = cfg.mask_processing, cfg.theta
     real, fake = losses.masked_gan_inputs(target, synthesized, mask, mode, theta, disc_valid)
@@ -345,17 +381,8 @@ def discriminator_accuracy(disc, out: GeneratorOutput, batch: dict[str, torch.Te
     shifted = half_pixel_shift(batch["tgt"].float().repeat_interleave(out.synthesized.shape[1], 0))
     shifted, _ = losses.masked_gan_inputs(shifted, synthesized, mask, mode, theta, disc_valid)
     logits = disc(torch.cat([real, fake, real * valid, fake * valid, shifted], 0)).float().reshape(-1)
-    r, f, rv, fv, sh = logits.split(n)
-    return {
-        "d_acc": _accuracy(r, f),
-        "d_acc_real": float((r > 0).float().mean()),
-        "d_acc_fake": float((f < 0).float().mean()),
-        "d_acc_no_border": _accuracy(rv, fv),
-        "d_auc": real_fake_auc(r.cpu(), f.cpu()),
-        "d_auc_no_border": real_fake_auc(rv.cpu(), fv.cpu()),
-        "d_auc_shifted": real_fake_auc(sh.cpu(), f.cpu()),
-        "d_shifted_real": float((sh > 0).float().mean()),
-    }
+    figures = separation(*logits.cpu().split(n))
+    return {name: figures[key] for name, key in VALIDATION_SEPARATION.items()}
 
 
 def _unwrap(module: torch.nn.Module) -> torch.nn.Module:
@@ -451,7 +478,6 @@ def _detach(out: GeneratorOutput) -> GeneratorOutput:
         out.synthesized.detach(),
         out.valid.detach(),
         {k: v.detach() for k, v in out.terms.items()},
-        out.grid,
     )
 
 
