@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.metric.parallax import parallax_depth_scale
 from mgdepth.metric.road_plane import SequenceScale
 
 TRANSLATION_MODES = ("sequence", "frame", "posenet")
@@ -50,10 +51,8 @@ class MetricTrajectory:
     @property
     def parallax_depth_scale(self) -> float | None:
         """The depth scale at which the whole image's parallax agrees with the metric translation:
-        ``scale * length_factor / image_length_factor`` (docs/metric.md)."""
-        if self.length_factor is None or self.image_length_factor is None:
-            return None
-        return self.scale * self.length_factor / self.image_length_factor
+        ``scale * length_factor / image_length_factor`` (:mod:`mgdepth.metric.parallax`)."""
+        return parallax_depth_scale(self.scale, self.length_factor, self.image_length_factor)
 
     def summary(self) -> dict:
         """JSON-ready figures (no arrays but the step factors' count)."""
