@@ -1,14 +1,14 @@
 """Which poses the parallax scale should search with (issue 13; docs/metric.md, "The parallax scale's
 poses refined first").
 
-For every test scene of each world (ground truth and poses needed), the translation-length search
-(:func:`mgdepth.inference.pose_refine.translation_length_factors`) over the road pixels and over every
-in-view pixel,
-with three sets of relative poses: PoseNet's, the true rotations with PoseNet's translations, and PoseNet's
-refined photometrically for ``--refine-steps`` steps. Each gives a parallax scale, ``road scale x road
-factor / image factor`` (the path-length-weighted factors, as the API aggregates them), whose error is taken
-against the issue's reference: the median over the frames of median(gt) / median(pred), 1e-3 < gt < 80 m.
-Also printed: the road-plane scale's error (the default sequence scale) and the metric path's length error.
+For every test scene of each world (ground truth and poses needed), the translation-length search of the
+metric trajectory (the stages of :mod:`mgdepth.inference.metric_trajectory`) over the road pixels and over
+every in-view pixel, with three sets of relative poses: PoseNet's, the true rotations with PoseNet's
+translations, and PoseNet's refined photometrically for ``--refine-steps`` steps. Each gives a parallax
+scale, ``road scale x road factor / image factor`` (the path-length-weighted factors, as the API aggregates
+them), whose error is taken against the issue's reference: the median over the frames of median(gt) /
+median(pred), 1e-3 < gt < 80 m. Also printed: the road-plane scale's error (the default sequence scale)
+and the metric path's length error.
 
     python tools/parallax_scale_probe.py --checkpoint CKPT --data WORLD [WORLD ...] [--refine-steps 30]
 """
@@ -21,14 +21,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgdepth.api import _KeptFrames, load_model
+from mgdepth.api import load_model
 from mgdepth.camera.intrinsics import resize_intrinsics
 from mgdepth.data.prepared import load_scene, read_depth, read_split
-from mgdepth.geometry import disparity_to_depth
-from mgdepth.inference.pose_refine import sequence_length_factor, translation_length_factors
+from mgdepth.inference.metric_trajectory import (
+    fit_road_scales,
+    frame_depths,
+    relative_poses_and_frames,
+    search_lengths,
+)
+from mgdepth.inference.pose_refine import sequence_length_factor
 from mgdepth.io import read_image
-from mgdepth.metric.road_plane import estimate_scale, road_pixels
-from mgdepth.poses import rigid_inverse
 
 HEIGHT = 1.65
 CHUNK = 16
@@ -39,8 +42,7 @@ def scene_errors(model, scene_dir: Path, refine_steps: int) -> dict:
     if scene.poses is None:
         raise SystemExit(f"{scene_dir} has no poses.txt: the probe needs the true poses")
     frames = [read_image(f) for f in scene.frames]
-    kept = _KeptFrames()
-    posenet = model._relative_poses(frames, 8, "average", 0, scene.intrinsics, kept)
+    posenet, kept = relative_poses_and_frames(model, frames, 8, "average", 0, scene.intrinsics)
     # T_{i->i+1} = inv(P_{i+1}) P_i of the camera-to-world poses (the convention of chain_relative_poses)
     pairs = zip(scene.poses[:-1], scene.poses[1:], strict=True)
     true_rel = np.stack([np.linalg.inv(b) @ a for a, b in pairs])
@@ -48,8 +50,8 @@ def scene_errors(model, scene_dir: Path, refine_steps: int) -> dict:
     true_rotation[:, :3, :3] = true_rel[:, :3, :3]
     variants = {"posenet": posenet, "true_rotation": true_rotation}
     if refine_steps:
-        variants["refined"] = model._relative_poses(frames, 8, "average", refine_steps, scene.intrinsics,
-                                                    _KeptFrames())
+        variants["refined"], _ = relative_poses_and_frames(model, frames, 8, "average", refine_steps,
+                                                           scene.intrinsics)
     K = resize_intrinsics(scene.intrinsics, kept.frame_hw, (model.height, model.width))
     K_t = torch.as_tensor(K, dtype=torch.float32)
     n = len(kept.images)
@@ -57,31 +59,23 @@ def scene_errors(model, scene_dir: Path, refine_steps: int) -> dict:
     true_scale, road_scale = np.full(n, np.nan), np.full(n, np.nan)
     for start in range(0, n, CHUNK):
         index = range(start, min(start + CHUNK, n))
-        images = torch.stack([kept.images[i] for i in index]).float() / 255.0
-        with torch.inference_mode():
-            depth = disparity_to_depth(model._disparity(images))
+        images, depth = frame_depths(model, kept, index)
         depth_np = depth[:, 0].double().numpy()
-        road = np.zeros(depth_np.shape, dtype=bool)
+        estimates, road = fit_road_scales(depth_np, index, K, HEIGHT, camera_pitch_deg=0.0)
         for k, i in enumerate(index):
             gt = read_depth(scene.depth_paths[i], depth_np.shape[1:])
             valid = (gt > 1e-3) & (gt < 80)
             true_scale[i] = np.median(gt[valid]) / np.median(depth_np[k][valid])
-            est = estimate_scale(depth_np[k], K, HEIGHT, camera_pitch_deg=0.0)
-            if est.ok:
-                road_scale[i] = est.scale
-                road[k] = road_pixels(depth_np[k], K, est.plane)
-        targets = [k for k, i in enumerate(index) if i >= 1 and road[k].any()]
-        if not targets:
-            continue
-        steps = [index[k] - 1 for k in targets]  # pair i-1 -> i: target frame i, source frame i-1
-        sources = torch.stack([kept.images[i] for i in steps]).float() / 255.0
-        road_w = torch.as_tensor(road[targets][:, None], dtype=torch.float32)
+            if estimates[i].ok:
+                road_scale[i] = estimates[i].scale
         for name, relative in variants.items():
-            T = torch.as_tensor(rigid_inverse(relative[steps]), dtype=torch.float32)
-            for where, w in (("road", road_w), ("image", torch.ones_like(road_w))):
-                factors[(name, where)][steps] = translation_length_factors(
-                    images[targets], sources, depth[targets], T, K_t, w, model.config.alpha3
-                ).numpy()
+            # pair i-1 -> i: target frame i, source frame i-1; over the road pixels and every in-view one
+            steps, on_road, on_image = search_lengths(
+                model, kept, index, images, depth, road, relative, K_t, parallax=True
+            )
+            factors[(name, "road")][steps] = on_road
+            if on_image is not None:
+                factors[(name, "image")][steps] = on_image
     truth, scale = np.nanmedian(true_scale), np.nanmedian(road_scale)
     frame_error = np.abs(road_scale / true_scale - 1)
     row = {"road_plane": scale / truth - 1, "frame_median_abs": float(np.nanmedian(frame_error)),

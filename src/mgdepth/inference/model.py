@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,26 +42,12 @@ from mgdepth.geometry import (
     sample,
     source_coordinates,
 )
-from mgdepth.inference.pose_refine import (
-    refine_relative_poses,
-    sequence_length_factor,
-    translation_length_factors,
-)
+from mgdepth.inference.frames import KeptFrames, as_uint8_image, check_pose_options, checked_intrinsics
+from mgdepth.inference.metric_trajectory import metric_trajectory
+from mgdepth.inference.pose_refine import refine_relative_poses
 from mgdepth.losses import boolean_mask, mask_processing
-from mgdepth.metric.road_plane import (
-    DEFAULT_INLIER_THRESHOLD,
-    DEFAULT_REGION,
-    NoGroundPlaneError,
-    SequenceScale,
-    check_camera_height,
-    estimate_scale,
-    road_pixels,
-)
-from mgdepth.metric.trajectory import (
-    MetricTrajectory,
-    check_translation_mode,
-    metric_relative_poses,
-)
+from mgdepth.metric.road_plane import NoGroundPlaneError, check_camera_height, estimate_scale
+from mgdepth.metric.trajectory import MetricTrajectory
 from mgdepth.networks.fuse import finest_only, prepare_for_inference
 from mgdepth.perf import resolve_device
 from mgdepth.poses import rigid_inverse
@@ -124,45 +110,6 @@ class MetricDepth:
 # --------------------------------------------------------------------------- the model
 
 
-def _as_uint8_image(image: np.ndarray, what: str) -> np.ndarray:
-    image = np.asarray(image)
-    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 1:
-        raise MgdepthError(
-            f"{what} must be a uint8 HxWx3 RGB array, got {image.dtype} {image.shape}; read files with "
-            "mgdepth.io.read_image, or pass a float (B,3,H,W) tensor in [0, 1]."
-        )
-    return image
-
-
-@dataclass
-class _KeptFrames:
-    """Frames kept for the pose refinement: network-size uint8 (3,h,w) and the frames' own size."""
-
-    images: list[torch.Tensor] = field(default_factory=list)
-    frame_hw: tuple[int, int] = (0, 0)
-
-
-def _check_pose_options(combine: str, refine_steps: int) -> None:
-    if combine not in COMBINE_MODES:
-        raise MgdepthError(f"combine={combine!r} is unknown; choose one of {', '.join(COMBINE_MODES)}")
-    if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
-        raise MgdepthError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
-
-
-def _checked_intrinsics(
-    intrinsics, needed_by: str = "pose refinement", instead: str = "refine_steps=0"
-) -> np.ndarray:
-    if intrinsics is None:
-        raise MgdepthError(
-            f"{needed_by} needs the camera intrinsics (3x3, at the frames' own size); pass intrinsics=K "
-            f"or use {instead}."
-        )
-    K = np.asarray(intrinsics, dtype=np.float64)
-    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise MgdepthError(f"intrinsics must be a finite 3x3 matrix with fx, fy > 0, got {K.tolist()}")
-    return K
-
-
 class DepthPoseModel:
     """A loaded checkpoint on one device. Build it with :func:`load_model`.
 
@@ -223,11 +170,11 @@ class DepthPoseModel:
                 )
             return list(x.unbind(0)), single
         if isinstance(images, np.ndarray) and images.ndim == 3:
-            return [_as_uint8_image(images, "the image")], True
+            return [as_uint8_image(images, "the image")], True
         if isinstance(images, np.ndarray) and images.ndim == 4:
-            return [_as_uint8_image(im, f"image {i}") for i, im in enumerate(images)], False
+            return [as_uint8_image(im, f"image {i}") for i, im in enumerate(images)], False
         if isinstance(images, Sequence) and not isinstance(images, str | bytes):
-            return [_as_uint8_image(im, f"image {i}") for i, im in enumerate(images)], False
+            return [as_uint8_image(im, f"image {i}") for i, im in enumerate(images)], False
         raise MgdepthError(
             f"predict_depth takes a uint8 HxWx3 array, a list of them or a float (B,3,H,W) tensor, "
             f"not {type(images).__name__}."
@@ -330,7 +277,7 @@ class DepthPoseModel:
         return pose_vec_to_mat(poses.double(), self.config.rotation_mode).cpu().numpy()
 
     def _snippet_transforms(
-        self, frames: Iterable[np.ndarray], batch_size: int, kept: _KeptFrames | None = None
+        self, frames: Iterable[np.ndarray], batch_size: int, kept: KeptFrames | None = None
     ) -> np.ndarray:
         """Stream the frames through the PoseNet, snippet by snippet; only ``sequence_length`` resized
         frames plus one batch of snippets are held at a time (and, with ``kept``, every frame at the
@@ -345,7 +292,7 @@ class DepthPoseModel:
         count = 0
         with torch.inference_mode():
             for frame in frames:
-                image = _as_uint8_image(frame, f"frame {count}")
+                image = as_uint8_image(frame, f"frame {count}")
                 if first_hw is None:
                     first_hw = image.shape[:2]
                 elif image.shape[:2] != first_hw:
@@ -394,13 +341,13 @@ class DepthPoseModel:
         frame i+1 (:mod:`mgdepth.inference.pose_refine`, not in the paper); it needs ``intrinsics``, the 3x3
         camera matrix at the frames' own size, and keeps every frame at the network size (h*w*3 bytes
         each) until the end."""
-        _check_pose_options(combine, refine_steps)
-        K = _checked_intrinsics(intrinsics) if refine_steps else None
-        kept = _KeptFrames() if refine_steps else None
+        check_pose_options(combine, refine_steps)
+        K = checked_intrinsics(intrinsics) if refine_steps else None
+        kept = KeptFrames() if refine_steps else None
         return self._relative_poses(frames, batch_size, combine, refine_steps, K, kept)
 
     def _relative_poses(
-        self, frames, batch_size: int, combine: str, refine_steps: int, K, kept: _KeptFrames | None
+        self, frames, batch_size: int, combine: str, refine_steps: int, K, kept: KeptFrames | None
     ) -> np.ndarray:
         """PoseNet's combined T_{i->i+1}, refined when ``refine_steps`` (then ``kept`` and ``K`` are set);
         ``kept``, when given, is filled with every frame at the network size."""
@@ -410,7 +357,7 @@ class DepthPoseModel:
         return self._refine(relative, kept, K, refine_steps, batch_size)
 
     def _refine(
-        self, relative: np.ndarray, kept: _KeptFrames, K: np.ndarray, steps: int, batch_size: int
+        self, relative: np.ndarray, kept: KeptFrames, K: np.ndarray, steps: int, batch_size: int
     ) -> np.ndarray:
         """Photometric refinement of every T_{i->i+1}, in chunks of ``2 * batch_size`` pairs."""
         K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
@@ -472,83 +419,9 @@ class DepthPoseModel:
         ``image_length_factor`` and ``parallax_depth_scale``. ``intrinsics``: 3x3 at the frames' own
         size. Keeps every frame at the network size (h*w*3 bytes each) until the end; raises
         :class:`MgdepthError` when no frame has a road plane."""
-        camera_height = check_camera_height(camera_height)
-        check_translation_mode(translation)
-        if isinstance(scale_every, bool) or not isinstance(scale_every, int) or scale_every < 1:
-            raise MgdepthError(f"scale_every must be an integer >= 1, got {scale_every!r}")
-        _check_pose_options(combine, refine_steps)
-        K = _checked_intrinsics(intrinsics, "a metric trajectory", "predict_trajectory (network units)")
-        kept = _KeptFrames()
-        relative = self._relative_poses(frames, batch_size, combine, refine_steps, K, kept)
-        K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
-        road_options = {
-            "region": fit_options.get("region", DEFAULT_REGION),
-            "inlier_threshold": fit_options.get("inlier_threshold", DEFAULT_INLIER_THRESHOLD),
-        }
-        sequence, reasons = SequenceScale(), []
-        step_factors = np.full(len(relative), np.nan)
-        image_factors = np.full(len(relative), np.nan)  # the same search over every in-view pixel
-        K_t = torch.as_tensor(K_net, dtype=torch.float32, device=self.device)
-        chunk = 2 * batch_size
-        for start in range(0, len(kept.images), chunk):
-            index = range(start, min(start + chunk, len(kept.images)))
-            images = torch.stack([kept.images[i] for i in index]).float() / 255.0
-            with torch.inference_mode():
-                depth = disparity_to_depth(self._disparity(images))
-            depth_np = depth[:, 0].double().cpu().numpy()
-            road = np.zeros(depth_np.shape, dtype=bool)
-            for k, i in enumerate(index):
-                if i % scale_every:  # fitted, and searched into, every scale_every-th frame only
-                    continue
-                est = estimate_scale(depth_np[k], K_net, camera_height, **fit_options)
-                sequence.add(est)
-                if not est.ok:
-                    reasons.append(f"frame {i}: {est.reason}")
-                if est.ok and translation != "posenet":
-                    road[k] = road_pixels(depth_np[k], K_net, est.plane, **road_options)
-            if translation == "posenet":
-                continue
-            # Pair i-1 -> i has frame i as its target (its depth and road) and frame i-1 as the source.
-            targets = [k for k, i in enumerate(index) if i >= 1 and road[k].any()]
-            if not targets:
-                continue
-            steps = [index[k] - 1 for k in targets]
-            sources = torch.stack([kept.images[i] for i in steps]).float() / 255.0
-            T = torch.as_tensor(rigid_inverse(relative[steps]), dtype=torch.float32, device=self.device)
-            weights = torch.as_tensor(road[targets][:, None], dtype=torch.float32, device=self.device)
-            step_factors[steps] = translation_length_factors(
-                images[targets], sources, depth[targets], T, K_t, weights, self.config.alpha3
-            ).numpy()
-            if not parallax:
-                continue
-            image_factors[steps] = translation_length_factors(
-                images[targets], sources, depth[targets], T, K_t, torch.ones_like(weights), self.config.alpha3
-            ).numpy()
-        scale = sequence.current
-        if scale is None:
-            first = reasons[0] if reasons else "no frame was fitted"
-            raise MgdepthError(
-                f"no frame of the sequence gave a road plane ({sequence.refused} refused; the first: "
-                f"{first}); a metric trajectory needs the road in view."
-            )
-        length_factor = image_factor = None
-        if translation != "posenet":
-            lengths = np.linalg.norm(relative[:, :3, 3], axis=1)
-            length_factor = sequence_length_factor(step_factors, lengths)
-            image_factor = sequence_length_factor(image_factors, lengths)
-        metric = metric_relative_poses(relative, scale, step_factors, length_factor, translation)
-        return MetricTrajectory(
-            poses=chain_relative_poses(metric),
-            relative=metric,
-            scale=scale,
-            translation=translation,
-            length_factor=length_factor,
-            step_factors=step_factors if translation != "posenet" else np.zeros(0),
-            image_length_factor=image_factor,
-            camera_height=camera_height,
-            frame_scales=list(sequence.scales),
-            frames_refused=sequence.refused,
-            refused_reasons=reasons,
+        return metric_trajectory(
+            self, frames, intrinsics, camera_height, translation, batch_size, combine, refine_steps,
+            scale_every, parallax, fit_options,
         )
 
     # ------------------------------------------------------------------ masks
@@ -580,12 +453,12 @@ class DepthPoseModel:
                 f"predict_masks needs {expected} source frames (sequence_length={self.sequence_length}), "
                 f"got {len(sources)}."
             )
-        target = _as_uint8_image(target, "target")
-        srcs = [_as_uint8_image(s, f"source {i}") for i, s in enumerate(sources)]
+        target = as_uint8_image(target, "target")
+        srcs = [as_uint8_image(s, f"source {i}") for i, s in enumerate(sources)]
         for i, s in enumerate(srcs):
             if s.shape != target.shape:
                 raise MgdepthError(f"source {i} is {s.shape} but the target is {target.shape}; use one size.")
-        K = _checked_intrinsics(intrinsics)
+        K = checked_intrinsics(intrinsics)
         hw = (self.height, self.width)
         K_net = resize_intrinsics(K, target.shape[:2], hw)
         with torch.inference_mode():
