@@ -101,7 +101,7 @@ def test_predict_depth_folder_and_video_then_rerun_skips(run_dir, model, video, 
 
 
 def test_output_names_avoid_collisions(run_dir, tmp_path):
-    from mgdepth.commands.predict_depth import plan_inputs, unique_name
+    from mgdepth.commands.inputs import plan_inputs, unique_name
 
     for sub in ("x", "y"):
         (tmp_path / sub).mkdir()

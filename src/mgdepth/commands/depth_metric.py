@@ -70,6 +70,7 @@ class DepthMetric:
             parallax_refine_steps,
             plane_fit_options,
         )
+        from mgdepth.metric.policy import ScalePolicy
         from mgdepth.metric.road_plane import check_camera_height
 
         self.args = args
@@ -81,18 +82,24 @@ class DepthMetric:
             raise MgdepthError(f"--pointcloud-max-depth must be positive, got {args.pointcloud_max_depth}")
         if args.pointcloud is not None and args.pointcloud.suffix.lower() != ".ply":
             raise MgdepthError(f"--pointcloud {args.pointcloud} must name a .ply file.")
+        # The per-frame scale policy (mgdepth.metric.policy); None without --camera-height: relative depth.
+        self.policy = None if self.height is None else ScalePolicy(
+            self.height, self.fit_options, args.scale_per, args.sequence_scale
+        )
         self.single_image = single_image
         self.needs_camera = self.height is not None or args.pointcloud is not None
         self.use_camera = self.needs_camera or camera_sources_given(args)
         self.units = METRIC_UNITS if self.height is not None else RELATIVE_UNITS
         self._cameras: dict[tuple[int, int], object] = {}
         self._undistorters: dict[tuple[int, int], object] = {}
-        self.sequences: dict[str, object] = {}
-        self.parallax: dict[str, dict] = {}  # per sequence key, with --sequence-scale parallax
         self.records: dict[str, dict] = {}
         self.described: list[str] = []
-        self.refused = 0
         self.previous = self._read_info()
+
+    @property
+    def refused(self) -> int:
+        """Frames refused so far (no road plane and no running scale)."""
+        return 0 if self.policy is None else self.policy.refused
 
     # ------------------------------------------------------------------ before the run
 
@@ -167,12 +174,14 @@ class DepthMetric:
         return self._undistorters[key](image), camera
 
     def precompute_parallax_scales(self, plans, model, batch_size: int) -> None:
-        """``--sequence-scale parallax``: for every folder or video, a first pass through
-        :meth:`mgdepth.api.DepthPoseModel.predict_metric_trajectory` gives its ``parallax_depth_scale``;
-        a sequence without one (camera at rest, frames of several sizes) keeps the road's running scale."""
-        if self.height is None or self.args.scale_per != "sequence" or self.args.sequence_scale != "parallax":
+        """``--sequence-scale parallax``: for every folder or video, a first pass
+        (:func:`mgdepth.inference.metric_trajectory.parallax_scale`) gives its parallax scale; a sequence
+        without one (camera at rest, frames of several sizes) keeps the road's running scale."""
+        if self.policy is None or not self.policy.wants_parallax:
             return
-        from mgdepth.commands.predict_depth import frames_of
+        from mgdepth.commands.inputs import frames_of
+        from mgdepth.inference.metric_trajectory import parallax_scale
+        from mgdepth.metric.parallax import ParallaxScale
 
         for plan in plans:
             if plan.kind == "image":
@@ -189,64 +198,32 @@ class DepthMetric:
             first = next(stream, None)
             if first is None:
                 continue
-            key = str(plan.out_dir.relative_to(self.out))
             try:
-                result = model.predict_metric_trajectory(
-                    itertools.chain([first], stream), cameras[0].K, self.height, batch_size=batch_size,
-                    refine_steps=self.parallax_refine_steps, parallax=True, **self.fit_options,
+                parallax = parallax_scale(
+                    model, itertools.chain([first], stream), cameras[0].K, self.height, batch_size=batch_size,
+                    refine_steps=self.parallax_refine_steps, fit_options=self.fit_options,
                 )
             except MgdepthError as err:
-                self.parallax[key] = {"scale": None, "reason": str(err)}
-                continue
+                parallax = ParallaxScale.failed(str(err))
             finally:
                 stream.close()
-            summary = result.summary()
-            entry = {"road_plane_scale": result.scale, "scale": result.parallax_depth_scale,
-                     "refine_steps": self.parallax_refine_steps}
-            for name in ("length_factor", "image_length_factor", "steps_with_factor", "steps"):
-                entry[name] = summary[name]
-            if result.parallax_depth_scale is None:
-                entry["reason"] = "no step's length could be searched (a camera at rest?): road scale kept"
-            self.parallax[key] = entry
+            self.policy.set_parallax(str(plan.out_dir.relative_to(self.out)), parallax)
 
     def finish(self, base: Path, depth: np.ndarray, camera) -> np.ndarray | None:
         """The depth to write (metric with --camera-height), or None for a refused frame."""
-        from mgdepth.metric.road_plane import SequenceScale, estimate_scale
-
         name = str(base.relative_to(self.out))
         record: dict = {"units": self.units}
         if camera is not None:
             record["intrinsics"] = camera.K.tolist()
             if camera.distorted:
                 record["undistorted"] = True
-        if self.height is None:
+        if self.policy is None:
             self.records[name] = record
             return depth
-        est = estimate_scale(depth, camera.K, self.height, **self.fit_options)
-        if self.args.scale_per == "frame" or base.parent == self.out:
-            scale = est.scale
-        else:
-            key = str(base.parent.relative_to(self.out))
-            scale = self.sequences.setdefault(key, SequenceScale()).add(est)
-            if self.parallax.get(key, {}).get("scale") is not None:
-                scale = self.parallax[key]["scale"]
-        record["frame_scale"] = est.scale
-        if est.plane is not None:
-            p = est.plane
-            record["plane"] = {
-                "normal": p.normal.tolist(), "height_network_units": p.height, "tilt_deg": p.tilt_deg,
-                "pitch_deg": p.pitch_deg, "roll_deg": p.roll_deg, "inlier_fraction": p.inlier_fraction,
-            }
-        if est.reason:
-            record["no_plane"] = est.reason
-        if scale is None:
-            record["refused"] = est.reason
-            self.records[name] = record
-            self.refused += 1
-            return None
-        record["scale"] = scale
-        self.records[name] = record
-        return (depth * np.float32(scale)).astype(np.float32)
+        sequence = str(base.parent.relative_to(self.out)) if base.parent != self.out else None
+        frame = self.policy.scale(depth, camera.K, sequence)
+        self.records[name] = {**record, **frame.record()}
+        return None if frame.refused else frame.scaled(depth)
 
     def write_extra(self, paths: dict[str, Path], depth: np.ndarray, image: np.ndarray, camera) -> None:
         if "ply" not in paths:
@@ -259,7 +236,7 @@ class DepthMetric:
     # ------------------------------------------------------------------ after the run
 
     def summary(self) -> str:
-        if self.height is None:
+        if self.policy is None:
             return "depth is relative (network scale); give --camera-height METRES for metric depth"
         scales = [r["scale"] for r in self.records.values() if r.get("scale") is not None]
         from mgdepth.commands.camera_options import describe_plane_fit
@@ -267,15 +244,15 @@ class DepthMetric:
         text = f"metric depth from camera height {self.height:g} m ({describe_plane_fit(self.fit_options)})"
         if scales:
             text += f": scale median {np.median(scales):.4g} (min {min(scales):.4g}, max {max(scales):.4g})"
-        used = {k: v for k, v in self.parallax.items() if v.get("scale") is not None}
+        used, measured = self.policy.parallax_used(), len(self.policy.parallax)
         if used:
-            text += f"; {len(used)} sequence(s) scaled by their parallax with the road's translation"
-        if len(used) < len(self.parallax):
-            kept = len(self.parallax) - len(used)
-            text += f" ({kept} kept the road's scale: reasons in {self.out / INFO_NAME})"
+            text += f"; {used} sequence(s) scaled by their parallax with the road's translation"
+        if used < measured:
+            text += f" ({measured - used} kept the road's scale: reasons in {self.out / INFO_NAME})"
         if self.refused:
             text += f"; {self.refused} frame(s) refused (no road plane; reasons in {self.out / INFO_NAME})"
-        if self.sequences and self.args.scale_per == "sequence" and self.args.sequence_scale == "road":
+        road_sequences = self.policy.scale_per == "sequence" and self.policy.sequence_scale == "road"
+        if self.policy.sequences and road_sequences:
             text += ("; the road plane's sequence scale measured 2-6 % high on the built-in world: "
                      "--sequence-scale parallax with --camera-pitch scales by the video's parallax instead "
                      "(within 2 % there; docs/metric.md)")
@@ -289,18 +266,19 @@ class DepthMetric:
         previous = self.previous.get("frames")
         frames = dict(previous) if isinstance(previous, dict) else {}
         frames.update(self.records)
+        policy = self.policy.summary() if self.policy is not None else {}
         atomic_write_json(
             self.out / INFO_NAME,
             {
                 "units": self.units,
                 "camera_height": self.height,
-                "scale_per": self.args.scale_per if self.height is not None else None,
-                "plane_fit": self.fit_options if self.height is not None else None,
+                "scale_per": policy.get("scale_per"),
+                "plane_fit": policy.get("plane_fit"),
                 "png16": "uint16 = depth * 256",
                 "intrinsics_sources": self.described,
-                "sequence_scale": self.args.sequence_scale if self.height is not None else None,
-                "sequences": {k: s.summary() for k, s in self.sequences.items()},
-                **({"parallax": self.parallax} if self.parallax else {}),
+                "sequence_scale": policy.get("sequence_scale"),
+                "sequences": policy.get("sequences", {}),
+                **({"parallax": policy["parallax"]} if policy.get("parallax") else {}),
                 "frames": frames,
             },
         )

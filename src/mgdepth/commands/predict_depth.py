@@ -10,22 +10,19 @@ Outputs, per input frame, under ``--out`` (names from the input names, see docs/
 from __future__ import annotations
 
 import argparse
-import re
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped, warn_if_shipped
+from mgdepth.commands.inputs import InputPlan, frames_of, known_frame_count, plan_inputs
 from mgdepth.errors import MgdepthError
 
 NAME = "predict-depth"
 HELP = "predict depth maps (16-bit PNG / .npy / colour PNG) for images, folders of images or videos"
 OUTPUTS = ("out",)  # checked against the inputs (mgdepth.cli); per-image outputs in run()
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
 PNG16_SCALE = 256.0  # uint16 value = depth * 256 (KITTI depth PNG convention)
 
 
@@ -65,81 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     depth_metric.add_arguments(parser)
 
 
-# --------------------------------------------------------------------------- planning the outputs
-
-
-def natural_key(path: Path) -> list[object]:
-    """frame2 < frame10: digit runs compare as numbers."""
-    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", path.name)]
-
-
-def unique_name(path: Path, taken: set[str]) -> str:
-    """The output name of ``path``: its stem; on a clash its stem and suffix (``img_jpg``); then ``-2``,
-    ``-3``... Deterministic for a given input order, so reruns find their outputs again."""
-    folder = path.is_dir()
-    raw = path.resolve().name if folder else path.stem
-    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", raw).strip(".") or "input"
-    suffix = "" if folder else path.suffix.lstrip(".").lower()
-    candidates = [stem, f"{stem}_{suffix}" if suffix else stem]
-    for name in candidates:
-        if name not in taken:
-            taken.add(name)
-            return name
-    k = 2
-    while f"{candidates[-1]}-{k}" in taken:
-        k += 1
-    taken.add(f"{candidates[-1]}-{k}")
-    return f"{candidates[-1]}-{k}"
-
-
-@dataclass
-class InputPlan:
-    """One INPUT: ``kind`` image | folder | video, where its outputs go."""
-
-    path: Path
-    kind: str
-    out_dir: Path
-    name: str = ""  # output name of a single image
-    files: list[Path] | None = None  # a folder's images, in natural order
-
-
-def list_images(folder: Path) -> list[Path]:
-    files = sorted(
-        (
-            p
-            for p in folder.iterdir()
-            if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")
-        ),
-        key=natural_key,
-    )
-    if not files:
-        raise MgdepthError(
-            f"folder {folder} holds no images ({', '.join(IMAGE_SUFFIXES)}); give image files, a folder of "
-            "images or a video."
-        )
-    return files
-
-
-def plan_inputs(inputs: list[Path], out: Path) -> list[InputPlan]:
-    """Check every INPUT and give each one collision-free output names: single images go to ``out``,
-    a folder or video ``X`` to ``out/X/``."""
-    taken: set[str] = set()
-    plans = []
-    for path in inputs:
-        if path.is_dir():
-            plans.append(InputPlan(path, "folder", out / unique_name(path, taken), files=list_images(path)))
-        elif not path.exists():
-            raise MgdepthError(f"input {path} does not exist; give image files, folders of images or videos.")
-        elif path.suffix.lower() in VIDEO_SUFFIXES:
-            plans.append(InputPlan(path, "video", out / unique_name(path, taken)))
-        elif path.suffix.lower() in IMAGE_SUFFIXES:
-            plans.append(InputPlan(path, "image", out, name=unique_name(path, taken)))
-        else:
-            raise MgdepthError(
-                f"input {path} is neither an image ({', '.join(IMAGE_SUFFIXES)}) nor a video "
-                f"({', '.join(VIDEO_SUFFIXES)}) nor a folder."
-            )
-    return plans
+# --------------------------------------------------------------------------- the outputs
 
 
 def output_paths(base: Path, fmt: str, colour: bool) -> dict[str, Path]:
@@ -152,29 +75,6 @@ def output_paths(base: Path, fmt: str, colour: bool) -> dict[str, Path]:
     if colour:
         out["colour"] = base.with_name(base.name + "_colour.png")
     return out
-
-
-def frames_of(plans: list[InputPlan]) -> Iterator[tuple[Path, Callable[[], np.ndarray], Path | None]]:
-    """(output base, image loader, image file or None for a video frame) of every frame; videos are
-    decoded one frame at a time."""
-    from mgdepth.data.video import open_video
-    from mgdepth.io import read_image
-
-    for plan in plans:
-        if plan.kind == "image":
-            yield plan.out_dir / plan.name, (lambda p=plan.path: read_image(p)), plan.path
-        elif plan.kind == "folder":
-            taken: set[str] = set()
-            for file in plan.files or []:
-                yield plan.out_dir / unique_name(file, taken), (lambda p=file: read_image(p)), file
-        else:
-            source = open_video(plan.path)
-            try:
-                yield plan.out_dir / "000000", (lambda f=source.first: f), None
-                for index, frame in enumerate(source.frames, start=1):
-                    yield plan.out_dir / f"{index:06d}", (lambda f=frame: f), None
-            finally:
-                source.close()
 
 
 # --------------------------------------------------------------------------- writing
@@ -253,8 +153,7 @@ def run(args: argparse.Namespace) -> int:
     warn_if_shipped(checkpoint, "depth")
     model = load_model(checkpoint, device=args.device)
     metric.precompute_parallax_scales(plans, model, args.batch_size)
-    known = all(p.kind != "video" for p in plans)
-    total = sum(1 if p.kind == "image" else len(p.files or []) for p in plans) if known else None
+    total = known_frame_count(plans)
     written = skipped = 0
     pending: list[tuple[dict[str, Path], np.ndarray, Path, object]] = []
     bar = tqdm(total=total, unit="frame", desc="predict depth", disable=args.no_progress or None)

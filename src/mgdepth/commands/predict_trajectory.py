@@ -12,13 +12,13 @@ default, 1 without either), and optionally a top-view plot against the ground tr
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped, warn_if_shipped
+from mgdepth.commands.inputs import FrameSequence, open_sequence, subsample
 from mgdepth.errors import MgdepthError
 
 NAME = "predict-trajectory"
@@ -96,53 +96,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=8, help="snippets per network call (default 8)")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-
-
-@dataclass
-class FrameSequence:
-    """Frames of the input plus what is known about them."""
-
-    name: str
-    frames: Iterator[np.ndarray]
-    total: int | None
-    fps: float | None
-    gt: np.ndarray | None  # (N,4,4) one per input frame (prepared scene's poses.txt)
-    close: Callable[[], None]
-    intrinsics: np.ndarray | None = None  # 3x3 at the frames' size (prepared scene's cam.txt)
-
-
-def open_sequence(path: Path) -> FrameSequence:
-    from mgdepth.data.prepared import is_prepared_scene, load_scene
-    from mgdepth.data.video import open_input
-    from mgdepth.io import read_image
-
-    if is_prepared_scene(path):
-        scene = load_scene(path)
-        return FrameSequence(
-            scene.name,
-            (read_image(f) for f in scene.frames),
-            len(scene.frames),
-            None,
-            scene.poses,
-            lambda: None,
-            scene.intrinsics,
-        )
-    source = open_input(path)  # a folder of frames or a video; errors name the path
-
-    def frames() -> Iterator[np.ndarray]:
-        yield source.first
-        yield from source.frames
-
-    name = path.resolve().name if path.is_dir() else path.stem
-    return FrameSequence(name, frames(), source.total, source.fps, None, source.close)
-
-
-def subsample(frames: Iterator[np.ndarray], every: int, kept: list[int]) -> Iterator[np.ndarray]:
-    """Every ``every``-th frame; the input index of each one kept is appended to ``kept``."""
-    for index, frame in enumerate(frames):
-        if index % every == 0:
-            kept.append(index)
-            yield frame
 
 
 def frame_stamps(
@@ -229,17 +182,9 @@ def write_plot(
     plot_trajectory_top_view(path, gt, pred, title=title, labels=("Ground truth", label))
 
 
-def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from mgdepth.commands import trajectory_metric as tm
-    from mgdepth.inference.model import load_model
-    from mgdepth.poses import (
-        read_kitti_times,
-        read_trajectory,
-        write_kitti_poses,
-        write_tum_trajectory,
-    )
+def check_arguments(args: argparse.Namespace) -> None:
+    """Every option checked before the model loads."""
+    from mgdepth.commands import trajectory_metric
 
     if args.every < 1:
         raise MgdepthError(f"--every must be >= 1, got {args.every}")
@@ -257,20 +202,47 @@ def run(args: argparse.Namespace) -> int:
         raise MgdepthError("give --times or --rate, not both: the stamps come from one of them.")
     if args.rate is not None and not (np.isfinite(args.rate) and args.rate > 0):
         raise MgdepthError(f"--rate must be a positive number of frames per second, got {args.rate}")
-    tm.check_arguments(args)
+    trajectory_metric.check_arguments(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mgdepth.inference.model import load_model
+    from mgdepth.poses import read_kitti_times, read_trajectory
+
+    check_arguments(args)
     times = read_kitti_times(args.times) if args.times is not None else None
     gt = read_trajectory(args.gt) if args.gt is not None else None  # errors before the slow part
     checkpoint = checkpoint_or_shipped(args.checkpoint)
     warn_if_shipped(checkpoint, "trajectory")
     model = load_model(checkpoint, device=args.device)
     seq = open_sequence(args.input)
+    poses, metric, camera, kept, n_input = predict_poses(args, model, seq)
+    out = args.out or Path(f"{seq.name}_{args.format}.txt")
+    indices = np.asarray(kept, dtype=np.int64)
+    stamps = frame_stamps(indices, n_input, times, args.rate or seq.fps, args.times)
+    write_poses(args, out, poses, indices, stamps, n_input, "in network units" if metric is None else "m")
+    if metric is not None:
+        print_metric(args, out, metric, camera)
+    if args.plot is not None:
+        truth = ground_truth_for_plot(gt, args.gt, seq.gt, indices, stamps, n_input)
+        write_plot(args.plot, poses, truth, title=seq.name)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def predict_poses(args: argparse.Namespace, model, seq: FrameSequence):
+    """(poses, the MetricTrajectory or None, the camera or None, indices of the input frames used, input
+    frames read) of every ``--every``-th frame, metric with ``--camera-height``; closes ``seq``."""
+    from tqdm import tqdm
+
+    from mgdepth.commands import trajectory_metric as tm
+
     try:
         frames, camera = tm.camera_frames(args, seq.frames, seq.intrinsics, str(args.input))
     except BaseException:
         seq.close()
         raise
     K = camera.K if camera is not None else None
-    out = args.out or Path(f"{seq.name}_{args.format}.txt")
     kept: list[int] = []
     counted = [0]  # input frames read (tqdm does not count when disabled)
 
@@ -279,78 +251,69 @@ def run(args: argparse.Namespace) -> int:
             counted[0] += 1
             yield frame
 
-    bar = tqdm(
-        counting(frames),
-        total=seq.total,
-        unit="frame",
-        desc="predict trajectory",
-        disable=args.no_progress or None,
-    )
+    bar = tqdm(counting(frames), total=seq.total, unit="frame", desc="predict trajectory",
+               disable=args.no_progress or None)
     used = subsample(bar, args.every, kept)
-    metric, fit_options = None, None
+    metric = None
     try:
         if args.camera_height is not None:
             from mgdepth.commands.camera_options import plane_fit_options
 
-            fit_options = plane_fit_options(args)
             metric = model.predict_metric_trajectory(
-                used,
-                K,
-                args.camera_height,
-                translation=args.metric_translation,
-                batch_size=args.batch_size,
-                combine=args.combine,
-                refine_steps=args.refine_steps,
-                scale_every=args.scale_every,
-                **fit_options,
+                used, K, args.camera_height, translation=args.metric_translation, batch_size=args.batch_size,
+                combine=args.combine, refine_steps=args.refine_steps, scale_every=args.scale_every,
+                **plane_fit_options(args),
             )
             poses = metric.poses
         else:
             poses = model.predict_trajectory(
-                used,
-                batch_size=args.batch_size,
-                combine=args.combine,
-                refine_steps=args.refine_steps,
+                used, batch_size=args.batch_size, combine=args.combine, refine_steps=args.refine_steps,
                 intrinsics=K,
             )
     finally:
         bar.close()
         seq.close()
-    units = "in network units" if metric is None else "m"
-    indices = np.asarray(kept, dtype=np.int64)
-    stamps = frame_stamps(indices, counted[0], times, args.rate or seq.fps, args.times)
+    return poses, metric, camera, kept, counted[0]
+
+
+def write_poses(
+    args: argparse.Namespace, out: Path, poses: np.ndarray, indices: np.ndarray, stamps: np.ndarray,
+    n_input: int, units: str,
+) -> None:
+    from mgdepth.poses import write_kitti_poses, write_tum_trajectory
+
     if args.format == "tum":
         write_tum_trajectory(out, poses, stamps)
     else:
         write_kitti_poses(out, poses, indices if args.format == "kitti-indexed" else None)
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
     print(
-        f"{len(poses)} poses of {counted[0]} input frames -> {out} ({args.format}); "
+        f"{len(poses)} poses of {n_input} input frames -> {out} ({args.format}); "
         f"path length {steps.sum():.4g} {units}"
     )
-    if metric is not None:
-        from mgdepth.commands.camera_options import describe_plane_fit
 
-        info = tm.write_scale_info(out, metric, fit_options, camera)
-        summary = metric.summary()
-        if metric.translation == "posenet":
-            lengths = "PoseNet's translation lengths"
-        elif metric.length_factor is None:
-            lengths = "no step's length could be searched against the road: PoseNet's lengths kept"
-        else:
-            lengths = (
-                f"translation lengths x {metric.length_factor:.4g} against the road "
-                f"({summary['steps_with_factor']} of {summary['steps']} steps searched"
-                f"{', each its own' if metric.translation == 'frame' else ''})"
-            )
-        print(
-            f"metric trajectory from camera height {metric.camera_height:g} m "
-            f"({describe_plane_fit(fit_options)}): scale {metric.scale:.4g} (median of "
-            f"{summary['frames_with_plane']} frames' road planes, {summary['frames_refused']} refused), "
-            f"{lengths} -> {info}"
+
+def print_metric(args: argparse.Namespace, out: Path, metric, camera) -> None:
+    """``<out>_metric.json`` and the metric trajectory's line: its scale and translation lengths."""
+    from mgdepth.commands import trajectory_metric as tm
+    from mgdepth.commands.camera_options import describe_plane_fit, plane_fit_options
+
+    fit_options = plane_fit_options(args)
+    info = tm.write_scale_info(out, metric, fit_options, camera)
+    summary = metric.summary()
+    if metric.translation == "posenet":
+        lengths = "PoseNet's translation lengths"
+    elif metric.length_factor is None:
+        lengths = "no step's length could be searched against the road: PoseNet's lengths kept"
+    else:
+        lengths = (
+            f"translation lengths x {metric.length_factor:.4g} against the road "
+            f"({summary['steps_with_factor']} of {summary['steps']} steps searched"
+            f"{', each its own' if metric.translation == 'frame' else ''})"
         )
-    if args.plot is not None:
-        truth = ground_truth_for_plot(gt, args.gt, seq.gt, indices, stamps, counted[0])
-        write_plot(args.plot, poses, truth, title=seq.name)
-        print(f"wrote {args.plot}")
-    return 0
+    print(
+        f"metric trajectory from camera height {metric.camera_height:g} m "
+        f"({describe_plane_fit(fit_options)}): scale {metric.scale:.4g} (median of "
+        f"{summary['frames_with_plane']} frames' road planes, {summary['frames_refused']} refused), "
+        f"{lengths} -> {info}"
+    )
