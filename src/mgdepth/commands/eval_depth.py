@@ -197,19 +197,35 @@ def _predictions_for(
             batch = []
 
 
+def _score_all(samples, args: argparse.Namespace, score) -> None:
+    """Every (sample, prediction) through ``score(sample, pred)``, which returns the prediction as it was
+    scored; with ``--save-predictions`` those are saved, in sample order, after the last one."""
+    from tqdm import tqdm
+
+    from mgdepth.evaluation.predictions import save_predictions
+
+    kept_names, kept_depths = [], []
+    total = len(samples) if isinstance(samples, list) else None
+    pairs = tqdm(_predictions_for(samples, args), total=total, unit="img", disable=None, leave=False)
+    for sample, pred in pairs:
+        pred = score(sample, pred)
+        if args.save_predictions is not None:
+            kept_names.append(sample.name)
+            kept_depths.append(pred)
+    if args.save_predictions is not None:
+        save_predictions(args.save_predictions, kept_names, kept_depths)
+        print(f"wrote {args.save_predictions}")
+
+
 # --------------------------------------------------------------------------- command
 
 
 def build_samples(args: argparse.Namespace) -> Iterable[DepthSample]:
-    from mgdepth.evaluation.samples import generic_samples, kitti_samples, make3d_samples
+    from mgdepth.commands.inputs import depth_samples
 
-    if args.protocol == "kitti":
-        if args.split is None:
-            raise MgdepthError("--protocol kitti needs --split (e.g. the Eigen test_files.txt)")
-        return kitti_samples(args.data, args.split, args.gt_depth, args.allow_pickle, args.velodyne_depth)
-    if args.protocol == "make3d":
-        return make3d_samples(args.data)
-    return generic_samples(args.data, args.split)
+    return depth_samples(
+        args.protocol, args.data, args.split, args.gt_depth, args.allow_pickle, args.velodyne_depth
+    )
 
 
 def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
@@ -246,17 +262,7 @@ def _depth_breakdowns(inputs, data: Path, max_depth: float) -> dict[str, dict[st
 
 
 def run(args: argparse.Namespace) -> int:
-    from mgdepth.evaluation.depth import (
-        DEFAULT_MAX_DEPTH,
-        aggregate,
-        evaluate_depth_pair,
-        format_depth_table,
-        scale_statistics,
-    )
-    from mgdepth.evaluation.depth_classes import format_class_table
-    from mgdepth.evaluation.object_contrast import format_contrast_table
-    from mgdepth.evaluation.predictions import save_predictions
-    from mgdepth.io import atomic_write_json
+    from mgdepth.evaluation.depth import DEFAULT_MAX_DEPTH, aggregate
 
     if args.save_predictions is not None and args.checkpoint is None:
         raise MgdepthError("--save-predictions needs --checkpoint (the predictions file is already saved)")
@@ -265,18 +271,28 @@ def run(args: argparse.Namespace) -> int:
         return run_camera_height(args)
     median_scaling = scaling == "median"
     max_depth = DEFAULT_MAX_DEPTH[args.protocol] if args.max_depth is None else args.max_depth
+    per_image, by_class_inputs = _score_median(args, median_scaling, max_depth)
+    summary = aggregate(per_image)
+    scales, breakdowns = _print_results(args, summary, per_image, by_class_inputs, median_scaling, max_depth)
+    if args.json:
+        _write_json(args, summary, per_image, breakdowns, scales, median_scaling, max_depth)
+    return 0
+
+
+def _score_median(
+    args: argparse.Namespace, median_scaling: bool, max_depth: float
+) -> tuple[list[dict], tuple[list, list, list] | None]:
+    """(per-image metrics, the (predictions, ground truths, class maps) kept for the per-class and
+    per-distance breakdown: generic protocol, data with class maps, i.e. small prepared worlds; else None)."""
+    from mgdepth.evaluation.depth import evaluate_depth_pair
+
     samples = build_samples(args)
-    per_image, kept_names, kept_depths = [], [], []
-    # Per-class and per-distance breakdown (generic protocol, data with class maps, i.e. small prepared
-    # worlds): the arrays are kept for it.
+    per_image = []
     by_class_inputs: tuple[list, list, list] | None = None
     if args.protocol == "generic" and median_scaling and all(s.load_classes is not None for s in samples):
         by_class_inputs = ([], [], [])
-    from tqdm import tqdm
 
-    total = len(samples) if isinstance(samples, list) else None
-    pairs = tqdm(_predictions_for(samples, args), total=total, unit="img", disable=None, leave=False)
-    for sample, pred in pairs:
+    def score(sample, pred):
         gt = sample.load_gt()
         if args.resize == "sc-sfmlearner" and args.protocol != "make3d":
             pred = sc_sfmlearner_resize(pred, gt.shape)
@@ -297,14 +313,21 @@ def run(args: argparse.Namespace) -> int:
         if by_class_inputs is not None:
             for kept, value in zip(by_class_inputs, (pred, gt, sample.load_classes()), strict=True):
                 kept.append(value)
-        if args.save_predictions is not None:
-            kept_names.append(sample.name)
-            kept_depths.append(pred)
-    if args.save_predictions is not None:
-        save_predictions(args.save_predictions, kept_names, kept_depths)
-        print(f"wrote {args.save_predictions}")
+        return pred
 
-    summary = aggregate(per_image)
+    _score_all(samples, args, score)
+    return per_image, by_class_inputs
+
+
+def _print_results(
+    args: argparse.Namespace, summary: dict, per_image: list[dict], by_class_inputs, median_scaling: bool,
+    max_depth: float,
+) -> tuple[dict | None, dict]:
+    """Print the tables; returns (the median scaling ratios' statistics, the breakdowns)."""
+    from mgdepth.evaluation.depth import format_depth_table, scale_statistics
+    from mgdepth.evaluation.depth_classes import format_class_table
+    from mgdepth.evaluation.object_contrast import format_contrast_table
+
     label = {
         "kitti": f"KITTI ({args.crop} crop, cap {max_depth:g} m)",
         "make3d": f"Make3D (C1, cap {max_depth:g} m)",
@@ -324,30 +347,37 @@ def run(args: argparse.Namespace) -> int:
         if breakdowns["object_contrast"].get("model"):
             print("objects against their surround: visible = recovers >= half the true depth step")
             print(format_contrast_table(breakdowns["object_contrast"]))
-    if args.json:
-        atomic_write_json(
-            args.json,
-            {
-                **summary,
-                "protocol": args.protocol,
-                "crop": args.crop
-                if args.protocol == "kitti"
-                else ("central 21 gt rows" if args.protocol == "make3d" else "none"),
-                "median_scaling": median_scaling,
-                "resize": args.resize,
-                "min_depth": args.min_depth,
-                "max_depth": max_depth,
-                "rmse_log_base": "10" if args.protocol == "make3d" else "e",
-                "n_images": len(per_image),
-                "scale_ratios": scales,
-                "data": str(args.data),
-                "source": str(args.checkpoint or args.predictions),
-                **breakdowns,
-                "per_image": per_image,
-            },
-        )
-        print(f"wrote {args.json}")
-    return 0
+    return scales, breakdowns
+
+
+def _write_json(
+    args: argparse.Namespace, summary: dict, per_image: list[dict], breakdowns: dict, scales: dict | None,
+    median_scaling: bool, max_depth: float,
+) -> None:
+    from mgdepth.io import atomic_write_json
+
+    atomic_write_json(
+        args.json,
+        {
+            **summary,
+            "protocol": args.protocol,
+            "crop": args.crop
+            if args.protocol == "kitti"
+            else ("central 21 gt rows" if args.protocol == "make3d" else "none"),
+            "median_scaling": median_scaling,
+            "resize": args.resize,
+            "min_depth": args.min_depth,
+            "max_depth": max_depth,
+            "rmse_log_base": "10" if args.protocol == "make3d" else "e",
+            "n_images": len(per_image),
+            "scale_ratios": scales,
+            "data": str(args.data),
+            "source": str(args.checkpoint or args.predictions),
+            **breakdowns,
+            "per_image": per_image,
+        },
+    )
+    print(f"wrote {args.json}")
 
 
 # --------------------------------------------------------------------------- camera-height scaling
@@ -368,6 +398,7 @@ def parallax_sequence_scales(samples: list, args: argparse.Namespace) -> dict[st
     from mgdepth.commands.camera_options import parallax_refine_steps, plane_fit_options
     from mgdepth.evaluation.camera_height import sequence_of
     from mgdepth.evaluation.predictions import load_depth_model
+    from mgdepth.inference.metric_trajectory import parallax_scale
 
     if args.scale_per != "sequence" or args.protocol != "generic" or args.checkpoint is None:
         raise MgdepthError(
@@ -387,12 +418,12 @@ def parallax_sequence_scales(samples: list, args: argparse.Namespace) -> dict[st
                 "frames; it needs the whole video of each scene."
             )
         K, _ = members[0].load_intrinsics()  # at the images' own size
-        result = model.predict_metric_trajectory(
-            (m.load_image() for m in members), K, args.camera_height, batch_size=args.batch_size,
-            refine_steps=parallax_refine_steps(args), parallax=True, **plane_fit_options(args),
+        parallax = parallax_scale(
+            model, (m.load_image() for m in members), K, args.camera_height, batch_size=args.batch_size,
+            refine_steps=parallax_refine_steps(args), fit_options=plane_fit_options(args),
         )
-        if result.parallax_depth_scale is not None:
-            scales[scene] = result.parallax_depth_scale
+        if parallax.scale is not None:
+            scales[scene] = parallax.scale
         else:
             print(f"{scene}: no step's length could be searched (a camera at rest?): road-plane scale kept")
     return scales
@@ -400,13 +431,9 @@ def parallax_sequence_scales(samples: list, args: argparse.Namespace) -> dict[st
 
 def run_camera_height(args: argparse.Namespace) -> int:
     """eval-depth with each prediction scaled by its road plane (mgdepth.evaluation.camera_height)."""
-    from tqdm import tqdm
-
     from mgdepth.camera.intrinsics import resize_intrinsics
     from mgdepth.evaluation.camera_height import CameraHeightEvaluation, format_summary
     from mgdepth.evaluation.depth import DEFAULT_MAX_DEPTH, format_depth_table
-    from mgdepth.evaluation.predictions import save_predictions
-    from mgdepth.io import atomic_write_json
 
     if args.protocol == "make3d":
         raise MgdepthError(
@@ -424,10 +451,8 @@ def run_camera_height(args: argparse.Namespace) -> int:
     ev = CameraHeightEvaluation(
         args.camera_height, args.scale_per, args.protocol, plane_fit_options(args), sequence_scales
     )
-    kept_names, kept_depths = [], []
-    total = len(samples) if isinstance(samples, list) else None
-    pairs = tqdm(_predictions_for(samples, args), total=total, unit="img", disable=None, leave=False)
-    for sample, pred in pairs:
+
+    def score(sample, pred):
         K, hw = sample.load_intrinsics()
         K = resize_intrinsics(K, hw, pred.shape[-2:]) if tuple(pred.shape[-2:]) != tuple(hw) else K
         try:
@@ -437,33 +462,37 @@ def run_camera_height(args: argparse.Namespace) -> int:
             )
         except MgdepthError as err:
             raise MgdepthError(f"image {sample.name}: {err}") from err
-        if args.save_predictions is not None:
-            kept_names.append(sample.name)
-            kept_depths.append(pred)
-    if args.save_predictions is not None:
-        save_predictions(args.save_predictions, kept_names, kept_depths)
-        print(f"wrote {args.save_predictions}")
+        return pred
+
+    _score_all(samples, args, score)
     summary = ev.summary()
     print(format_depth_table(summary["metrics"], name=f"camera height {args.camera_height:g} m"))
     print(describe_plane_fit(ev.fit_options))
     print(format_depth_table(summary["median_scaled_same_images"], name="median-scaled, same images"))
     print(format_summary(summary))
     if args.json:
-        atomic_write_json(
-            args.json,
-            {
-                **summary["metrics"],
-                "scaling": "camera-height",
-                **summary,
-                "protocol": args.protocol,
-                "crop": args.crop if args.protocol == "kitti" else "none",
-                "min_depth": args.min_depth,
-                "max_depth": max_depth,
-                "data": str(args.data),
-                "source": str(args.checkpoint or args.predictions),
-                "per_image": ev.per_image,
-                "refused": ev.refused,
-            },
-        )
-        print(f"wrote {args.json}")
+        _write_camera_height_json(args, summary, ev, max_depth)
     return 0
+
+
+def _write_camera_height_json(args: argparse.Namespace, summary: dict, ev, max_depth: float) -> None:
+    from mgdepth.io import atomic_write_json
+
+    atomic_write_json(
+        args.json,
+        {
+            **summary["metrics"],
+            "scaling": "camera-height",
+            **summary,
+            "protocol": args.protocol,
+            "crop": args.crop if args.protocol == "kitti" else "none",
+            "min_depth": args.min_depth,
+            "max_depth": max_depth,
+            "data": str(args.data),
+            "source": str(args.checkpoint or args.predictions),
+            "per_image": ev.per_image,
+            "refused": ev.refused,
+        },
+    )
+    print(f"wrote {args.json}")
+
