@@ -310,6 +310,45 @@ def evaluate(
     :mod:`mgdepth.inference.pose_refine`)."""
     start = time.monotonic()
     notes: list[str] = []
+    depth = _evaluate_depth(model, data, stage, notes)
+    trajectory = _evaluate_trajectory(model, data, stage, notes, refine_steps)
+    masks = _evaluate_masks(model, trajectory, stage, notes)
+    manifest = read_manifest(Path(model.checkpoint)) if model.checkpoint is not None else None
+    return Evaluation(
+        checkpoint=Path(model.checkpoint) if model.checkpoint is not None else Path("?"),
+        step=int(manifest["step"]) if manifest and "step" in manifest else None,
+        model_info=_model_info(model),
+        data_description=data.description,
+        depth=depth.metrics,
+        depth_names=depth.names,
+        trajectory=trajectory.metrics,
+        sequence=trajectory.name,
+        gt_poses=trajectory.gt,
+        aligned=trajectory.aligned,
+        examples=depth.examples,
+        masks=masks.masks,
+        mask_frame=masks.frame,
+        seconds=time.monotonic() - start,
+        notes=notes,
+        refine_steps=refine_steps,
+        depth_by_class=depth.breakdowns["by_class"],
+        depth_by_distance=depth.breakdowns["by_distance"],
+        object_contrast=depth.breakdowns["object_contrast"],
+        masknet=masks.masknet,
+        pose_breakdown=trajectory.pose_breakdown,
+    )
+
+
+@dataclass
+class _DepthResults:
+    metrics: dict[str, dict[str, float]]  # model / constant / layout -> metrics
+    names: list[str]
+    breakdowns: dict[str, Any]  # by_class, by_distance, object_contrast
+    examples: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _evaluate_depth(model, data: EvalData, stage: Stage, notes: list[str]) -> _DepthResults:
+    """The test frames' depth beside the constant and average-layout baselines, per class and distance."""
     stage("evaluate depth")
     test = _read_frames(data.root, data.test_scenes, DEPTH_FRAMES)
     if not test.depths:
@@ -336,7 +375,23 @@ def evaluate(
     examples = [
         (test.names[i], test.images[i], preds[i] * per_image[i]["scale"], test.depths[i]) for i in picks
     ]
+    return _DepthResults(depth, test.names, breakdowns, examples)
 
+
+@dataclass
+class _TrajectoryResults:
+    name: str  # the test scene
+    scene: Any  # mgdepth.data.prepared.Scene
+    gt: np.ndarray  # anchored ground truth
+    metrics: dict[str, dict[str, Any]]  # model / [refined] / [metric] / straight
+    aligned: dict[str, np.ndarray]
+    pose_breakdown: dict[str, dict[str, Any]]
+
+
+def _evaluate_trajectory(
+    model, data: EvalData, stage: Stage, notes: list[str], refine_steps: int
+) -> _TrajectoryResults:
+    """The first test scene's trajectory: PoseNet's, refined, metric (the built-in world), a straight line."""
     stage("evaluate trajectory")
     name = data.test_scenes[0]
     scene = load_scene(resolve_under(data.root, name), name)
@@ -368,7 +423,20 @@ def evaluate(
             f"t_err and r_err need sub-sequences of at least 100 m; sequence {name} is "
             f"{_path_length(gt):.0f} m long, so they are undefined (n/a)"
         )
+    return _TrajectoryResults(name, scene, gt, trajectory, aligned, pose_breakdown)
 
+
+@dataclass
+class _MaskResults:
+    masks: Any | None  # mgdepth.api.MaskPrediction
+    frame: str
+    masknet: Any | None  # mgdepth.evaluation.masknet.MaskNetEvaluation
+
+
+def _evaluate_masks(model, trajectory: _TrajectoryResults, stage: Stage, notes: list[str]) -> _MaskResults:
+    """The masks of the scene's middle snippet, and MaskNet against the true geometry."""
+    name, scene = trajectory.name, trajectory.scene
+    n = len(scene.frames)
     stage("masks")
     masks, mask_frame = None, ""
     if model.config.use_mask:
@@ -388,41 +456,21 @@ def evaluate(
         masknet = evaluate_masknet(model, scene)
         if masknet is None:
             notes.append(f"scene {name} lacks depth or poses: MaskNet coverage is not measured")
+    return _MaskResults(masks, mask_frame, masknet)
 
-    manifest = read_manifest(Path(model.checkpoint)) if model.checkpoint is not None else None
+
+def _model_info(model) -> dict[str, Any]:
     cfg = model.config
-    return Evaluation(
-        checkpoint=Path(model.checkpoint) if model.checkpoint is not None else Path("?"),
-        step=int(manifest["step"]) if manifest and "step" in manifest else None,
-        model_info={
-            "depth_encoder": cfg.depth_encoder,
-            "height": cfg.height,
-            "width": cfg.width,
-            "sequence_length": cfg.sequence_length,
-            "mask_processing": cfg.mask_processing,
-            "use_gan": cfg.use_gan,
-            "theta": cfg.theta,
-            "device": str(model.device),
-        },
-        data_description=data.description,
-        depth=depth,
-        depth_names=test.names,
-        trajectory=trajectory,
-        sequence=name,
-        gt_poses=gt,
-        aligned=aligned,
-        examples=examples,
-        masks=masks,
-        mask_frame=mask_frame,
-        seconds=time.monotonic() - start,
-        notes=notes,
-        refine_steps=refine_steps,
-        depth_by_class=breakdowns["by_class"],
-        depth_by_distance=breakdowns["by_distance"],
-        object_contrast=breakdowns["object_contrast"],
-        masknet=masknet,
-        pose_breakdown=pose_breakdown,
-    )
+    return {
+        "depth_encoder": cfg.depth_encoder,
+        "height": cfg.height,
+        "width": cfg.width,
+        "sequence_length": cfg.sequence_length,
+        "mask_processing": cfg.mask_processing,
+        "use_gan": cfg.use_gan,
+        "theta": cfg.theta,
+        "device": str(model.device),
+    }
 
 
 def evaluate_run(
