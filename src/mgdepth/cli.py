@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "mgdepth.commands.train",
     "mgdepth.commands.ablate",
     "mgdepth.commands.predict_depth", "mgdepth.commands.predict_trajectory", "mgdepth.commands.export",
+    "mgdepth.commands.convert",
     "mgdepth.commands.demo", "mgdepth.commands.report",
 ]
 

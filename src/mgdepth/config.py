@@ -167,6 +167,52 @@ class Config:
     rotation_mode: str = key(
         "euler", "pose vector rotation: euler | axisangle", choices=("euler", "axisangle")
     )
+    # ---- the peers' layers, so their trained models run exactly (mgdepth convert; docs/peer_models.md)
+    depth_decoder_widths: str = key(
+        "auto", "sc-sfmlearner decoder widths: auto (halved on resnet18) | full (16..256, the peers')",
+        choices=("auto", "full"), architecture=10,
+        variant="the peers' layers, for their converted models (mgdepth convert); docs/peer_models.md",
+    )
+    depth_padding: str = key(
+        "zeros", "sc-sfmlearner decoder 3x3 padding: zeros | reflect (SC-SfMLearner, monodepth2, SC-Depth)",
+        choices=("zeros", "reflect"), architecture=11,
+        variant="the peers' layers, for their converted models (mgdepth convert); docs/peer_models.md",
+    )
+    depth_upsample: str = key(
+        "nearest", "sc-sfmlearner decoder x2 upsampling: nearest | bilinear (SC-Depth)",
+        choices=("nearest", "bilinear"), architecture=12,
+        variant="the peers' layers, for their converted models (mgdepth convert); docs/peer_models.md",
+    )
+    depth_input_norm: str = key(
+        "imagenet", "DepthNet input normalisation: imagenet (mean/std) | sc ((x - 0.45) / 0.225) | none",
+        choices=("imagenet", "sc", "none"), architecture=13,
+        variant="the peers' layers, for their converted models (mgdepth convert); docs/peer_models.md",
+    )
+    pose_decoder: str = key(
+        "sc-sfmlearner",
+        "resnet18 PoseNet's pose head: sc-sfmlearner ((target, source), t + Euler) | monodepth2 (pairs in "
+        "temporal order, axis-angle + t, rotation_mode=axisangle)",
+        choices=("sc-sfmlearner", "monodepth2"), architecture=14,
+        variant="the peers' layers, for their converted models (mgdepth convert); docs/peer_models.md",
+    )
+    input_resize: str = key(
+        "bilinear",
+        "how inference brings a photo to the network size: bilinear (antialiased) | imresize (SciPy 1.2 "
+        "misc.imresize: SC-SfMLearner's run_inference) | lanczos (PIL, monodepth2's test_simple) | linear "
+        "(cv2 INTER_LINEAR on the float image, SC-Depth's inference)",
+        choices=("bilinear", "imresize", "lanczos", "linear"), resume_safe=True,
+        variant="the peers' layers, for their converted models (mgdepth convert); docs/peer_models.md",
+    )
+    depth_encoder_init: str = key(
+        "", "torchvision ImageNet state dict (resnet18-*.pth / resnet50-*.pth) the DepthNet encoder starts "
+        "from; empty = Kaiming init", resume_safe=True,
+        variant="SC-SfMLearner's and monodepth2's ImageNet start (docs/peer_models.md); not measured here",
+    )
+    pose_encoder_init: str = key(
+        "", "torchvision ImageNet resnet18 state dict the resnet18 PoseNet encoder starts from (conv1 "
+        "widened to the pair as monodepth2 does); empty = Kaiming init", resume_safe=True,
+        variant="SC-SfMLearner's and monodepth2's ImageNet start (docs/peer_models.md); not measured here",
+    )
     disc_base_channels: int = key(
         16, "DispNet encoder widths x 16/64; 64 = DispNet exactly (docs/method.md)", architecture=8
     )
@@ -299,7 +345,41 @@ class Config:
             raise MgdepthError(
                 "config: mask_processing needs the MaskNet; set use_mask=true or mask_processing=none."
             )
+        self._validate_peer_layers()
         return self
+
+    def _validate_peer_layers(self) -> None:
+        """The peers' layer options only exist where the peers' networks do (docs/peer_models.md)."""
+        sc_decoder = self.depth_decoder == "sc-sfmlearner" or (
+            self.depth_decoder == "auto" and self.depth_encoder != "resnet50"
+        )
+        for key, default in (("depth_padding", "zeros"), ("depth_upsample", "nearest"),
+                             ("depth_decoder_widths", "auto")):
+            if getattr(self, key) != default and not sc_decoder:
+                raise MgdepthError(
+                    f"config key {key!r} = {getattr(self, key)!r} is an option of the sc-sfmlearner depth "
+                    f"decoder; this config has depth_decoder={self.depth_decoder!r} on "
+                    f"{self.depth_encoder}: set depth_decoder=sc-sfmlearner."
+                )
+        if self.pose_decoder == "monodepth2" and (self.pose_encoder != "resnet18" or self.rotation_mode
+                                                  != "axisangle"):
+            raise MgdepthError(
+                "config key 'pose_decoder' = 'monodepth2' needs pose_encoder=resnet18 and "
+                f"rotation_mode=axisangle (monodepth2's axis-angle poses); got pose_encoder="
+                f"{self.pose_encoder!r}, rotation_mode={self.rotation_mode!r}."
+            )
+        if self.pose_encoder_init and self.pose_encoder != "resnet18":
+            raise MgdepthError(
+                "config key 'pose_encoder_init' initialises the resnet18 PoseNet's encoder; this config has "
+                f"pose_encoder={self.pose_encoder!r} (no ResNet): set pose_encoder=resnet18 or drop the key."
+            )
+        if self.depth_encoder_init and self.depth_input_norm != "imagenet":
+            raise MgdepthError(
+                "config key 'depth_encoder_init' starts the DepthNet encoder from ImageNet weights, which "
+                "expect ImageNet-normalised images; this config has depth_input_norm="
+                f"{self.depth_input_norm!r}: set depth_input_norm=imagenet (the default) or drop "
+                "depth_encoder_init."
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

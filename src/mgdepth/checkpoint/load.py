@@ -165,8 +165,8 @@ def load_networks(path: str | Path, device: str | torch.device = "cpu", strict: 
     nets = build_networks(cfg)
     modules = stored_networks(weights[1])
     load_weights(
-        nets, checkpoint, modules=modules, strict=strict, expected_architecture=architecture_string(nets, cfg),
-        weights=weights,
+        nets, checkpoint, modules=modules, strict=strict,
+        expected_architecture=architecture_string(nets, cfg), weights=weights,
     )
     nets.absent = tuple(m for m in nets.modules() if modules is not None and m not in modules)
     return nets.to(torch.device(device)).eval(), cfg
@@ -180,7 +180,9 @@ def stored_networks(metadata: dict[str, str]) -> list[str] | None:
         return None
     names = [n for n in declared.split(",") if n]
     if "depth" not in names or not set(names) <= set(MODULE_NAMES):
-        raise MgdepthError(f"the checkpoint declares the networks {declared!r}; expected depth[,pose[,disc]].")
+        raise MgdepthError(
+            f"the checkpoint declares the networks {declared!r}; expected depth[,pose[,disc]]."
+        )
     return names
 
 

@@ -45,6 +45,7 @@ from mgdepth.geometry import (
 from mgdepth.inference.frames import KeptFrames, as_uint8_image, check_pose_options, checked_intrinsics
 from mgdepth.inference.metric_trajectory import metric_trajectory
 from mgdepth.inference.pose_refine import refine_relative_poses
+from mgdepth.inference.resize import resize_image
 from mgdepth.losses import boolean_mask, mask_processing
 from mgdepth.metric.road_plane import NoGroundPlaneError, check_camera_height, estimate_scale
 from mgdepth.metric.trajectory import MetricTrajectory
@@ -127,7 +128,8 @@ class DepthPoseModel:
         self.depth_net = finest_only(
             prepare_for_inference(nets.depth, channels_last=self._channels_last)
         ).eval()
-        self.pose_net = nets.pose.eval().requires_grad_(False)
+        # None where the checkpoint holds no PoseNet (a peer's DepthNet converted alone).
+        self.pose_net = None if "pose" in nets.absent else nets.pose.eval().requires_grad_(False)
         # Kept for the diagnostics (is the discriminator fooled, and by what): None without the GAN.
         self.discriminator = nets.disc.eval().requires_grad_(False) if nets.disc is not None else None
 
@@ -145,11 +147,9 @@ class DepthPoseModel:
         return F.interpolate(x, size=hw, mode="bilinear", align_corners=False, antialias=True)
 
     def _image_tensor(self, image: np.ndarray) -> torch.Tensor:
-        """uint8 HxWx3 -> (1,3,h,w) float in [0,1] at the network size, on the device."""
-        if not (image.flags.writeable and image.flags.c_contiguous):
-            image = np.array(image)  # torch wants a writable, contiguous buffer (PIL's arrays are read-only)
-        x = torch.from_numpy(image).to(self.device).permute(2, 0, 1)[None].float()
-        return self._resize(x.div_(255.0), (self.height, self.width))  # in place: 1.2 GB at 100 Mpx
+        """uint8 HxWx3 -> (1,3,h,w) float in [0,1] at the network size, on the device, resized as the
+        model's own project does it (``config.input_resize``, :mod:`mgdepth.inference.resize`)."""
+        return resize_image(image, (self.height, self.width), self.config.input_resize, self.device)
 
     def _inputs(self, images) -> tuple[list, bool]:
         """(list of per-image items, single) where an item is a uint8 array or a (3,H,W) float tensor."""
@@ -267,13 +267,23 @@ class DepthPoseModel:
 
     # ------------------------------------------------------------------ poses
 
+    def _checked_pose_net(self):
+        if self.pose_net is None:
+            raise MgdepthError(
+                f"checkpoint {self.checkpoint} holds a DepthNet only (a peer's depth file converted without "
+                "its pose file); convert it with the pose file too (mgdepth convert ... --pose FILE) to "
+                "predict poses and trajectories."
+            )
+        return self.pose_net
+
     def _run_pose(self, snippets: list[torch.Tensor]) -> np.ndarray:
         """(B, L, 3, h, w) snippets -> (B, S, 4, 4) float64 T_target->source."""
+        pose_net = self._checked_pose_net()
         batch = torch.stack(snippets)
         half = self.sequence_length // 2
         target = batch[:, half]
         sources = torch.cat([batch[:, :half], batch[:, half + 1 :]], dim=1)
-        poses, _ = self.pose_net(target, sources)
+        poses, _ = pose_net(target, sources)
         return pose_vec_to_mat(poses.double(), self.config.rotation_mode).cpu().numpy()
 
     def _snippet_transforms(
@@ -442,7 +452,7 @@ class DepthPoseModel:
         Eq. (13) and Eq. (14)) for one snippet: ``target`` and ``sources`` (``sequence_length - 1``
         frames in temporal order, the target being the middle frame) uint8 HxWx3 of one size;
         ``intrinsics`` 3x3 at that size."""
-        if not self.config.use_mask or not self.pose_net.with_mask:
+        if not self.config.use_mask or not self._checked_pose_net().with_mask:
             raise MgdepthError(
                 f"checkpoint {self.checkpoint} was trained without the MaskNet (use_mask=false); "
                 "predict_masks needs a model with masks."

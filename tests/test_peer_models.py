@@ -1,0 +1,165 @@
+"""`mgdepth convert`: a peer's trained model in mgdepth gives the peer's own depth and poses.
+
+The references are the peers' own code run once by tools/peer_fixtures/make_peer_fixtures.py
+(SC-SfMLearner-Release, monodepth2, sc_depth_pl at the commits in tests/fixtures/peers/MANIFEST.json):
+their models built by their code with seeded weights, fed one real KITTI frame preprocessed by their
+inference scripts. The peer files are rebuilt here in the peers' exact layout from the recorded layout
+(tests/fixtures/peers/seeded_weights.py, the same writer the fixture script checked against the peers'
+loaders), converted with the command a user runs, loaded with mgdepth.api and compared: depth within
+1e-4 relative on every pixel at the peer's input size, the 4x4 relative pose within 1e-5.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from mgdepth.api import load_model
+from mgdepth.cli import main
+from mgdepth.inference.resize import resize_image
+from mgdepth.poses import rigid_inverse
+from tests.fixtures.peers.seeded_weights import write_peer_files
+from tests.fixtures_datasets import OBJECT_VIS, need
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures" / "peers"
+DEPTH_RTOL = 1e-4
+POSE_ATOL = 1e-5
+
+# model -> (peer, the convert options given the folder of its rebuilt files, its outputs' depth, PNG stem)
+MODELS = {
+    "sc_sfmlearner_resnet18": ("sc-sfmlearner", "sc_sfmlearner"),
+    "sc_sfmlearner_resnet50": ("sc-sfmlearner", "sc_sfmlearner"),
+    "monodepth2_mono_640x192": ("monodepth2", "monodepth2_640x192"),
+    "sc_depth_v1_kitti": ("sc-depth", "sc_depth_256x832"),
+    "sc_depth_v2_nyu": ("sc-depth", "sc_depth_256x320"),
+    "sc_depth_v3_kitti": ("sc-depth", "sc_depth_256x832"),
+}
+
+
+def _layout(model: str) -> dict:
+    return json.loads((FIXTURES / f"{model}.layout.json").read_text())
+
+
+def _convert_args(peer: str, folder: Path, files: list[str]) -> list[str]:
+    if peer == "sc-sfmlearner":
+        return ["--depth", str(folder / "dispnet_model_best.pth.tar"),
+                "--pose", str(folder / "exp_pose_model_best.pth.tar")]  # fmt: skip
+    if peer == "monodepth2":
+        return ["--model-dir", str(folder)]
+    return ["--ckpt", files[0]]
+
+
+@pytest.fixture(scope="module")
+def converted(tmp_path_factory):
+    """model -> its converted checkpoint folder, converted once per module (the user's command)."""
+    cache: dict[str, Path] = {}
+
+    def get(model: str) -> Path:
+        if model not in cache:
+            peer = MODELS[model][0]
+            folder = tmp_path_factory.mktemp(model)
+            files = write_peer_files(_layout(model), str(folder / "peer"))
+            out = folder / "converted"
+            assert main(["convert", "--from", peer, *_convert_args(peer, folder / "peer", files),
+                         "--out", str(out)]) == 0  # fmt: skip
+            cache[model] = out
+        return cache[model]
+
+    return get
+
+
+def _png(name: str) -> np.ndarray:
+    return np.array(Image.open(FIXTURES / name).convert("RGB"))
+
+
+def _peer_depth(model: str, outputs) -> np.ndarray:
+    """The peer's depth at its input size, as the peer's code maps its output (the layout JSON says)."""
+    if model.startswith("sc_sfmlearner"):
+        return 1.0 / outputs["disp"]  # test_disp.py: 1 / DispResNet output
+    if model.startswith("monodepth2"):
+        return 1.0 / (0.01 + 9.99 * outputs["disp"])  # disp_to_depth(disp, 0.1, 100)
+    return outputs["depth"]  # SC-Depth's DepthNet returns depth
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+def test_converted_depth_equals_the_peers_on_every_pixel(model, converted):
+    stem = MODELS[model][1]
+    outputs = np.load(FIXTURES / f"{model}.outputs.npz")
+    depth = load_model(converted(model), device="cpu").predict_depth(_png(f"{stem}.input.png"))
+    want = _peer_depth(model, outputs)
+    assert depth.shape == want.shape == tuple(_layout(model)["input_size_hw"])
+    assert np.max(np.abs(depth - want) / want) < DEPTH_RTOL
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+def test_converted_pose_equals_the_peers_relative_transform(model, converted):
+    """Frames (source, target, source): the snippet centred on the target gives T_target->source for
+    the later source (relative pose 1) and, for the earlier one, the inverse of relative pose 0."""
+    stem = MODELS[model][1]
+    outputs = np.load(FIXTURES / f"{model}.outputs.npz")
+    target, source = _png(f"{stem}.input.png"), _png(f"{stem}.source.png")
+    relative = load_model(converted(model), device="cpu").predict_relative_poses(
+        [source, target, source], combine="forward"
+    )
+    assert np.abs(relative[1] - outputs["pose_T"]).max() < POSE_ATOL
+    # monodepth2's trainer feeds an earlier source as (source, target) and inverts (its frame -1)
+    earlier = outputs["pose_T_src_first_inverted"] if model.startswith("monodepth2") else outputs["pose_T"]
+    assert np.abs(rigid_inverse(relative[0]) - earlier).max() < POSE_ATOL
+
+
+@pytest.mark.parametrize(
+    "method, stem, tolerance",
+    [("imresize", "sc_sfmlearner", 0.0), ("lanczos", "monodepth2_640x192", 0.0),
+     ("linear", "sc_depth_256x832", 0.51)],  # fmt: skip
+)
+def test_photo_resized_as_the_peers_inference_script(method, stem, tolerance):
+    """The fixtures' inputs are the peers' own resize of the real photo (SC-Depth's float cv2 result was
+    rounded to the PNG: 0.5 grey levels)."""
+    photo = np.array(Image.open(need(OBJECT_VIS / "image_2" / "000001.png")).convert("RGB"))
+    want = _png(f"{stem}.input.png").astype(np.float32)
+    got = resize_image(photo, want.shape[:2], method, device=torch.device("cpu"))
+    assert np.abs(got[0].permute(1, 2, 0).numpy() * 255 - want).max() <= tolerance + 1e-3
+
+
+def test_monodepth2_depth_at_the_photo_size_is_test_simples(converted):
+    """test_simple.py: LANCZOS down to 640x192, the disparity bilinearly up to the photo (every 4th
+    pixel stored), then disp_to_depth."""
+    photo = np.array(Image.open(need(OBJECT_VIS / "image_2" / "000001.png")).convert("RGB"))
+    outputs = np.load(FIXTURES / "monodepth2_mono_640x192.outputs.npz")
+    depth = load_model(converted("monodepth2_mono_640x192"), device="cpu").predict_depth(photo)
+    assert depth.shape == tuple(outputs["full_size_hw"])
+    want = outputs["depth_full_sub4"]
+    assert np.max(np.abs(depth[::4, ::4] - want) / want) < DEPTH_RTOL
+
+
+def test_the_converted_checkpoint_records_its_origin(converted):
+    manifest = json.loads((converted("sc_depth_v2_nyu") / "manifest.json").read_text())
+    origin = manifest["origin"]
+    assert origin["peer"] == "SC-Depth v2" and origin["dataset"] == "nyu"
+    assert origin["not_converted"].startswith("rectify_net")
+    assert len(origin["files"][0]["sha256"]) == 64
+    assert "depth_padding=reflect" in manifest["architecture"]
+    assert "depth_upsample=bilinear" in manifest["architecture"]
+
+
+def test_a_depth_file_alone_predicts_depth_and_says_why_there_are_no_poses(tmp_path, capsys):
+    files = write_peer_files(_layout("sc_sfmlearner_resnet18"), str(tmp_path / "peer"))
+    depth_file = next(f for f in files if "dispnet" in f)
+    out = tmp_path / "converted"
+    assert main(["convert", "--from", "sc-sfmlearner", "--depth", depth_file, "--out", str(out)]) == 0
+    assert "depth only" in capsys.readouterr().out
+    model = load_model(out, device="cpu")
+    assert model.predict_depth(_png("sc_sfmlearner.input.png")).shape == (256, 832)
+    frame = _png("sc_sfmlearner.input.png")
+    with pytest.raises(Exception, match="DepthNet only"):
+        model.predict_relative_poses([frame, frame, frame])
+
+
+def test_convert_refuses_options_of_another_peer(tmp_path, capsys):
+    assert main(["convert", "--from", "monodepth2", "--depth", "x.pth", "--out", str(tmp_path / "o")]) == 2
+    assert "--from monodepth2 takes --model-dir" in capsys.readouterr().err
