@@ -163,3 +163,67 @@ def test_a_depth_file_alone_predicts_depth_and_says_why_there_are_no_poses(tmp_p
 def test_convert_refuses_options_of_another_peer(tmp_path, capsys):
     assert main(["convert", "--from", "monodepth2", "--depth", "x.pth", "--out", str(tmp_path / "o")]) == 2
     assert "--from monodepth2 takes --model-dir" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- a real photo end to end
+
+DRIVE = "2011_09_26/2011_09_26_drive_0005_sync"
+
+
+def test_eval_depth_of_a_converted_monodepth2_model_is_monodepth2s_own_evaluation(converted, tmp_path):
+    """The real KITTI frame and its velodyne scan as a one-frame Eigen-style split: `mgdepth eval-depth
+    --checkpoint CONVERTED` gives what monodepth2's evaluate_depth.py gives for its own disparity of the
+    frame (re-derived step by step in tests/test_peer_depth_eval.py)."""
+    from tests.fixtures_datasets import copy_real_raw_calib, copy_tree_file
+    from tests.test_peer_depth_eval import monodepth2_eval, monodepth2_gt
+
+    root = tmp_path / "raw"
+    copy_real_raw_calib(root / "2011_09_26")
+    copy_tree_file(need(OBJECT_VIS / "velodyne" / "000001.bin"),
+                   root / DRIVE / "velodyne_points" / "data" / "0000000000.bin")  # fmt: skip
+    copy_tree_file(OBJECT_VIS / "image_2" / "000001.png",
+                   root / DRIVE / "image_02" / "data" / "0000000000.png")  # fmt: skip
+    split = tmp_path / "test_files.txt"
+    split.write_text(f"{DRIVE} 0 l\n")
+    out = tmp_path / "metrics.json"
+    argv = ["eval-depth", "--checkpoint", str(converted("monodepth2_mono_640x192")), "--data", str(root),
+            "--split", str(split), "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    got = json.loads(out.read_text())
+    outputs = np.load(FIXTURES / "monodepth2_mono_640x192.outputs.npz")
+    gt = monodepth2_gt(root / "2011_09_26", root / DRIVE / "velodyne_points" / "data" / "0000000000.bin")
+    want = monodepth2_eval(np.array([0.01 + 9.99 * outputs["disp"]]), [gt])
+    keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+    metrics = got.get("metrics", got)
+    assert np.allclose([metrics[k] for k in keys], want, rtol=1e-4, atol=1e-6)
+
+
+def test_predict_depth_on_a_real_photo_in_metres_with_a_point_cloud(converted, tmp_path):
+    """The real 1242x375 photo with its own calibration (P2): depth at the photo's size equal to the API,
+    a point cloud of it, and with --camera-height the road-plane scale, or, where the model's depth has
+    no road (these seeded random weights have none), the frame refused with the reason."""
+    photo_path = need(OBJECT_VIS / "image_2" / "000001.png")
+    calib = (OBJECT_VIS / "calib" / "000001.txt").read_text().splitlines()
+    p2 = next(line for line in calib if line.startswith("P2:"))
+    cam = tmp_path / "cam.txt"
+    cam.write_text(p2 + "\n")
+    checkpoint = converted("sc_sfmlearner_resnet18")
+    base = ["predict-depth", str(photo_path), "--checkpoint", str(checkpoint), "--intrinsics", str(cam),
+            "--no-progress", "--format", "npy"]  # fmt: skip
+    assert main([*base, "--out", str(tmp_path / "rel"), "--pointcloud", str(tmp_path / "rel.ply")]) == 0
+    depth = np.load(tmp_path / "rel" / "000001_depth.npy")
+    photo = np.array(Image.open(photo_path).convert("RGB"))
+    assert depth.shape == photo.shape[:2]
+    assert np.allclose(depth, load_model(checkpoint, device="cpu").predict_depth(photo), rtol=1e-5)
+    header = (tmp_path / "rel.ply").read_bytes()[:400].decode("ascii", "replace")
+    assert "element vertex" in header
+    vertices = int(header.split("element vertex")[1].split()[0])
+    assert 0.9 * depth.size <= vertices <= depth.size
+    assert main([*base, "--out", str(tmp_path / "m"), "--camera-height", "1.65",
+                 "--pointcloud", str(tmp_path / "m.ply")]) == 0  # fmt: skip
+    info = json.loads((tmp_path / "m" / "depth_info.json").read_text())["frames"]["000001"]
+    if info.get("refused"):
+        assert "road plane" in info["refused"] and not (tmp_path / "m" / "000001_depth.npy").exists()
+    else:
+        metric = np.load(tmp_path / "m" / "000001_depth.npy")
+        assert np.allclose(metric, depth * info["frame_scale"], rtol=1e-4)
