@@ -27,7 +27,8 @@ from PIL import Image
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-import seeded_weights as sw  # noqa: E402  (make_peer_fixtures put its folder on sys.path)
+sys.path.insert(0, os.path.join(HERE, "..", "..", "tests", "fixtures", "peers"))  # seeded_weights.py
+import seeded_weights as sw  # noqa: E402
 from make_peer_fixtures import load_png_uint8, peer_import  # noqa: E402
 
 FAIL = []
