@@ -456,7 +456,7 @@ def _rewrite_manifest(folder: Path, name: str) -> None:
     from mgdepth import checkpoint as ckpt
 
     manifest = json.loads((folder / ckpt.MANIFEST_FILE).read_text())
-    manifest["files"][name] = {"bytes": (folder / name).stat().st_size, "sha256": ckpt._sha256(folder / name)}
+    manifest["files"][name] = {"bytes": (folder / name).stat().st_size, "sha256": ckpt.file_sha256(folder / name)}
     (folder / ckpt.MANIFEST_FILE).write_text(json.dumps(manifest))
 
 
@@ -555,9 +555,9 @@ def _escaping_checkpoint(tmp: Path, shared: dict) -> tuple[Path, Path, Path]:
     assert (evil / name).resolve() == payload.resolve()
 
     def edit(manifest: dict) -> None:
-        from mgdepth.checkpoint import _sha256
+        from mgdepth.checkpoint import file_sha256
 
-        manifest["files"][name] = {"bytes": payload.stat().st_size, "sha256": _sha256(payload)}
+        manifest["files"][name] = {"bytes": payload.stat().st_size, "sha256": file_sha256(payload)}
 
     _write_manifest(evil, edit)
     return evil, victim, payload
@@ -567,7 +567,7 @@ def _checkpoint_with_config(tmp: Path, shared: dict, config_text: str) -> Path:
     """A weights-only checkpoint folder whose stored config is ``config_text`` (manifest consistent)."""
     from safetensors.torch import load_file, save_file
 
-    from mgdepth.checkpoint import _sha256, read_weights
+    from mgdepth.checkpoint import file_sha256, read_weights
 
     folder = _copy_checkpoint(shared, tmp / "crafted")
     (folder / "training_state.pt").unlink()
@@ -577,7 +577,7 @@ def _checkpoint_with_config(tmp: Path, shared: dict, config_text: str) -> Path:
 
     def edit(manifest: dict) -> None:
         manifest["files"] = {
-            "model.safetensors": {"bytes": weights.stat().st_size, "sha256": _sha256(weights)}
+            "model.safetensors": {"bytes": weights.stat().st_size, "sha256": file_sha256(weights)}
         }
 
     _write_manifest(folder, edit)

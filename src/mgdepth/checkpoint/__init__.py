@@ -28,7 +28,7 @@ from mgdepth.checkpoint.files import (
     STATE_FILE,
     WEIGHTS_FILE,
     _newest_complete,
-    _sha256,
+    file_sha256,
     kept_checkpoints,
     kept_name,
     manifest_problem,
@@ -90,5 +90,5 @@ __all__ = [
     "save_checkpoint",
     "verify_files",
     "_newest_complete",
-    "_sha256",
+    "file_sha256",
 ]

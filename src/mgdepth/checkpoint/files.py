@@ -28,7 +28,7 @@ TMP_MARK, OLD_MARK = ".tmp-", ".old-"
 MODULE_NAMES = ("depth", "pose", "disc")
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -58,7 +58,7 @@ def _verify(checkpoint: Path, name: str) -> None:
     info = manifest["files"].get(name)
     if info is None:
         raise MgdepthError(f"checkpoint {checkpoint} holds no {name}; it was saved without it.")
-    if _sha256(checkpoint / name) != info["sha256"]:
+    if file_sha256(checkpoint / name) != info["sha256"]:
         raise MgdepthError(f"{checkpoint / name} is damaged: its SHA-256 differs from {MANIFEST_FILE}.")
 
 

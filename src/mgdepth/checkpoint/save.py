@@ -25,7 +25,7 @@ from mgdepth.checkpoint.files import (
     STATE_FILE,
     TMP_MARK,
     WEIGHTS_FILE,
-    _sha256,
+    file_sha256,
     manifest_problem,
     read_manifest,
     recover_checkpoints,
@@ -175,7 +175,7 @@ def _write_folder(
         **({"origin": origin} if origin is not None else {}),
         **({"networks": networks} if networks is not None else {}),
         "files": {
-            name: {"bytes": (tmp / name).stat().st_size, "sha256": _sha256(tmp / name)} for name in files
+            name: {"bytes": (tmp / name).stat().st_size, "sha256": file_sha256(tmp / name)} for name in files
         },
     }
     (tmp / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")
