@@ -186,7 +186,7 @@ def test_a_malicious_training_state_is_refused_without_running_it(tmp_path):
     import json
 
     manifest = json.loads((folder / ckpt.MANIFEST_FILE).read_text())
-    manifest["files"][ckpt.STATE_FILE] = {"bytes": evil.stat().st_size, "sha256": ckpt._sha256(evil)}
+    manifest["files"][ckpt.STATE_FILE] = {"bytes": evil.stat().st_size, "sha256": ckpt.file_sha256(evil)}
     (folder / ckpt.MANIFEST_FILE).write_text(json.dumps(manifest))
     with pytest.raises(MgdepthError, match="refusing to load"):
         ckpt.load_training_state(folder)
