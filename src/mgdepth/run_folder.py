@@ -26,7 +26,7 @@ import yaml
 
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_json, atomic_write_text
-from mgdepth.safe_paths import read_json
+from mgdepth.safe_paths import read_json, read_regular_text
 
 RUN_FILE = "run.json"
 CONFIG_FILE = "config.yaml"
@@ -111,6 +111,7 @@ def write_run_files(
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / CONFIG_FILE, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     path = run_dir / COMMAND_FILE
-    history = path.read_text(encoding="utf-8") if append_command and path.is_file() else ""
+    # Guarded (regular file, size cap): a command.txt that is a FIFO or /dev/zero link would hang here.
+    history = read_regular_text(path, "command history") if append_command and path.is_file() else ""
     atomic_write_text(path, history + command + "\n")
     atomic_write_json(run_dir / RUN_FILE, data)

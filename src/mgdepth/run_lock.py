@@ -5,6 +5,11 @@ included): a lock file left behind by a dead process is stale by construction an
 over. The file records the holder's pid, host and command for the message the second process prints.
 Filesystems without ``flock`` (some network mounts) fall back to the recorded pid: a lock whose
 process no longer exists on this host is stale and taken over.
+
+The lock is never written through a link: it is created with ``O_CREAT | O_EXCL | O_NOFOLLOW`` and an
+existing one opened with ``O_NOFOLLOW``, so a ``RUN/.lock`` that is a symlink (live or dangling), a hard
+link of a file elsewhere, a FIFO or a device is refused (:func:`mgdepth.safe_paths.open_marker`) before
+anything is truncated or written.
 """
 
 from __future__ import annotations
@@ -19,11 +24,13 @@ from pathlib import Path
 
 from mgdepth.errors import MgdepthError
 from mgdepth.run_folder import LOCK_FILE
+from mgdepth.safe_paths import open_marker
 
 
-def _holder(path: Path) -> str:
+def _holder(fd: int) -> str:
+    """What the lock file open on ``fd`` records (read from the descriptor: the path is never reopened)."""
     try:
-        text = path.read_bytes()[:500].decode("utf-8", "replace").strip()
+        text = os.pread(fd, 500, 0).decode("utf-8", "replace").strip()
     except OSError:
         return "another process"
     return text.replace("\n", ", ") or "another process"
@@ -39,21 +46,20 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _stale_by_pid(path: Path) -> bool:
+def _stale_by_pid(fd: int) -> bool:
     """Without flock: stale when the recorded process is gone (same host only; another host's is kept)."""
     try:
-        fields = dict(
-            line.split("=", 1) for line in path.read_text(encoding="utf-8").splitlines() if "=" in line
-        )
+        text = os.pread(fd, 4096, 0).decode("utf-8")
+        fields = dict(line.split("=", 1) for line in text.splitlines() if "=" in line)
         pid, host = int(fields["pid"]), fields.get("host", "")
     except (OSError, ValueError, KeyError, UnicodeDecodeError):
         return True  # unreadable or half-written: nobody can be identified as holding it
     return host == socket.gethostname() and not _pid_alive(pid)
 
 
-def _busy(run_dir: Path, lock: Path, command: str) -> MgdepthError:
+def _busy(run_dir: Path, fd: int, lock: Path, command: str) -> MgdepthError:
     return MgdepthError(
-        f"{command}: run folder {run_dir} is in use by {_holder(lock)}; two processes writing one run "
+        f"{command}: run folder {run_dir} is in use by {_holder(fd)}; two processes writing one run "
         "would overwrite each other's checkpoints and logs. Wait for it to finish, stop it, or choose "
         f"another folder. (A lock left by a process that has ended is taken over automatically: {lock}.)"
     )
@@ -66,22 +72,26 @@ def _acquire(run_dir: Path, lock: Path, command: str) -> int:
     import fcntl
 
     for _ in range(100):
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        fd = open_marker(lock, f"{command}: the run folder's lock file", write=True)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
-            if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES) or not _stale_by_pid(lock):
+            if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES) or not _stale_by_pid(fd):
+                busy = _busy(run_dir, fd, lock, command)
                 os.close(fd)
-                raise _busy(run_dir, lock, command) from None
+                raise busy from None
             # no flock on this filesystem and the recorded holder is gone: take it over
         try:
-            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+            same = os.path.samestat(os.fstat(fd), os.lstat(lock))
         except OSError:
             same = False
         if same:
             return fd
         os.close(fd)
-    raise _busy(run_dir, lock, command)
+    raise MgdepthError(
+        f"{command}: the lock file {lock} of run folder {run_dir} kept being replaced while it was taken "
+        "(100 tries); another process is creating and removing it. Stop it, or choose another folder."
+    )
 
 
 def run_folder_in_use(run_dir: str | os.PathLike) -> bool:
@@ -89,14 +99,15 @@ def run_folder_in_use(run_dir: str | os.PathLike) -> bool:
     import fcntl
 
     lock = Path(run_dir) / LOCK_FILE
+    flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
     try:
-        fd = os.open(lock, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+        fd = os.open(lock, flags)
     except OSError:
-        return False  # no lock file: nobody writes the run
+        return False  # no lock file (or a symlink, which no mgdepth process holds): nobody writes the run
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as err:
-        return err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES) or not _stale_by_pid(lock)
+        return err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES) or not _stale_by_pid(fd)
     else:
         fcntl.flock(fd, fcntl.LOCK_UN)
         return False

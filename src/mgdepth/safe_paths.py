@@ -125,6 +125,84 @@ def read_regular_text(path: PathLike, what: str = "file", max_bytes: int = MAX_T
     return read_regular_bytes(path, what, max_bytes).decode("utf-8")
 
 
+# --------------------------------------------------------------------------- lock and marker files
+
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
+
+def _link_refused(path: Path, what: str) -> MgdepthError:
+    try:
+        target = f" (pointing to {shown(os.readlink(path))})"
+    except OSError:
+        target = ""
+    return MgdepthError(
+        f"{what} {path} is a symlink{target}; mgdepth never writes a lock or marker file through a link "
+        "(that would write outside the folder). Remove the link and rerun."
+    )
+
+
+def open_marker(path: PathLike, what: str = "marker file", write: bool = True, append: bool = False) -> int:
+    """An open descriptor of the lock or marker file ``path``, never through a link: created with
+    ``O_CREAT | O_EXCL | O_NOFOLLOW``, or, when it exists, opened with ``O_NOFOLLOW`` (and non-blocking).
+    A symlink there (live or dangling), a FIFO, device or folder, or a hard link of another file is an
+    :class:`MgdepthError` naming ``path``; other ``OSError`` propagate. ``write=False`` opens read-only and
+    creates nothing; ``append`` opens for appending."""
+    path = Path(path)
+    access = (os.O_WRONLY | os.O_APPEND if append else os.O_RDWR) if write else os.O_RDONLY
+    flags = access | _NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0)
+    for _ in range(100):
+        if write:
+            try:
+                fd = os.open(path, flags | os.O_CREAT | os.O_EXCL, 0o666)
+                break
+            except FileExistsError:
+                pass  # a file, or a symlink (O_EXCL never follows one): opened below without following
+        try:
+            fd = os.open(path, flags)
+            break
+        except FileNotFoundError:
+            if not write:
+                raise
+            continue  # removed between the two opens: create it again
+        except OSError as err:
+            if err.errno in (errno.ELOOP, errno.EMLINK) and os.path.islink(path):
+                raise _link_refused(path, what) from None
+            raise
+    else:
+        raise MgdepthError(f"{what} {path} kept appearing and disappearing while opened; is another "
+                           "process creating and removing it? Stop it and rerun.")
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        raise MgdepthError(
+            f"{what} {path} is {_kind(info.st_mode)}, not a regular file; remove it and rerun (mgdepth "
+            "writes its lock and marker files as plain files)."
+        )
+    if info.st_nlink > 1:
+        os.close(fd)
+        raise MgdepthError(
+            f"{what} {path} is a hard link of another file ({info.st_nlink} links); writing it would change "
+            "that file too. Remove it and rerun."
+        )
+    if write:
+        os.set_blocking(fd, True)
+    return fd
+
+
+def write_marker(path: PathLike, text: str, what: str = "marker file") -> None:
+    """Write ``text`` as the whole content of the marker file ``path`` through :func:`open_marker` (never
+    through a symlink or onto a hard link of another file)."""
+    fd = open_marker(path, what)
+    try:
+        os.ftruncate(fd, 0)
+        data = text.encode("utf-8")
+        written = 0
+        while written < len(data):
+            written += os.pwrite(fd, data[written:], written)
+    finally:
+        os.close(fd)
+
+
 # --------------------------------------------------------------------------- outputs vs inputs
 
 

@@ -3,6 +3,9 @@ per run folder; each row runs through the real CLI (tests.reliability.common.run
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 from tests.reliability.common import (
     Scenario,
     _held_by_another_process,
@@ -81,6 +84,133 @@ def row_lock_stale_lock_is_taken_over(tmp, shared):
     return Scenario(train_args(shared["data"], run, "max_steps=1"), code=0, check=check)
 
 
+def _symlinked_lock(run: Path, target: Path) -> Path:
+    run.mkdir(parents=True, exist_ok=True)
+    (run / ".lock").symlink_to(target)
+    return run / ".lock"
+
+
+@row(
+    "train",
+    "--out RUN whose .lock is a symlink to a file outside RUN",
+    "exit 2, names the lock and 'symlink'; the file outside is unchanged",
+    klass="lock",
+)
+def row_lock_train_out_symlink(tmp, shared):
+    run, victim = tmp / "run", sentinel(tmp / "outside" / "victim.txt")
+    lock = _symlinked_lock(run, victim)
+    return Scenario(
+        train_args(shared["data"], run, "max_steps=1"),
+        mentions=[str(lock), "symlink"],
+        protected=[victim],
+        absent=[run / "checkpoints", run / "metrics.jsonl"],
+    )
+
+
+@row(
+    "train",
+    "--out RUN whose .lock is a dangling symlink to a path outside RUN",
+    "exit 2, names the lock; the link's target is not created",
+    klass="lock",
+)
+def row_lock_train_out_dangling_symlink(tmp, shared):
+    run, target = tmp / "run", tmp / "outside" / "created-through-the-link"
+    target.parent.mkdir(parents=True)
+    lock = _symlinked_lock(run, target)
+    return Scenario(
+        train_args(shared["data"], run, "max_steps=1"),
+        mentions=[str(lock), "symlink"],
+        absent=[target, run / "checkpoints"],
+    )
+
+
+@row(
+    "train",
+    "--resume RUN whose .lock is a symlink to a file outside RUN",
+    "exit 2, names the lock; the file outside and the run are unchanged",
+    klass="lock",
+)
+def row_lock_train_resume_symlink(tmp, shared):
+    run, victim = copy_run(shared, tmp), sentinel(tmp / "outside" / "victim.txt")
+    lock = _symlinked_lock(run, victim)
+    return Scenario(
+        ["train", "--resume", str(run), "--no-progress", "max_steps=2"],
+        mentions=[str(lock), "symlink"],
+        protected=[victim, run / "checkpoints", run / "run.json", run / "config.yaml", run / "command.txt"],
+    )
+
+
+@row(
+    "train",
+    "--resume RUN whose .lock is a dangling symlink to a path outside RUN",
+    "exit 2, names the lock; the link's target is not created, the run unchanged",
+    klass="lock",
+)
+def row_lock_train_resume_dangling_symlink(tmp, shared):
+    run, target = copy_run(shared, tmp), tmp / "outside" / "created-through-the-link"
+    target.parent.mkdir(parents=True)
+    lock = _symlinked_lock(run, target)
+    return Scenario(
+        ["train", "--resume", str(run), "--no-progress", "max_steps=2"],
+        mentions=[str(lock), "symlink"],
+        protected=[run / "checkpoints", run / "run.json", run / "command.txt"],
+        absent=[target],
+    )
+
+
+@row(
+    "train",
+    "--out RUN whose .lock is a hard link of a file outside RUN",
+    "exit 2, names the lock and 'hard link'; the file outside is unchanged",
+    klass="lock",
+)
+def row_lock_train_out_hard_link(tmp, shared):
+    run, victim = tmp / "run", sentinel(tmp / "outside" / "victim.txt")
+    run.mkdir()
+    os.link(victim, run / ".lock")
+    return Scenario(
+        train_args(shared["data"], run, "max_steps=1"),
+        mentions=[str(run / ".lock"), "hard link"],
+        protected=[victim],
+        absent=[run / "checkpoints"],
+    )
+
+
+@row(
+    "demo",
+    "--out RUN whose .lock is a dangling symlink",
+    "exit 2, names the lock; the link's target is not created",
+    klass="lock",
+)
+def row_lock_demo_dangling_symlink(tmp, shared):
+    run, target = tmp / "demo", tmp / "outside" / "created-through-the-link"
+    target.parent.mkdir(parents=True)
+    lock = _symlinked_lock(run, target)
+    return Scenario(
+        ["demo", "--out", str(run), "--checkpoint", str(shared["run"]), "--minutes", "0", "--no-progress"],
+        mentions=[str(lock), "symlink"],
+        absent=[target, run / "report.html"],
+    )
+
+
+@row(
+    "train",
+    "--out RUN whose metrics.jsonl is a dangling symlink to a path outside RUN",
+    "exit 2, names the log and 'symlink'; the link's target is not created",
+    klass="lock",
+)
+def row_lock_train_metrics_dangling_symlink(tmp, shared):
+    run, target = tmp / "run", tmp / "outside" / "created-through-the-link"
+    target.parent.mkdir(parents=True)
+    run.mkdir()
+    (run / "metrics.jsonl").symlink_to(target)
+    return Scenario(
+        train_args(shared["data"], run, "max_steps=1"),
+        mentions=[str(run / "metrics.jsonl"), "symlink"],
+        absent=[target],
+    )
+
+
 test_one_writer_per_run_folder = class_test('lock', __name__)
 
 
@@ -97,3 +227,26 @@ def test_in_use_means_held_now_not_a_lock_file_left_behind(tmp_path):
     assert not run_folder_in_use(run)
     sentinel(run / ".lock", "pid=999999999\nhost=elsewhere\ncommand=mgdepth train (killed)\n")
     assert not run_folder_in_use(run)
+
+
+def test_marker_files_are_never_written_through_a_link(tmp_path):
+    """safe_paths.open_marker / write_marker (the lock, the scene marker, the training log): a regular file
+    is created or rewritten; a live or dangling symlink, a hard link, a FIFO are refused, nothing written."""
+    import pytest
+
+    from mgdepth.errors import MgdepthError
+    from mgdepth.safe_paths import write_marker
+
+    write_marker(tmp_path / "plain", "one\n")
+    write_marker(tmp_path / "plain", "2\n")
+    assert (tmp_path / "plain").read_text() == "2\n"
+    victim = sentinel(tmp_path / "victim")
+    (tmp_path / "live").symlink_to(victim)
+    (tmp_path / "dangling").symlink_to(tmp_path / "nothing")
+    os.link(victim, tmp_path / "hard")
+    os.mkfifo(tmp_path / "fifo")
+    cases = [("live", "symlink"), ("dangling", "symlink"), ("hard", "hard link"), ("fifo", "FIFO")]
+    for name, reason in cases:
+        with pytest.raises(MgdepthError, match=reason):
+            write_marker(tmp_path / name, "pwned\n")
+    assert victim.read_text() == "keep me\n" and not (tmp_path / "nothing").exists()

@@ -33,6 +33,7 @@ import numpy as np
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_save_image, atomic_save_npy, atomic_write_text
 from mgdepth.poses import format_kitti_poses
+from mgdepth.safe_paths import write_marker
 
 COMPLETE_MARKER = ".complete"
 IN_PROGRESS_MARKER = ".in_progress"
@@ -93,7 +94,7 @@ def write_scene(
         return False
     remove_unfinished_scene(scene_dir)  # unfinished: start it again rather than trust partial files
     scene_dir.mkdir(parents=True)
-    (scene_dir / OWNER_MARKER).write_bytes(b"")
+    write_marker(scene_dir / OWNER_MARKER, "", "scene marker")  # O_EXCL | O_NOFOLLOW: never through a link
     atomic_write_text(scene_dir / IN_PROGRESS_MARKER, "mgdepth is writing this scene\n")
     poses: list[np.ndarray] = []
     shape = None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -24,6 +25,7 @@ import numpy as np
 
 from mgdepth.io import atomic_write_text
 from mgdepth.run_folder import METRICS_FILE, TENSORBOARD_DIR
+from mgdepth.safe_paths import open_marker
 from mgdepth.train.step import adversarial_inputs
 
 # Loss names shown in the progress bar, in this order, when present.
@@ -111,7 +113,9 @@ class RunLogger:
         run_dir.mkdir(parents=True, exist_ok=True)
         metrics = run_dir / METRICS_FILE
         truncate_metrics(metrics, start_step)
-        self._jsonl = open(metrics, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the run
+        # Appended to, never through a symlink (a dangling RUN/metrics.jsonl would create its target).
+        fd = open_marker(metrics, "training log", append=True)
+        self._jsonl = os.fdopen(fd, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the run
         from torch.utils.tensorboard import SummaryWriter
 
         # purge_step drops events a killed run wrote after its last checkpoint.
