@@ -358,11 +358,11 @@ def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
         "disc_base_channels=4",
         "lr=0",
     ]
-    # All networks from a checkpoint of another architecture: refused with the tensor names.
+    # All networks from a checkpoint of another architecture: refused, naming the differing key.
     capsys.readouterr()
     assert main(ft) == 2
     err = capsys.readouterr().err
-    assert "disc." in err and "wrongly shaped" in err and "Traceback" not in err
+    assert "disc_base_channels: checkpoint 8, this run 4" in err and "Traceback" not in err
     assert main([*ft, "--init-modules", "depth,pose"]) == 0, capsys.readouterr().err
     source, target = (
         read_weights(run / "checkpoints" / "last")[0],

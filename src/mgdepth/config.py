@@ -361,6 +361,13 @@ class Config:
                     f"decoder; this config has depth_decoder={self.depth_decoder!r} on "
                     f"{self.depth_encoder}: set depth_decoder=sc-sfmlearner."
                 )
+        if self.depth_padding == "reflect" and min(self.height, self.width) < 64:
+            # ReflectionPad2d(1) needs 2 pixels: the 1/32 feature map must be at least 2x2.
+            raise MgdepthError(
+                f"config key 'depth_padding' = 'reflect' needs height and width of at least 64 (the decoder "
+                f"reflects at 1/32 of the size, which must be 2 pixels or more); this config has "
+                f"{self.width}x{self.height}."
+            )
         if self.pose_decoder == "monodepth2" and (self.pose_encoder != "resnet18" or self.rotation_mode
                                                   != "axisangle"):
             raise MgdepthError(

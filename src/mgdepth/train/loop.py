@@ -26,10 +26,12 @@ import torch
 
 from mgdepth import checkpoint as ckpt
 from mgdepth import perf
-from mgdepth.config import Config
+from mgdepth.config import Config, architecture_keys
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import METRIC_KEYS
 from mgdepth.networks import build_networks
+from mgdepth.networks.depth import resolve_decoder
+from mgdepth.peers.imagenet import init_encoders
 from mgdepth.train import ddp
 from mgdepth.train.batches import (
     EpochBatchSampler,
@@ -234,22 +236,90 @@ def _restore(folder: Path, nets, opts, precision, cfg: Config) -> tuple[ckpt.Pro
     return ckpt.progress_from_state(state), (rng if isinstance(rng, list) else [rng])
 
 
+# What each network computes is decided by these keys (its tensors, or how it reads them): a checkpoint
+# given with --init-from must agree with the run on those of the networks it gives. use_mask and use_gan
+# are not among them: a MaskNet or discriminator the checkpoint lacks starts fresh. An architecture key
+# not listed here is compared for every network.
+_KEYS_OF = {
+    "depth": ("depth_encoder", "depth_decoder", "num_scales", "depth_decoder_widths", "depth_padding",
+              "depth_upsample", "depth_input_norm", "max_disparity"),
+    "pose": ("sequence_length", "pose_encoder", "pose_decoder", "rotation_mode"),
+    "disc": ("disc_base_channels",),
+}
+_MASK_KEYS = ("mask_skips", "num_scales")  # the MaskNet's: compared where both sides have one
+_MASK_PARTS = ("up_convs", "fuse_convs", "mask_heads", "upconvs")  # PoseResNet's and PoseMaskNet's MaskNet
+_FREE_KEYS = ("use_mask", "use_gan")
+
+
+def _effective(cfg: Config, key: str):
+    """A key's value as the networks see it (``auto`` decoders and widths resolved)."""
+    if key == "depth_decoder":
+        return resolve_decoder(cfg.depth_decoder, cfg.depth_encoder)
+    if key == "depth_decoder_widths" and cfg.depth_encoder == "resnet50":
+        return "full"  # ResNet-50's decoder has the full widths either way
+    return getattr(cfg, key)
+
+
+def _override(value) -> str:
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def _check_architecture(cfg: Config, stored: Config, modules: list[str], source: Path) -> None:
+    """One error naming every key of ``modules`` on which the run's config and the checkpoint's differ."""
+    listed = {k for keys in _KEYS_OF.values() for k in keys} | set(_MASK_KEYS) | set(_FREE_KEYS)
+    keys = [k for k in architecture_keys() if k not in listed]
+    for module in modules:
+        keys += _KEYS_OF.get(module, ())
+        if module == "pose" and cfg.use_mask and stored.use_mask:
+            keys += _MASK_KEYS
+    differ = [k for k in dict.fromkeys(keys) if _effective(cfg, k) != _effective(stored, k)]
+    if not differ:
+        return
+    listing = "; ".join(
+        f"{k}: checkpoint {_override(getattr(stored, k))}, this run {_override(getattr(cfg, k))}"
+        for k in differ
+    )
+    overrides = " ".join(f"{k}={_override(getattr(stored, k))}" for k in differ)
+    raise MgdepthError(
+        f"--init-from {source} has another architecture than this run's config for the networks it gives "
+        f"({', '.join(modules)}): {listing}. Pass the checkpoint's values as overrides on the train command "
+        f"line, e.g. `mgdepth train --config bmp --data DIR --out RUN --init-from {source} {overrides}`, or "
+        "take only the networks that match with --init-modules."
+    )
+
+
 def _init_weights(nets, cfg: Config, init_from, modules: list[str] | None, ctx: ddp.DistContext) -> None:
-    """``--init-from``: the named networks, or every network both the checkpoint and the model have."""
+    """``--init-from``: the named networks, or every network both the checkpoint and the model have.
+    The checkpoint's config must agree with ``cfg`` on what those networks compute
+    (:func:`_check_architecture`); a pose network stored without its MaskNet (a converted peer model)
+    gives its encoder and pose decoder, and the MaskNet starts fresh."""
     source = ckpt.resolve_checkpoint(init_from)
+    tensors, metadata = ckpt.read_weights(source)
+    stored = {key.split(".", 1)[0] for key in tensors}
+    notes = []
     if modules is None:
-        stored = {key.split(".", 1)[0] for key in ckpt.read_weights(source)[0]}
         modules = [name for name in nets.modules() if name in stored]
         fresh = [name for name in nets.modules() if name not in stored]
-        if fresh and ctx.is_main:
-            print(
-                f"--init-from {source}: it has no {', '.join(fresh)}; those start from scratch.",
-                file=sys.stderr,
-            )
+        if fresh:
+            notes.append(f"--init-from {source}: it has no {', '.join(fresh)}; those start from scratch.")
+    _check_architecture(cfg, ckpt.config_from_metadata(metadata, str(source)), modules, source)
+    if "pose" in modules and "pose" in stored:
+        own = nets.pose.state_dict()
+        mask = {f"pose.{k}": v for k, v in own.items() if k.split(".", 1)[0] in _MASK_PARTS}
+        stored_mask = [k for k in tensors if k.startswith("pose.") and k.split(".", 2)[1] in _MASK_PARTS]
+        if mask and not stored_mask:  # the run's own fresh MaskNet fills in
+            tensors = {**tensors, **{k: v.detach().clone() for k, v in mask.items()}}
+            notes.append(f"MaskNet starts fresh: {source} has no MaskNet")
+        elif stored_mask and not mask:
+            tensors = {k: v for k, v in tensors.items() if k not in stored_mask}
+            notes.append(f"{source}'s MaskNet is not used: this run has use_mask=false")
     ckpt.load_weights(
-        nets, source, modules=modules, expected_architecture=ckpt.architecture_string(nets, cfg)
+        nets, source, modules=modules, expected_architecture=ckpt.architecture_string(nets, cfg),
+        weights=(tensors, metadata),
     )
     if ctx.is_main:
+        for note in notes:
+            print(note, file=sys.stderr)
         print(f"initialised {', '.join(modules)} from {source}", file=sys.stderr)
 
 
@@ -291,21 +361,26 @@ def run_training(
     with determinism(cfg):
         seed_everything(cfg.seed + ctx.rank)
         nets = build_networks(cfg)
-        if init_from is not None:
-            _init_weights(nets, cfg, init_from, init_modules, ctx)
+        start = None
+        if resume:
+            if ctx.is_main:
+                ckpt.recover_checkpoints(checkpoints)
+            ddp.barrier(ctx)
+            start = ckpt.resume_point(checkpoints)  # a damaged last is refused, never restarted from 0
+        if start is None:  # a fresh run: ImageNet encoders, then --init-from wins for what it gives
+            for line in init_encoders(nets, cfg):
+                if ctx.is_main:
+                    print(line, file=sys.stderr)
+            if init_from is not None:
+                _init_weights(nets, cfg, init_from, init_modules, ctx)
         nets.to(device)
         opts = make_optimizers(nets, cfg)
         precision = Precision.create(device, cfg.amp)
         if ctx.is_main:
             _warn_slow_bf16(cfg, device)
         progress, rng_states = ckpt.Progress(), None
-        if resume:
-            if ctx.is_main:
-                ckpt.recover_checkpoints(checkpoints)
-            ddp.barrier(ctx)
-            start = ckpt.resume_point(checkpoints)  # a damaged last is refused, never restarted from 0
-            if start is not None:
-                progress, rng_states = _restore(start, nets, opts, precision, cfg)
+        if start is not None:
+            progress, rng_states = _restore(start, nets, opts, precision, cfg)
         spe = steps_per_epoch(len(train_set), cfg, ctx.world_size)
         total = cfg.epochs * spe if not cfg.max_steps else min(cfg.epochs * spe, cfg.max_steps)
         logger = RunLogger(
