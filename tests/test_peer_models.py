@@ -227,3 +227,18 @@ def test_predict_depth_on_a_real_photo_in_metres_with_a_point_cloud(converted, t
     else:
         metric = np.load(tmp_path / "m" / "000001_depth.npy")
         assert np.allclose(metric, depth * info["frame_scale"], rtol=1e-4)
+
+
+def test_the_peers_layer_keys_are_checked_where_their_networks_exist():
+    """pose_decoder=monodepth2 needs axis-angle poses on the resnet18 PoseNet; the decoder options need the
+    sc-sfmlearner decoder; input_resize takes the peers' methods only."""
+    from mgdepth.config import Config
+    from mgdepth.errors import MgdepthError
+
+    Config(pose_encoder="resnet18", pose_decoder="monodepth2", rotation_mode="axisangle").validate()
+    with pytest.raises(MgdepthError, match="rotation_mode=axisangle"):
+        Config(pose_encoder="resnet18", pose_decoder="monodepth2").validate()
+    with pytest.raises(MgdepthError, match="depth_decoder=sc-sfmlearner"):
+        Config(depth_encoder="resnet50", depth_padding="reflect").validate()
+    with pytest.raises(MgdepthError, match="input_resize"):
+        Config(input_resize="bicubic").validate()
