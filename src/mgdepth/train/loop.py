@@ -264,6 +264,17 @@ def _override(value) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 
+def _differing(cfg: Config, stored: Config, keys: list[str]) -> list[str]:
+    """The keys on which ``cfg`` and ``stored`` differ, found until the run with the checkpoint's values
+    agrees: an ``auto`` key resolves by another (widths by the encoder), so one round may hide a second."""
+    differ: list[str] = []
+    trial = cfg
+    while new := [k for k in keys if k not in differ and _effective(trial, k) != _effective(stored, k)]:
+        differ += new
+        trial = dataclasses.replace(trial, **{k: getattr(stored, k) for k in new})
+    return differ
+
+
 def _check_architecture(cfg: Config, stored: Config, modules: list[str], source: Path) -> None:
     """One error naming every key of ``modules`` on which the run's config and the checkpoint's differ."""
     listed = {k for keys in _KEYS_OF.values() for k in keys} | set(_MASK_KEYS) | set(_FREE_KEYS)
@@ -272,7 +283,7 @@ def _check_architecture(cfg: Config, stored: Config, modules: list[str], source:
         keys += _KEYS_OF.get(module, ())
         if module == "pose" and cfg.use_mask and stored.use_mask:
             keys += _MASK_KEYS
-    differ = [k for k in dict.fromkeys(keys) if _effective(cfg, k) != _effective(stored, k)]
+    differ = _differing(cfg, stored, list(dict.fromkeys(keys)))
     if not differ:
         return
     listing = "; ".join(
