@@ -42,18 +42,22 @@ def _check_inputs(args: argparse.Namespace) -> None:
     stray = [name for name in given if name not in wanted]
     if stray:
         takes = ", ".join("--" + n.replace("_", "-") for n in wanted)
-        shown = ", ".join("--" + n.replace("_", "-") for n in stray)
-        raise MgdepthError(f"--from {args.peer} takes {takes}; not {shown}.")
+        shown = ", ".join(
+            f"--{n.replace('_', '-')} (of --from {next(p for p, names in INPUTS.items() if n in names)})"
+            for n in stray
+        )
+        raise MgdepthError(f"--from {args.peer} takes {takes}, not {shown}; drop it or choose that --from.")
     first = wanted[0]
     if getattr(args, first) is None:
         raise MgdepthError(f"--from {args.peer} needs --{first.replace('_', '-')}.")
 
 
 def run(args: argparse.Namespace) -> int:
-    from mgdepth.peers.convert import describe, write_converted
+    from mgdepth.peers.convert import check_out, describe, write_converted
     from mgdepth.peers.formats import convert_peer
 
     _check_inputs(args)
+    check_out(args.out)  # before the conversion (seconds for a ResNet-50), not after it
     converted = convert_peer(args.peer, depth=args.depth, pose=args.pose, model_dir=args.model_dir,
                              ckpt=args.ckpt, height=args.height, width=args.width)
     folder = write_converted(converted, args.out)

@@ -79,11 +79,31 @@ def file_record(path: Path, holds: str) -> dict[str, Any]:
     return {"file": path.name, "holds": holds, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
 
 
-def write_converted(converted: Converted, out: str | Path) -> Path:
-    """Save ``converted`` as a checkpoint folder at ``out`` (atomic, like a training checkpoint)."""
+def check_out(out: str | Path) -> Path:
+    """``out`` if a checkpoint may be written there: a new path, an empty folder or a checkpoint folder
+    (replaced). Any other existing path is refused: the swap that publishes a checkpoint deletes the
+    folder it replaces, and with it every file the user kept there."""
+    from mgdepth.checkpoint import MANIFEST_FILE, STATE_FILE, WEIGHTS_FILE
+
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise MgdepthError(f"--out {out} exists and is not a folder; name a new checkpoint folder.")
+        raise MgdepthError(f"--out {out} exists and is not a folder; choose a new checkpoint folder.")
+    if out.is_dir():
+        own = (WEIGHTS_FILE, STATE_FILE, MANIFEST_FILE)
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in own)
+        if foreign:
+            raise MgdepthError(
+                f"--out {out} is a folder that is not a checkpoint (it holds {', '.join(foreign[:5])}"
+                f"{' and more' if len(foreign) > 5 else ''}); writing the checkpoint would replace it and "
+                "delete those files. Choose a new checkpoint folder."
+            )
+    return out
+
+
+def write_converted(converted: Converted, out: str | Path) -> Path:
+    """Save ``converted`` as a checkpoint folder at ``out`` (atomic, like a training checkpoint): a new
+    folder, or one that :func:`check_out` allows to be replaced."""
+    out = check_out(out)
     origin = dict(converted.origin, networks=list(converted.networks))
     return save_checkpoint(out, converted.nets, converted.config, Progress(), origin=origin,
                            networks=list(converted.networks))

@@ -13,9 +13,10 @@ def convert_peer(peer: str, depth: Path | None = None, pose: Path | None = None,
                  model_dir: Path | None = None, ckpt: Path | None = None, height: int | None = None,
                  width: int | None = None) -> Converted:
     """``peer`` is one of :data:`mgdepth.peers.convert.PEERS`; the files are that peer's."""
-    if any(v is not None and (v < 32 or v % 32) for v in (height, width)):
-        raise MgdepthError(f"--height/--width must be positive multiples of 32 (the ResNet's stride); "
-                           f"got {height}x{width}.")
+    for option, value in (("--height", height), ("--width", width)):
+        if value is not None and (value < 32 or value % 32):
+            raise MgdepthError(f"{option} {value} is not a positive multiple of 32 (the ResNet's stride); "
+                               f"{option} must be one, e.g. {max(32, (value + 16) // 32 * 32)}.")
     if peer == "sc-sfmlearner":
         return sc_sfmlearner.convert(depth, pose, height, width)
     if peer == "monodepth2":

@@ -67,8 +67,9 @@ def convert(model_dir: str | Path, height: int | None = None, width: int | None 
                            "(e.g. mono_640x192/ with encoder.pth and depth.pth).")
     missing = [name for name in FILES[:2] if not (folder / name).exists()]
     if missing:
-        raise MgdepthError(f"--model-dir {folder} has no {' or '.join(missing)}; a monodepth2 model folder "
-                           "holds encoder.pth and depth.pth (and pose_encoder.pth, pose.pth).")
+        raise MgdepthError(f"--model-dir {folder} has no {' or '.join(missing)}; give monodepth2's whole "
+                           "model folder, which holds encoder.pth and depth.pth (and pose_encoder.pth, "
+                           "pose.pth).")
     enc_path, dec_path = folder / "encoder.pth", folder / "depth.pth"
     enc_raw = read_peer_file(enc_path, "encoder.pth")
     enc_state = state_dict_of(enc_raw, enc_path, "encoder.pth", extras=ENCODER_EXTRAS)

@@ -132,6 +132,8 @@ def read_peer_file(path: PathLike, what: str = "peer file", max_bytes: int | Non
     """
     path = Path(path)
     max_bytes = MAX_PEER_BYTES if max_bytes is None else max_bytes
+    if not os.path.lexists(path):
+        raise MgdepthError(f"{what} {path} does not exist; check the path of the peer's file.")
     require_regular_file(path, what)  # stat only: a FIFO is refused before any open
     size = os.stat(path).st_size
     if size > max_bytes:
@@ -192,7 +194,8 @@ def _load_error(err: Exception, path: Path, what: str) -> MgdepthError:
             f"{what} {path} is not plain checkpoint data ({_cut(reason, 160)}); {_PLAIN}, so mgdepth "
             "refuses to load it and nothing in it was run. Use the file as the peer published it."
         )
-    reason = " ".join(text.split()) or type(err).__name__
+    match = _REASON.search(text)  # torch's advice around it (load with weights_only=False) is not ours
+    reason = " ".join((match.group(1) if match else text).split()) or type(err).__name__
     return MgdepthError(
         f"{what} {path} cannot be read as a PyTorch checkpoint ({_cut(reason, 160)}): it is truncated, "
         "damaged or not a file torch.save wrote. Download the peer's file again and check its size."
@@ -295,7 +298,9 @@ def state_dict_of(
     else:
         found = next((c for c in candidates if _is_state(obj.get(c))), None)
         if found is None:
-            keys = [f"{k!r} ({_describe(v)})" for k, v in obj.items()]
+            # The values that are not tensors first: they are what keeps a dict of tensors from being one.
+            order = sorted(obj, key=lambda k: isinstance(obj[k], torch.Tensor))
+            keys = [f"{k!r} ({_describe(obj[k])})" for k in order]
             wanted = " or ".join(repr(c) for c in candidates)
             raise MgdepthError(
                 f"{what} {path} holds no known checkpoint layout: its top level has {len(keys)} keys, "
