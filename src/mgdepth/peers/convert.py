@@ -11,15 +11,13 @@ photo, and the ``origin`` record says where the weights came from and what the p
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from mgdepth.checkpoint import Progress, save_checkpoint
+from mgdepth.checkpoint import Progress, file_sha256, save_checkpoint
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
 from mgdepth.networks import Networks, build_networks
@@ -27,6 +25,19 @@ from mgdepth.peers.layouts import NameMap, expected_layout, take
 from mgdepth.peers.reader import check_finite, check_keys
 
 PEERS = ("sc-sfmlearner", "monodepth2", "sc-depth")
+# What every peer's model has (docs/peer_models.md): a DepthNet with SC-SfMLearner's decoder at its full
+# widths and reflection padding on (x - 0.45) / 0.225 input, a ResNet-18 PoseNet, no MaskNet and no
+# discriminator; the peer modules add what differs.
+PEER_LAYERS: dict[str, Any] = dict(
+    depth_decoder="sc-sfmlearner", depth_decoder_widths="full", depth_padding="reflect",
+    depth_input_norm="sc", pose_encoder="resnet18", use_mask=False, use_gan=False, mask_processing="none",
+    num_scales=4, sequence_length=3,
+)
+
+
+def peer_config(**specific: Any) -> Config:
+    """A converted model's config: :data:`PEER_LAYERS` and the peer's own keys."""
+    return Config(**{**PEER_LAYERS, **specific})
 
 
 @dataclass
@@ -38,14 +49,6 @@ class Converted:
     nets: Networks
     networks: tuple[str, ...]
     origin: dict[str, Any] = field(default_factory=dict)
-
-
-def sha256_of(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def load_into(module: torch.nn.Module, state: dict[str, torch.Tensor], peer_name: NameMap, path: Path,
@@ -76,7 +79,7 @@ def build(cfg: Config) -> Networks:
 
 
 def file_record(path: Path, holds: str) -> dict[str, Any]:
-    return {"file": path.name, "holds": holds, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
+    return {"file": path.name, "holds": holds, "bytes": path.stat().st_size, "sha256": file_sha256(path)}
 
 
 def check_out(out: str | Path) -> Path:
@@ -117,7 +120,3 @@ def describe(converted: Converted) -> str:
         f"{converted.origin.get('peer', '?')} ({files}): {' and '.join(converted.networks)}; "
         f"DepthNet {cfg.depth_encoder} at {cfg.width}x{cfg.height}, photos resized by {cfg.input_resize}"
     )
-
-
-def origin_json(converted: Converted) -> str:
-    return json.dumps(converted.origin, indent=2, sort_keys=True)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
-from mgdepth.peers.convert import Converted, build, file_record, load_into, part_of
+from mgdepth.peers.convert import Converted, build, file_record, load_into, part_of, peer_config
 from mgdepth.peers.layouts import depth_map, encoder_map, pose_map
 from mgdepth.peers.reader import read_peer_file, state_dict_of
 
@@ -50,12 +50,9 @@ def _input_size(raw: dict, path: Path, height: int | None, width: int | None) ->
 
 
 def config(encoder: str, height: int, width: int) -> Config:
-    return Config(
-        depth_encoder=encoder, depth_decoder="sc-sfmlearner", depth_decoder_widths="full",
-        depth_padding="reflect", depth_upsample="nearest", depth_input_norm="sc", max_disparity=10.0,
-        pose_encoder="resnet18", pose_decoder="monodepth2", rotation_mode="axisangle",
-        use_mask=False, use_gan=False, mask_processing="none", num_scales=4, sequence_length=3,
-        height=height, width=width, input_resize="lanczos",
+    return peer_config(
+        depth_encoder=encoder, depth_upsample="nearest", max_disparity=10.0, pose_decoder="monodepth2",
+        rotation_mode="axisangle", height=height, width=width, input_resize="lanczos",
     )
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
-from mgdepth.peers.convert import Converted, build, file_record, load_into
+from mgdepth.peers.convert import Converted, build, file_record, load_into, peer_config
 from mgdepth.peers.layouts import depth_map, pose_map
 from mgdepth.peers.reader import read_peer_file, state_dict_of
 
@@ -50,12 +50,9 @@ def _input_size(hparams: dict, path: Path, height: int | None, width: int | None
 
 
 def config(encoder: str, height: int, width: int) -> Config:
-    return Config(
-        depth_encoder=encoder, depth_decoder="sc-sfmlearner", depth_decoder_widths="full",
-        depth_padding="reflect", depth_upsample="bilinear", depth_input_norm="sc", max_disparity=10.01,
-        pose_encoder="resnet18", pose_decoder="sc-sfmlearner", rotation_mode="euler",
-        use_mask=False, use_gan=False, mask_processing="none", num_scales=4, sequence_length=3,
-        height=height, width=width, input_resize="linear",
+    return peer_config(
+        depth_encoder=encoder, depth_upsample="bilinear", max_disparity=10.01, pose_decoder="sc-sfmlearner",
+        rotation_mode="euler", height=height, width=width, input_resize="linear",
     )
 
 
