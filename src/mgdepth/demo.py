@@ -351,68 +351,90 @@ def _run_demo(opts: DemoOptions) -> DemoResult:
         source, base = starting_point(opts)
         cfg = demo_config(base, opts)
         data_dir = run_dir / WORLD_DIR
-        counts = opts.scenes
-        total_frames = (counts[0] + counts[1]) * opts.frames + counts[2] * opts.test_frames
-        rendered = [0]
-
-        def count(n: int) -> None:
-            rendered[0] += n
-
-        bar.stage("render held-out world", lambda: f"{rendered[0]}/{total_frames} frames")
-        render_start = time.monotonic()
-        data = held_out_data(
-            data_dir,
-            cfg.height,
-            cfg.width,
-            train_seed=base.seed,
-            seed=opts.seed,
-            scenes=counts,
-            frames=opts.frames,
-            test_frames=opts.test_frames,
-            progress=count,
-        )
-        render_s = time.monotonic() - render_start
+        data, render_s = _render_world(opts, cfg, base, data_dir, bar)
         _write_run_files(run_dir, cfg, data_dir, opts, source)
-        if opts.minutes > 0:
-            # The refined trajectory's steps and the metric trajectory's length search.
-            device = resolve_device(opts.device)
-            steps = opts.refine_steps + METRIC_SEARCH_STEPS
-            refine_s = estimate_refine_seconds(opts.test_frames - 1, steps, cfg.height, cfg.width, device)
-            reserve = evaluation_reserve(budget, render_s, refine_s)
-            deadline = bar.start + budget - reserve
-            what = "train from scratch" if source is None else "fine-tune"
-            bar.stage(what, training_status(run_dir))
-            training = _train(cfg, run_dir, data_dir, source, deadline, bar)
-        else:
-            reserve = 0.0
-            bar.stage("copy checkpoint")
-            _copy_weights(source, run_dir / CHECKPOINTS_DIR / LAST)
-            training = {"steps": 0, "stop_reason": "--minutes 0: no training"}
-        info = {
-            "demo": {
-                "minutes": opts.minutes,
-                "started_from": str(source) if source is not None else "scratch (cpu-small)",
-                "world_seed_base": held_out_seed(base.seed, opts.seed),
-                "evaluation_reserve_s": round(reserve, 1),
-                "training": training,
-            }
-        }
-        ev = evaluate_run(
-            run_dir,
-            device=opts.device,
-            data=data,
-            stage=lambda name: bar.stage(name),
-            refine_steps=opts.refine_steps,
-        )
-        bar.stage("write report")
-        # The files get every stage but their own writing (a fraction of a second).
-        info["timings"] = {**bar.timings, "total": round(bar.elapsed(), 2)}
-        html_path, json_path = report_paths(run_dir, None)
-        write_outputs(ev, run_dir, html_path, json_path, info)
+        training, reserve = _fine_tune_or_copy(opts, cfg, run_dir, source, budget, render_s, bar)
+        info = _demo_info(opts, source, base, reserve, training)
+        html_path, json_path, ev = _evaluate_and_report(opts, run_dir, data, info, bar)
     finally:
         timings = bar.close()
     timings["total"] = round(bar.elapsed(), 2)
     return DemoResult(run_dir, html_path, json_path, ev, timings, training)
+
+
+def _render_world(opts: DemoOptions, cfg, base, data_dir: Path, bar: StageBar):
+    """Stage "render held-out world": (the held-out data, the seconds it took)."""
+    counts = opts.scenes
+    total_frames = (counts[0] + counts[1]) * opts.frames + counts[2] * opts.test_frames
+    rendered = [0]
+
+    def count(n: int) -> None:
+        rendered[0] += n
+
+    bar.stage("render held-out world", lambda: f"{rendered[0]}/{total_frames} frames")
+    render_start = time.monotonic()
+    data = held_out_data(
+        data_dir,
+        cfg.height,
+        cfg.width,
+        train_seed=base.seed,
+        seed=opts.seed,
+        scenes=counts,
+        frames=opts.frames,
+        test_frames=opts.test_frames,
+        progress=count,
+    )
+    return data, time.monotonic() - render_start
+
+
+def _fine_tune_or_copy(
+    opts: DemoOptions, cfg, run_dir: Path, source: Path | None, budget: float, render_s: float, bar: StageBar
+) -> tuple[dict[str, Any], float]:
+    """Stage "fine-tune" (or "train from scratch") within the budget less the evaluation's reserve, or
+    with ``--minutes 0`` "copy checkpoint": (the training's summary, the reserve in seconds)."""
+    if not opts.minutes > 0:
+        bar.stage("copy checkpoint")
+        _copy_weights(source, run_dir / CHECKPOINTS_DIR / LAST)
+        return {"steps": 0, "stop_reason": "--minutes 0: no training"}, 0.0
+    # The refined trajectory's steps and the metric trajectory's length search.
+    device = resolve_device(opts.device)
+    steps = opts.refine_steps + METRIC_SEARCH_STEPS
+    refine_s = estimate_refine_seconds(opts.test_frames - 1, steps, cfg.height, cfg.width, device)
+    reserve = evaluation_reserve(budget, render_s, refine_s)
+    deadline = bar.start + budget - reserve
+    what = "train from scratch" if source is None else "fine-tune"
+    bar.stage(what, training_status(run_dir))
+    return _train(cfg, run_dir, run_dir / WORLD_DIR, source, deadline, bar), reserve
+
+
+def _demo_info(opts: DemoOptions, source: Path | None, base, reserve: float, training: dict) -> dict:
+    """The ``demo`` entry of the report's files."""
+    return {
+        "demo": {
+            "minutes": opts.minutes,
+            "started_from": str(source) if source is not None else "scratch (cpu-small)",
+            "world_seed_base": held_out_seed(base.seed, opts.seed),
+            "evaluation_reserve_s": round(reserve, 1),
+            "training": training,
+        }
+    }
+
+
+def _evaluate_and_report(opts: DemoOptions, run_dir: Path, data, info: dict, bar: StageBar):
+    """The evaluation's stages and "write report": (the report's HTML path, its JSON path, the evaluation)."""
+    ev = evaluate_run(
+        run_dir,
+        device=opts.device,
+        data=data,
+        stage=lambda name: bar.stage(name),
+        refine_steps=opts.refine_steps,
+    )
+    bar.stage("write report")
+    # The files get every stage but their own writing (a fraction of a second).
+    info["timings"] = {**bar.timings, "total": round(bar.elapsed(), 2)}
+    html_path, json_path = report_paths(run_dir, None)
+    write_outputs(ev, run_dir, html_path, json_path, info)
+    return html_path, json_path, ev
 
 
 __all__ = [

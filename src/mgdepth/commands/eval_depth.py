@@ -12,10 +12,9 @@ predictions of different sizes are stored top-left in the (N, max H, max W) arra
 from __future__ import annotations
 
 import argparse
-import itertools
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +31,15 @@ ROOT_INPUTS = ("data",)  # outputs may sit at its top level, never in its scene/
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_source_arguments(parser)
+    _add_data_arguments(parser)
+    _add_protocol_arguments(parser)
+    _add_camera_height_scaling_arguments(parser)
+    _add_output_arguments(parser)
+
+
+def _add_source_arguments(parser: argparse.ArgumentParser) -> None:
+    """The model or the saved predictions."""
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument(
         "--checkpoint", type=Path, help="model checkpoint to predict with (mgdepth.api.load_model)"
@@ -51,6 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="what an .npy --predictions file holds: disparity (monodepth2's --ext_disp_to_eval / "
         "disps_eigen_split.npy) or depth (SC-SfMLearner's predictions.npy); required for .npy",
     )
+
+
+def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
+    """The test data and its ground truth."""
     parser.add_argument(
         "--data",
         required=True,
@@ -84,6 +96,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="kitti: accept a --gt-depth file that needs unpickling (monodepth2's export_gt_depth.py "
         "gt_depths.npz); unpickling can run code from the file, so only for files you trust",
     )
+
+
+def _add_protocol_arguments(parser: argparse.ArgumentParser) -> None:
+    """The protocol: crop, scaling, resizing."""
     parser.add_argument("--protocol", choices=("kitti", "make3d", "generic"), default="kitti")
     parser.add_argument(
         "--crop", choices=("garg", "eigen", "none"), default="garg", help="kitti crop (default garg)"
@@ -100,6 +116,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "sc-sfmlearner (disparity with the 1e-6 that SC-SfMLearner's eval_depth.py adds before each "
         "inversion)",
     )
+
+
+def _add_camera_height_scaling_arguments(parser: argparse.ArgumentParser) -> None:
+    """--scaling camera-height: the road plane's scale."""
     parser.add_argument(
         "--scaling",
         choices=("median", "camera-height", "none"),
@@ -128,6 +148,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     add_parallax_refine_argument(parser)
     add_plane_fit_arguments(parser, "with --scaling camera-height")
+
+
+def _add_output_arguments(parser: argparse.ArgumentParser) -> None:
+    """Depth range, outputs, batching and device."""
     parser.add_argument(
         "--min-depth", type=float, default=1e-3, help="lower depth bound in metres (default 1e-3)"
     )
@@ -142,59 +166,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
 
 
-# --------------------------------------------------------------------------- predictions
-
-
-def _predictions_for(
-    samples: Iterable[DepthSample], args: argparse.Namespace
-) -> Iterator[tuple[DepthSample, np.ndarray]]:
-    """(sample, prediction) in sample order, from the saved file (matched by name) or from the model
-    batch by batch. Samples are consumed lazily, so only a batch of images is ever in memory."""
-    from mgdepth.evaluation.predictions import load_depth_model, open_predictions, predict_with_model
-
-    if args.predictions is not None:
-        preds = open_predictions(args.predictions, args.predictions_hold)
-
-        def count_error(count: int) -> MgdepthError:
-            return MgdepthError(
-                f"{args.predictions} holds {len(preds)} predictions but the {args.protocol} test set has "
-                f"{count} images; predict the same split."
-            )
-
-        if isinstance(samples, list) and len(samples) != len(preds):
-            raise count_error(len(samples))  # known up front: say so before evaluating anything
-        if preds.names is None:  # an unnamed array: the test set's order
-            count = 0
-            for s in samples:
-                if count == len(preds):
-                    raise count_error(count + 1 + sum(1 for _ in samples))
-                yield s, preds.depth(count)
-                count += 1
-            if count != len(preds):
-                raise count_error(count)
-            return
-        where = {n: i for i, n in enumerate(preds.names)}
-        count = 0
-        for s in samples:
-            if s.name not in where:
-                raise MgdepthError(
-                    f"{args.predictions} has no prediction named {s.name!r}; the names must be the "
-                    "test set's (see docs/evaluation.md)."
-                )
-            count += 1
-            yield s, preds.depth(where[s.name])
-        if count != len(preds):
-            raise count_error(count)
-        return
-    model = load_depth_model(args.checkpoint, args.device)
-    batch: list[DepthSample] = []
-    for s in itertools.chain(samples, [None]):  # None flushes the last, partial batch
-        if s is not None:
-            batch.append(s)
-        if batch and (s is None or len(batch) == args.batch_size):
-            depths = predict_with_model(model, [b.load_image() for b in batch], args.batch_size)
-            yield from zip(batch, depths, strict=True)
-            batch = []
+# --------------------------------------------------------------------------- scoring
 
 
 def _score_all(samples, args: argparse.Namespace, score) -> None:
@@ -202,11 +174,15 @@ def _score_all(samples, args: argparse.Namespace, score) -> None:
     scored; with ``--save-predictions`` those are saved, in sample order, after the last one."""
     from tqdm import tqdm
 
-    from mgdepth.evaluation.predictions import save_predictions
+    from mgdepth.evaluation.predictions import predictions_for, save_predictions
 
     kept_names, kept_depths = [], []
     total = len(samples) if isinstance(samples, list) else None
-    pairs = tqdm(_predictions_for(samples, args), total=total, unit="img", disable=None, leave=False)
+    pairs = predictions_for(
+        samples, args.predictions, args.predictions_hold, args.protocol, args.checkpoint, args.device,
+        args.batch_size,
+    )
+    pairs = tqdm(pairs, total=total, unit="img", disable=None, leave=False)
     for sample, pred in pairs:
         pred = score(sample, pred)
         if args.save_predictions is not None:
@@ -226,39 +202,6 @@ def build_samples(args: argparse.Namespace) -> Iterable[DepthSample]:
     return depth_samples(
         args.protocol, args.data, args.split, args.gt_depth, args.allow_pickle, args.velodyne_depth
     )
-
-
-def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """SC-SfMLearner's eval_depth.py resizing: ``1 / (resize(1 / (depth + 1e-6)) + 1e-6)``."""
-    from mgdepth.evaluation.depth import resize_bilinear
-
-    pred = np.asarray(pred, dtype=np.float64)
-    if pred.shape == tuple(hw):
-        return pred
-    return 1.0 / (resize_bilinear(1.0 / (pred + 1e-6), hw) + 1e-6)
-
-
-def _depth_breakdowns(inputs, data: Path, max_depth: float) -> dict[str, dict[str, Any]]:
-    """Per class group and per true-distance band: the predictions beside a constant depth and, when
-    the folder has a training split with depth, the average-layout prior of its training frames."""
-    from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
-    from mgdepth.evaluation import baselines
-    from mgdepth.evaluation.depth_classes import depth_breakdowns_with_baselines
-    from mgdepth.io import resolve_under
-
-    prior = None
-    try:
-        train = read_split(data, "train") if (data / "train.txt").is_file() else []
-        depths = []
-        for name in train:
-            scene = load_scene(resolve_under(data, name), name)
-            paths = [(f, d) for f, d in zip(scene.frames, scene.depth_paths, strict=True) if d is not None]
-            depths += [read_depth(d, image_size(f)) for f, d in paths[:: max(1, len(paths) // 10)]]
-        if depths and len({d.shape for d in depths}) == 1:
-            prior = baselines.layout_prior(depths, max_depth=max_depth)
-    except MgdepthError:
-        pass  # no usable training split: the layout column is left out
-    return depth_breakdowns_with_baselines(*inputs, prior=prior, max_depth=max_depth)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -284,7 +227,7 @@ def _score_median(
 ) -> tuple[list[dict], tuple[list, list, list] | None]:
     """(per-image metrics, the (predictions, ground truths, class maps) kept for the per-class and
     per-distance breakdown: generic protocol, data with class maps, i.e. small prepared worlds; else None)."""
-    from mgdepth.evaluation.depth import evaluate_depth_pair
+    from mgdepth.evaluation.depth import evaluate_depth_pair, sc_sfmlearner_resize
 
     samples = build_samples(args)
     per_image = []
@@ -325,7 +268,7 @@ def _print_results(
 ) -> tuple[dict | None, dict]:
     """Print the tables; returns (the median scaling ratios' statistics, the breakdowns)."""
     from mgdepth.evaluation.depth import format_depth_table, scale_statistics
-    from mgdepth.evaluation.depth_classes import format_class_table
+    from mgdepth.evaluation.depth_classes import folder_depth_breakdowns, format_class_table
     from mgdepth.evaluation.object_contrast import format_contrast_table
 
     label = {
@@ -341,7 +284,7 @@ def _print_results(
     print(f"{len(per_image)} images")
     breakdowns = {}
     if by_class_inputs is not None:
-        breakdowns = _depth_breakdowns(by_class_inputs, args.data, max_depth)
+        breakdowns = folder_depth_breakdowns(*by_class_inputs, args.data, max_depth)
         print(format_class_table(breakdowns["by_class"]))
         print(format_class_table(breakdowns["by_distance"], label="true distance"))
         if breakdowns["object_contrast"].get("model"):

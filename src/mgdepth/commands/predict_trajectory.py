@@ -27,6 +27,18 @@ OUTPUTS = ("out", "plot")  # checked against the inputs before running (mgdepth.
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_input_arguments(parser)
+    _add_format_arguments(parser)
+    _add_plot_arguments(parser)
+    _add_pose_arguments(parser)
+    from mgdepth.commands import trajectory_metric
+
+    trajectory_metric.add_arguments(parser)  # --camera-height and the camera's sources
+    _add_run_arguments(parser)
+
+
+def _add_input_arguments(parser: argparse.ArgumentParser) -> None:
+    """The input sequence, the checkpoint and the output file."""
     parser.add_argument(
         "input",
         type=Path,
@@ -41,6 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="trajectory file (default ./<input name>_<format>.txt)",
     )
+
+
+def _add_format_arguments(parser: argparse.ArgumentParser) -> None:
+    """The trajectory file's format and its time stamps."""
     parser.add_argument(
         "--format",
         choices=("kitti", "kitti-indexed", "tum"),
@@ -64,6 +80,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="tum without --times: input frames per second, stamp = frame index / rate (default: the "
         "video's fps, else 1, the frame index)",
     )
+
+
+def _add_plot_arguments(parser: argparse.ArgumentParser) -> None:
+    """Frame subsampling and the top view against the ground truth."""
     parser.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="write an x-z top view")
     parser.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th input frame")
     parser.add_argument(
@@ -74,6 +94,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="ground truth for the plot (KITTI one pose per input frame, or TUM); default "
         "the scene's poses.txt",
     )
+
+
+def _add_pose_arguments(parser: argparse.ArgumentParser) -> None:
+    """How the snippets' poses are combined and refined."""
     parser.add_argument(
         "--combine",
         choices=("average", "forward"),
@@ -90,9 +114,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "model's depth (not in the paper; 30 is a good start; default 0 = PoseNet's poses). Needs the "
         "intrinsics: a prepared scene's cam.txt or --intrinsics",
     )
-    from mgdepth.commands import trajectory_metric
 
-    trajectory_metric.add_arguments(parser)  # --camera-height and the camera's sources
+
+def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """Batching, device and progress."""
     parser.add_argument("--batch-size", type=int, default=8, help="snippets per network call (default 8)")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")

@@ -179,6 +179,21 @@ def read_depth(path: Path, hw: tuple[int, int]) -> np.ndarray:
 # --------------------------------------------------------------------------- the dataset
 
 
+def _check_snippet_options(
+    split: str, sequence_length: int, height: int, width: int, seed: int, frame_stride: int
+) -> None:
+    if split not in SPLITS:
+        raise MgdepthError(f"split must be one of {SPLITS}, got {split!r}")
+    if sequence_length < 3 or sequence_length % 2 == 0:
+        raise MgdepthError(f"sequence_length must be odd and >= 3 (middle target), not {sequence_length}")
+    if height < 1 or width < 1:
+        raise MgdepthError(f"height and width must be positive, got {height}x{width}")
+    if seed < 0:
+        raise MgdepthError(f"seed must be >= 0, got {seed}")
+    if frame_stride < 1:
+        raise MgdepthError(f"frame_stride must be >= 1, got {frame_stride}")
+
+
 class SnippetDataset(torch.utils.data.Dataset):
     """Every run of ``sequence_length`` consecutive frames of every scene in ``root/<split>.txt``.
 
@@ -201,16 +216,7 @@ class SnippetDataset(torch.utils.data.Dataset):
         skip_unreadable: bool = False,
         frame_stride: int = 1,
     ) -> None:
-        if split not in SPLITS:
-            raise MgdepthError(f"split must be one of {SPLITS}, got {split!r}")
-        if sequence_length < 3 or sequence_length % 2 == 0:
-            raise MgdepthError(f"sequence_length must be odd and >= 3 (middle target), not {sequence_length}")
-        if height < 1 or width < 1:
-            raise MgdepthError(f"height and width must be positive, got {height}x{width}")
-        if seed < 0:
-            raise MgdepthError(f"seed must be >= 0, got {seed}")
-        if frame_stride < 1:
-            raise MgdepthError(f"frame_stride must be >= 1, got {frame_stride}")
+        _check_snippet_options(split, sequence_length, height, width, seed, frame_stride)
         self.root = Path(root)
         # Frames of a snippet are frame_stride apart: more parallax between target and sources.
         self.frame_stride = int(frame_stride)
@@ -227,6 +233,12 @@ class SnippetDataset(torch.utils.data.Dataset):
         self.unreadable: set[str] = set()  # files this copy of the dataset (one per worker) has met
         # Shared memory, so set_epoch in the main process reaches persistent DataLoader workers.
         self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()
+        self._index_snippets()
+
+    def _index_snippets(self) -> None:
+        """Every snippet's (scene, first frame), scene by scene of the split; scenes shorter than a
+        snippet are skipped (and logged)."""
+        split = self.split
         self.scenes: list[Scene] = []
         self.scene_hw: list[tuple[int, int]] = []
         self.skipped_scenes: list[str] = []

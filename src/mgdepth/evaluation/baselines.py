@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 import numpy as np
 
+from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation.depth import (
     DEFAULT_MAX_DEPTH,
@@ -24,6 +26,7 @@ from mgdepth.evaluation.depth import (
     evaluate_depth_pair,
     resize_bilinear,
 )
+from mgdepth.io import resolve_under
 
 DEPTH_BASELINES = ("constant", "layout")
 BASELINE_LABELS = {
@@ -62,6 +65,23 @@ def layout_prior(
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns are filled just below
         prior = np.nanmedian(masked, axis=0)
     return np.where(np.isfinite(prior), prior, float(np.median(cube[valid]))).astype(np.float32)
+
+
+def training_layout_prior(data: Path, max_depth: float) -> np.ndarray | None:
+    """The layout prior of a prepared folder's training split (about ten frames a scene with depth);
+    None when the folder has no usable training split or its depth maps differ in size."""
+    try:
+        train = read_split(data, "train") if (data / "train.txt").is_file() else []
+        depths = []
+        for name in train:
+            scene = load_scene(resolve_under(data, name), name)
+            paths = [(f, d) for f, d in zip(scene.frames, scene.depth_paths, strict=True) if d is not None]
+            depths += [read_depth(d, image_size(f)) for f, d in paths[:: max(1, len(paths) // 10)]]
+        if depths and len({d.shape for d in depths}) == 1:
+            return layout_prior(depths, max_depth=max_depth)
+    except MgdepthError:
+        pass  # no usable training split: the layout column is left out
+    return None
 
 
 def fit_prior(prior: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -103,4 +123,5 @@ __all__ = [
     "evaluate_depth_baselines",
     "layout_prior",
     "straight_line_trajectory",
+    "training_layout_prior",
 ]

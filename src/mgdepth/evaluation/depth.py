@@ -176,49 +176,15 @@ def evaluate_depth_pair(
     ``max_depth`` None takes the protocol's cap (80 m; 70 m for make3d). ``resize`` chooses how a
     prediction of another size is interpolated for kitti/generic: ``depth`` (SfMLearner) or
     ``inverse`` (bilinear on 1/depth, as SC-SfMLearner and monodepth2 resize disparities)."""
-    if protocol not in PROTOCOLS:
-        raise MgdepthError(f"unknown protocol {protocol!r}; use one of {', '.join(PROTOCOLS)}")
-    if crop not in CROPS:
-        raise MgdepthError(f"unknown crop {crop!r}; use one of {', '.join(CROPS)}")
-    if resize not in ("depth", "inverse"):
-        raise MgdepthError(f"unknown resize mode {resize!r}; use depth or inverse")
+    _check_options(protocol, crop, resize)
     max_depth = DEFAULT_MAX_DEPTH[protocol] if max_depth is None else float(max_depth)
     pred = _as_2d(pred, "predicted")
     gt = _as_2d(gt, "ground-truth")
     if not np.isfinite(pred).all():
         raise MgdepthError("the predicted depth contains NaN or Inf; the model output is broken")
-
-    if protocol == "make3d":
-        gt = make3d_crop_gt(gt)
-        pred = resize_nearest_cv2(pred, gt.shape)
-        mask = (gt > 0) & (gt < max_depth)
-    else:
-        if pred.shape != gt.shape:
-            if resize == "inverse":
-                if (pred <= 0).any():
-                    raise MgdepthError("resizing in inverse depth needs a strictly positive prediction")
-                pred = 1.0 / resize_bilinear(1.0 / pred, gt.shape)
-            else:
-                pred = resize_bilinear(pred, gt.shape)
-        lower = min_depth if protocol == "kitti" else 0.0
-        mask = (gt > lower) & (gt < max_depth)
-        if protocol == "kitti":
-            mask &= crop_mask(gt.shape, crop)
-    gt_v = gt[mask]
-    pred_v = pred[mask]
-    if gt_v.size == 0:
-        raise MgdepthError(
-            f"no valid ground-truth pixel (protocol {protocol}, depth range ({min_depth:g}, {max_depth:g}) "
-            f"m, crop {crop}); is the gt in metres and at the image size?"
-        )
-    scale = 1.0
+    gt_v, pred_v = _valid_pixels(pred, gt, protocol, crop, min_depth, max_depth, resize)
+    scale = _median_scale(gt_v, pred_v) if median_scaling else 1.0
     if median_scaling:
-        med_pred = float(np.median(pred_v))
-        if med_pred <= 0:
-            raise MgdepthError(
-                "the median predicted depth over the valid pixels is not positive; cannot median-scale"
-            )
-        scale = float(np.median(gt_v)) / med_pred
         pred_v = pred_v * scale
     # KITTI code clamps to [1e-3, 80]. Godard's Make3D code only caps at 70; the extra 1e-3 floor
     # changes nothing for predictions above 1 mm and keeps log10 finite.
@@ -227,6 +193,66 @@ def evaluate_depth_pair(
     metrics["scale"] = scale
     metrics["n_pixels"] = int(gt_v.size)
     return metrics
+
+
+def _check_options(protocol: str, crop: str, resize: str) -> None:
+    if protocol not in PROTOCOLS:
+        raise MgdepthError(f"unknown protocol {protocol!r}; use one of {', '.join(PROTOCOLS)}")
+    if crop not in CROPS:
+        raise MgdepthError(f"unknown crop {crop!r}; use one of {', '.join(CROPS)}")
+    if resize not in ("depth", "inverse"):
+        raise MgdepthError(f"unknown resize mode {resize!r}; use depth or inverse")
+
+
+def _valid_pixels(
+    pred: np.ndarray, gt: np.ndarray, protocol: str, crop: str, min_depth: float, max_depth: float,
+    resize: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(gt, prediction) at the protocol's valid gt pixels, the prediction brought to the gt's size."""
+    if protocol == "make3d":
+        gt = make3d_crop_gt(gt)
+        pred = resize_nearest_cv2(pred, gt.shape)
+        mask = (gt > 0) & (gt < max_depth)
+    else:
+        if pred.shape != gt.shape:
+            pred = _resize_to_gt(pred, gt.shape, resize)
+        lower = min_depth if protocol == "kitti" else 0.0
+        mask = (gt > lower) & (gt < max_depth)
+        if protocol == "kitti":
+            mask &= crop_mask(gt.shape, crop)
+    if not mask.any():
+        raise MgdepthError(
+            f"no valid ground-truth pixel (protocol {protocol}, depth range ({min_depth:g}, {max_depth:g}) "
+            f"m, crop {crop}); is the gt in metres and at the image size?"
+        )
+    return gt[mask], pred[mask]
+
+
+def _resize_to_gt(pred: np.ndarray, hw: tuple[int, int], resize: str) -> np.ndarray:
+    """Bilinear in depth, or (``inverse``) in 1/depth."""
+    if resize != "inverse":
+        return resize_bilinear(pred, hw)
+    if (pred <= 0).any():
+        raise MgdepthError("resizing in inverse depth needs a strictly positive prediction")
+    return 1.0 / resize_bilinear(1.0 / pred, hw)
+
+
+def _median_scale(gt_v: np.ndarray, pred_v: np.ndarray) -> float:
+    """median(gt) / median(prediction) over the valid pixels."""
+    med_pred = float(np.median(pred_v))
+    if med_pred <= 0:
+        raise MgdepthError(
+            "the median predicted depth over the valid pixels is not positive; cannot median-scale"
+        )
+    return float(np.median(gt_v)) / med_pred
+
+
+def sc_sfmlearner_resize(pred: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """SC-SfMLearner's eval_depth.py resizing: ``1 / (resize(1 / (depth + 1e-6)) + 1e-6)``."""
+    pred = np.asarray(pred, dtype=np.float64)
+    if pred.shape == tuple(hw):
+        return pred
+    return 1.0 / (resize_bilinear(1.0 / (pred + 1e-6), hw) + 1e-6)
 
 
 # --------------------------------------------------------------------------- many images

@@ -13,6 +13,7 @@ which a median-scaled abs rel alone does not say.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -127,6 +128,20 @@ def depth_breakdowns_with_baselines(
             )
         out["by_distance"][source] = {g: m for g, m in scores.items() if g in band_names}
     return out
+
+
+def folder_depth_breakdowns(
+    preds: Sequence[np.ndarray],
+    gts: Sequence[np.ndarray],
+    class_maps: Sequence[np.ndarray] | None,
+    data: Path,
+    max_depth: float,
+) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
+    """:func:`depth_breakdowns_with_baselines` for a prepared folder ``data``: the layout baseline's
+    prior from its training split when it has one with depth
+    (:func:`mgdepth.evaluation.baselines.training_layout_prior`), else no layout column."""
+    prior = baselines.training_layout_prior(data, max_depth)
+    return depth_breakdowns_with_baselines(preds, gts, class_maps, prior=prior, max_depth=max_depth)
 
 
 def _class_selector(class_maps, groups: dict[str, tuple[int, ...]], n_preds: int, n_gts: int) -> Selector:

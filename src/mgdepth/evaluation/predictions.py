@@ -9,10 +9,12 @@ A bare ``.npy`` of N maps in the test set's order holds disparities (monodepth2'
 
 from __future__ import annotations
 
+import itertools
 import struct
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +22,9 @@ from mgdepth.errors import MgdepthError
 from mgdepth.geometry import disparity_to_depth
 from mgdepth.inference import model as api
 from mgdepth.io import atomic_path, check_npz_member
+
+if TYPE_CHECKING:
+    from mgdepth.evaluation.samples import DepthSample
 
 
 def save_predictions(path: Path, names: Sequence[str], depths: Sequence[np.ndarray]) -> None:
@@ -195,3 +200,72 @@ def predict_depths(
 ) -> list[np.ndarray]:
     """Load ``checkpoint`` through mgdepth.api and predict every image's depth."""
     return predict_with_model(load_depth_model(checkpoint, device), images, batch_size)
+
+
+# --------------------------------------------------------------------------- pairs to score
+
+
+def predictions_for(
+    samples: Iterable[DepthSample],
+    predictions: Path | None,
+    hold: str | None,
+    protocol: str,
+    checkpoint: Path | None,
+    device: str,
+    batch_size: int,
+) -> Iterator[tuple[DepthSample, np.ndarray]]:
+    """(sample, prediction) in sample order, from the saved file ``predictions`` (matched by name; an
+    unnamed array by order) or else from the model of ``checkpoint`` batch by batch. Samples are
+    consumed lazily, so only a batch of images is ever in memory."""
+    if predictions is not None:
+        yield from _saved_predictions(samples, predictions, hold, protocol)
+    else:
+        yield from _model_predictions(samples, load_depth_model(checkpoint, device), batch_size)
+
+
+def _saved_predictions(
+    samples: Iterable[DepthSample], path: Path, hold: str | None, protocol: str
+) -> Iterator[tuple[DepthSample, np.ndarray]]:
+    preds = open_predictions(path, hold)
+
+    def count_error(count: int) -> MgdepthError:
+        return MgdepthError(
+            f"{path} holds {len(preds)} predictions but the {protocol} test set has "
+            f"{count} images; predict the same split."
+        )
+
+    if isinstance(samples, list) and len(samples) != len(preds):
+        raise count_error(len(samples))  # known up front: say so before evaluating anything
+    if preds.names is None:  # an unnamed array: the test set's order
+        count = 0
+        for s in samples:
+            if count == len(preds):
+                raise count_error(count + 1 + sum(1 for _ in samples))
+            yield s, preds.depth(count)
+            count += 1
+    else:
+        where = {n: i for i, n in enumerate(preds.names)}
+        count = 0
+        for s in samples:
+            if s.name not in where:
+                raise MgdepthError(
+                    f"{path} has no prediction named {s.name!r}; the names must be the "
+                    "test set's (see docs/evaluation.md)."
+                )
+            count += 1
+            yield s, preds.depth(where[s.name])
+    if count != len(preds):
+        raise count_error(count)
+
+
+def _model_predictions(
+    samples: Iterable[DepthSample], model, batch_size: int
+) -> Iterator[tuple[DepthSample, np.ndarray]]:
+    batch: list[DepthSample] = []
+    for s in itertools.chain(samples, [None]):  # None flushes the last, partial batch
+        if s is not None:
+            batch.append(s)
+        if batch and (s is None or len(batch) == batch_size):
+            depths = predict_with_model(model, [b.load_image() for b in batch], batch_size)
+            yield from zip(batch, depths, strict=True)
+            batch = []

@@ -108,7 +108,7 @@ def describe(
     with_masks: bool,
     checkpoint: str,
 ) -> dict[str, Any]:
-    """The JSON written beside an exported graph."""
+    """The JSON written beside an exported graph: what every graph's says, then its network's own."""
     common = {
         "format": fmt,
         "file": file,
@@ -121,30 +121,66 @@ def describe(
         "dynamic_axes": ["batch"],
     }
     if graph_network == "depth":
-        return {
-            **common,
-            "network": "depth",
-            "inputs": [
-                {
-                    "name": "image",
-                    "shape": ["batch", 3, height, width],
-                    "dtype": "float32",
-                    "layout": "NCHW, RGB",
-                    "range": [0.0, 1.0],
-                }
-            ],
-            "normalisation": "inside the graph: (image - ImageNet mean) / ImageNet std; feed RGB / 255",
-            "outputs": [
-                {
-                    "name": "disparity",
-                    "shape": ["batch", 1, height, width],
-                    "dtype": "float32",
-                    "meaning": f"disparity of the finest scale, in ({MIN_DISP:g}, {cfg.max_disparity:g}); "
-                    "depth = 1 / disparity, in the network's relative (monocular) scale",
-                }
-            ],
-            "batchnorm": "folded into the convolutions",
-        }
+        return {**common, **_depth_description(cfg, height, width)}
+    return {**common, **_pose_description(cfg, height, width, with_masks)}
+
+
+def _depth_description(cfg: Config, height: int, width: int) -> dict[str, Any]:
+    """The DepthNet graph: its image input, its disparity output."""
+    return {
+        "network": "depth",
+        "inputs": [
+            {
+                "name": "image",
+                "shape": ["batch", 3, height, width],
+                "dtype": "float32",
+                "layout": "NCHW, RGB",
+                "range": [0.0, 1.0],
+            }
+        ],
+        "normalisation": "inside the graph: (image - ImageNet mean) / ImageNet std; feed RGB / 255",
+        "outputs": [
+            {
+                "name": "disparity",
+                "shape": ["batch", 1, height, width],
+                "dtype": "float32",
+                "meaning": f"disparity of the finest scale, in ({MIN_DISP:g}, {cfg.max_disparity:g}); "
+                "depth = 1 / disparity, in the network's relative (monocular) scale",
+            }
+        ],
+        "batchnorm": "folded into the convolutions",
+    }
+
+
+def _pose_description(cfg: Config, height: int, width: int, with_masks: bool) -> dict[str, Any]:
+    """The PoseNet graph: the snippet's target and sources in, the poses (and masks) out."""
+    sources = cfg.sequence_length - 1
+    return {
+        "network": "pose",
+        "inputs": [
+            {
+                "name": "target",
+                "shape": ["batch", 3, height, width],
+                "dtype": "float32",
+                "layout": "NCHW, RGB",
+                "range": [0.0, 1.0],
+                "meaning": "the middle frame of the snippet",
+            },
+            {
+                "name": "sources",
+                "shape": ["batch", sources, 3, height, width],
+                "dtype": "float32",
+                "layout": "N,S,C,H,W, RGB",
+                "range": [0.0, 1.0],
+                "meaning": "the other frames of the snippet in temporal order",
+            },
+        ],
+        "normalisation": "inside the graph: (x - 0.5) / 0.5",
+        "outputs": _pose_outputs(cfg, height, width, with_masks),
+    }
+
+
+def _pose_outputs(cfg: Config, height: int, width: int, with_masks: bool) -> list[dict[str, Any]]:
     sources = cfg.sequence_length - 1
     outputs = [
         {
@@ -166,30 +202,7 @@ def describe(
                 f"mask of Eq. (12), theta = {cfg.theta}",
             }
         )
-    return {
-        **common,
-        "network": "pose",
-        "inputs": [
-            {
-                "name": "target",
-                "shape": ["batch", 3, height, width],
-                "dtype": "float32",
-                "layout": "NCHW, RGB",
-                "range": [0.0, 1.0],
-                "meaning": "the middle frame of the snippet",
-            },
-            {
-                "name": "sources",
-                "shape": ["batch", sources, 3, height, width],
-                "dtype": "float32",
-                "layout": "N,S,C,H,W, RGB",
-                "range": [0.0, 1.0],
-                "meaning": "the other frames of the snippet in temporal order",
-            },
-        ],
-        "normalisation": "inside the graph: (x - 0.5) / 0.5",
-        "outputs": outputs,
-    }
+    return outputs
 
 
 @contextlib.contextmanager

@@ -180,12 +180,7 @@ def fit_ground_plane(
     if not 0.0 < max_tilt_deg < 90.0:
         raise MgdepthError(f"max_tilt_deg must be in (0, 90), got {max_tilt_deg}")
     rng = np.random.default_rng(seed)
-    X = _region_points(depth, K, region, max_points, rng)
-    if len(X) < MIN_POINTS:
-        raise NoGroundPlaneError(
-            f"only {len(X)} pixels with a positive depth in the lower {region:.0%} of the image; "
-            f"the road plane needs at least {MIN_POINTS}."
-        )
+    X = _road_region_points(depth, K, region, max_points, rng)
     if camera_pitch_deg is not None:
         normal = known_road_normal(camera_pitch_deg, camera_roll_deg)
         if min_inlier_fraction is None:
@@ -193,6 +188,28 @@ def fit_ground_plane(
         return _fit_known_normal(X, normal, inlier_threshold, min_inlier_fraction, iterations, rng)
     if min_inlier_fraction is None:
         min_inlier_fraction = DEFAULT_MIN_INLIER_FRACTION
+    q = _refine(X, _ransac_plane(X, max_tilt_deg, inlier_threshold, iterations, rng), inlier_threshold)
+    return _accepted_plane(X, q, inlier_threshold, min_inlier_fraction, max_tilt_deg)
+
+
+def _road_region_points(
+    depth: np.ndarray, K: np.ndarray, region: float, max_points: int, rng: np.random.Generator
+) -> np.ndarray:
+    """The camera-frame points of the lower ``region`` of the image; at least MIN_POINTS of them."""
+    X = _region_points(depth, K, region, max_points, rng)
+    if len(X) < MIN_POINTS:
+        raise NoGroundPlaneError(
+            f"only {len(X)} pixels with a positive depth in the lower {region:.0%} of the image; "
+            f"the road plane needs at least {MIN_POINTS}."
+        )
+    return X
+
+
+def _ransac_plane(
+    X: np.ndarray, max_tilt_deg: float, inlier_threshold: float, iterations: int, rng: np.random.Generator
+) -> np.ndarray:
+    """RANSAC over planes ``q . x = 1`` through three points, each within ``max_tilt_deg`` of the
+    camera's vertical: the one with the most inliers."""
     cos_max = np.cos(np.radians(max_tilt_deg))
     best_q, best_count, tilted = None, 0, 0
     ones = np.ones(3)
@@ -217,7 +234,13 @@ def fit_ground_plane(
             f"camera's vertical ({tilted} of {iterations} samples were tilted more): no visible road, or a "
             "strongly pitched or rolled camera."
         )
-    q = _refine(X, best_q, inlier_threshold)
+    return best_q
+
+
+def _accepted_plane(
+    X: np.ndarray, q: np.ndarray, inlier_threshold: float, min_inlier_fraction: float, max_tilt_deg: float
+) -> GroundPlane:
+    """The refined plane ``q`` as a GroundPlane, when it holds enough of ``X`` and is not too tilted."""
     inliers = np.abs(X @ q - 1.0) < inlier_threshold
     fraction = float(inliers.mean())
     n, height, tilt, pitch, roll = _plane_parts(q)
