@@ -3,6 +3,8 @@ through the real CLI (tests.reliability.common.run_row)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from tests.reliability.common import (
@@ -239,6 +241,134 @@ def row_eval_depth_checkpoint_missing_tensors(tmp, shared):
         ["eval-depth", "--checkpoint", str(path), "--data", str(shared["data"]), "--protocol", "generic"],
         mentions=[str(path), "missing", "unexpected", "depth.old_"],
     )
+
+
+# ---------------------------------------------------------------- prediction files: their structure
+
+VA0 = np.array([f"va0/{i:06d}" for i in range(6)])  # the generic test set of the shared dataset
+
+
+def _npz(tmp, name: str = "p.npz", **members) -> Path:
+    """A predictions file (written through a handle: np.savez would add .npz to any other name)."""
+    members = {"depth": np.full((6, 40, 80), 10.0, np.float32), "names": VA0, **members}
+    path = tmp / name
+    with open(path, "wb") as f:
+        np.savez(f, **members)
+    return path
+
+
+def _npy(tmp, name: str, maps: np.ndarray) -> Path:
+    path = tmp / name
+    with open(path, "wb") as f:
+        np.save(f, maps)
+    return path
+
+
+def _predictions_row(tmp, shared, pred: Path, *mentions: str, hold: str | None = None, refuse=()) -> Scenario:
+    """eval-depth --predictions PRED on the shared generic test set: exit 2 naming PRED and ``mentions``,
+    none of ``refuse`` (the old, misleading diagnoses) in the message, --json untouched."""
+    out = _json_out(tmp)
+
+    def check(stdout, stderr):
+        for text in refuse:
+            assert text not in stderr, f"{text!r} still in:\n{stderr}"
+
+    extra = ["--predictions-hold", hold] if hold else []
+    argv = ["eval-depth", "--predictions", str(pred), *extra, "--data", str(shared["data"]), "--protocol",
+            "generic", "--json", str(out)]  # fmt: skip
+    return Scenario(argv, mentions=[str(pred), *mentions], protected=[out], check=check)
+
+
+def _hw(last: list) -> np.ndarray:
+    return np.array([[40, 80]] * 5 + [last], dtype=np.asarray(last).dtype)
+
+
+@row("eval-depth", "--predictions whose 'hw' holds a negative height (-1x80)",
+     "exit 2, names 'hw', the map and the allowed sizes (was: cropped silently, exit 0)")  # fmt: skip
+def row_eval_depth_predictions_hw_negative(tmp, shared):
+    pred = _npz(tmp, hw=_hw([-1, 80]).astype(np.int32))
+    return _predictions_row(tmp, shared, pred, "'hw'", "-1x80", "va0/000005", "40x80")
+
+
+@row("eval-depth", "--predictions whose 'hw' holds a zero height (0x80)",
+     "exit 2, names 'hw' (was: blamed the depth's shape)")  # fmt: skip
+def row_eval_depth_predictions_hw_zero(tmp, shared):
+    pred = _npz(tmp, hw=_hw([0, 80]).astype(np.int32))
+    return _predictions_row(tmp, shared, pred, "'hw'", "0x80", refuse=["2-D"])
+
+
+@row("eval-depth", "--predictions whose 'hw' is larger than the stored maps (40x81 of 40x80)",
+     "exit 2, names 'hw' and the maps' size")  # fmt: skip
+def row_eval_depth_predictions_hw_above_the_maps(tmp, shared):
+    pred = _npz(tmp, hw=_hw([40, 81]).astype(np.int32))
+    return _predictions_row(tmp, shared, pred, "'hw'", "40x81")
+
+
+@row("eval-depth", "--predictions whose 'hw' holds floats (39.7)", "exit 2, 'expected integers'")
+def row_eval_depth_predictions_hw_float(tmp, shared):
+    pred = _npz(tmp, hw=_hw([39.7, 80.0]))
+    return _predictions_row(tmp, shared, pred, "'hw'", "float64", "integers")
+
+
+@row("eval-depth", "--predictions whose 'depth' is a bool array",
+     "exit 2, names the dtype (was: evaluated, perfect figures)")  # fmt: skip
+def row_eval_depth_predictions_bool_depth(tmp, shared):
+    pred = _npz(tmp, depth=np.ones((6, 40, 80), bool))
+    return _predictions_row(tmp, shared, pred, "'depth'", "bool", "floating-point")
+
+
+@row("eval-depth", "--predictions whose 'depth' maps hold no pixels (6x0x80)", "exit 2, names the shape")
+def row_eval_depth_predictions_empty_maps(tmp, shared):
+    pred = _npz(tmp, depth=np.ones((6, 0, 80), np.float32))
+    return _predictions_row(tmp, shared, pred, "'depth'", "(6, 0, 80)")
+
+
+@row("eval-depth", "--predictions whose 'names' are byte strings (numpy 'S')",
+     "exit 0, decoded as UTF-8 (was: 'expected numbers')")  # fmt: skip
+def row_eval_depth_predictions_byte_names(tmp, shared):
+    pred = _npz(tmp, names=VA0.astype("S"))
+
+    def check(stdout, stderr):
+        assert "6 images" in stdout
+
+    argv = ["eval-depth", "--predictions", str(pred), "--data", str(shared["data"]), "--protocol", "generic"]
+    return Scenario(argv, code=0, check=check)
+
+
+@row("eval-depth", "--predictions whose byte-string 'names' are not UTF-8", "exit 2, names the entry")
+def row_eval_depth_predictions_names_not_utf8(tmp, shared):
+    pred = _npz(tmp, names=np.array([b"\xff\xfe%d" % i for i in range(6)]))
+    return _predictions_row(tmp, shared, pred, "'names' entry 0", "UTF-8", refuse=["expected numbers"])
+
+
+@row("eval-depth", "an .npz of --save-predictions renamed .npy (with --predictions-hold depth)",
+     "exit 2, 'an .npz archive', rename it (was: internal error)")  # fmt: skip
+def row_eval_depth_npz_named_npy(tmp, shared):
+    pred = _npz(tmp, "p.npy")
+    return _predictions_row(tmp, shared, pred, ".npz archive", "rename", hold="depth")
+
+
+@row("eval-depth", "a bare .npy array named .npz", "exit 2, rename it and pass --predictions-hold")
+def row_eval_depth_npy_named_npz(tmp, shared):
+    pred = _npy(tmp, "p.npz", np.full((6, 40, 80), 0.1, np.float32))
+    return _predictions_row(tmp, shared, pred, "bare .npy", "--predictions-hold")
+
+
+@row("eval-depth", "a disparity .npy holding a NaN (--predictions-hold disparity)",
+     "exit 2, '1 NaN' (was: 'disparities <= 0')")  # fmt: skip
+def row_eval_depth_nan_disparity(tmp, shared):
+    maps = np.full((6, 40, 80), 0.1, np.float32)
+    maps[2, 3, 3] = np.nan
+    pred = _npy(tmp, "disps.npy", maps)
+    return _predictions_row(tmp, shared, pred, "map 2", "1 NaN", hold="disparity", refuse=["<= 0"])
+
+
+@row("eval-depth", "--predictions whose depth map holds Inf", "exit 2, names the file and the map")
+def row_eval_depth_predictions_inf_depth(tmp, shared):
+    depth = np.full((6, 40, 80), 10.0, np.float32)
+    depth[4, 0, 0] = np.inf
+    pred = _npz(tmp, depth=depth)
+    return _predictions_row(tmp, shared, pred, "va0/000004", "1 infinite")
 
 
 test_bad_input = class_test('', __name__)

@@ -249,6 +249,14 @@ def resolve_checkpoint(path: str | Path) -> Path:
             found = _newest_complete(parent, name)
             if found is not None:
                 return found
+    for parent in (path / CHECKPOINTS_DIR, path):  # there, but none complete: say what is wrong
+        damaged = [p for name in (BEST, LAST) for p in _candidates(parent, name) if p.name == name]
+        if damaged:
+            problems = "; ".join(f"{p}: {manifest_problem(p) or 'incomplete'}" for p in damaged)
+            raise MgdepthError(
+                f"no usable checkpoint in {path}: {problems}. The run's checkpoints are damaged or "
+                "unfinished; give another checkpoint folder or .safetensors file."
+            )
     raise MgdepthError(
         f"no checkpoint found in {path}: expected {path}/{CHECKPOINTS_DIR}/{BEST} or .../{LAST} with a "
         f"{MANIFEST_FILE}. Train first (mgdepth train --out {path}) or give a checkpoint folder."

@@ -97,6 +97,24 @@ def format_pose_report(result: dict, pred: Path, gt: Path) -> str:
     return "\n".join(lines)
 
 
+def _check_same_format(gt, pred, args: argparse.Namespace) -> None:
+    """A TUM prediction is matched to the ground truth by timestamp, a KITTI one by frame: a TUM file
+    against a KITTI one (each detected from its columns) has neither to match by."""
+    from mgdepth.errors import MgdepthError
+
+    kinds = {
+        True: "a TUM trajectory (t tx ty tz qx qy qz qw, 8 numbers a line)",
+        False: "a KITTI pose file (12 or 13 numbers a line)",
+    }
+    if (gt.timestamps is None) != (pred.timestamps is None):
+        raise MgdepthError(
+            f"--pred {args.pred} is {kinds[pred.timestamps is not None]} but --gt {args.gt} is "
+            f"{kinds[gt.timestamps is not None]}; both must be in one format (TUM poses are matched by "
+            "timestamp, KITTI poses by frame): convert one of them, or pass the ground truth in the "
+            "prediction's format."
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from mgdepth.evaluation.odometry import evaluate_trajectory
     from mgdepth.evaluation.pose_breakdown import pose_error_breakdown
@@ -105,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
 
     gt = read_trajectory(args.gt, args.format)
     pred = read_trajectory(args.pred, args.format)
+    _check_same_format(gt, pred, args)
     result = evaluate_trajectory(gt, pred, align_mode=args.align)
     if result["n_frames"] >= 3:  # between matched frames: a gap in the prediction spans its frames
         result["breakdown"] = pose_error_breakdown(result["gt_poses_matched"], result["aligned_poses"])

@@ -9,7 +9,12 @@ to ``val.txt`` for a held-out validation). Rerunning the same command skips a co
 
 from __future__ import annotations
 
+import collections
+import math
+import os
 import re
+import subprocess
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,43 +94,192 @@ def open_folder(folder: Path) -> FrameSource:
     return FrameSource(rest(), first, None, len(files), lambda: None, files[0])
 
 
-def open_video(path: Path) -> FrameSource:
-    """Frames decoded one at a time by ffmpeg (imageio-ffmpeg), never the whole video in memory."""
-    require_regular_file(path, "video")  # ffmpeg would wait forever on a FIFO
-    import imageio.v2 as imageio
+# How long ffmpeg may take to open a video and report its streams before mgdepth gives up; a busy
+# machine or a slow disk can take far longer than imageio-ffmpeg's fixed 10 s. MGDEPTH_FFMPEG_TIMEOUT
+# (seconds) overrides it.
+FFMPEG_TIMEOUT_ENV = "MGDEPTH_FFMPEG_TIMEOUT"
+FFMPEG_ANSWER_S = 120.0
+# ffmpeg's lines that only repeat that something failed; the cause is the line before them.
+_FFMPEG_GENERIC = (
+    "Error opening input", "Error opening output", "Error parsing options", "Conversion failed",
+    "Exiting normally", "Input #", "Output #", "Stream mapping", "Press [q]",
+)
 
+
+def ffmpeg_answer_seconds() -> float:
+    """:data:`FFMPEG_ANSWER_S`, or the seconds ``MGDEPTH_FFMPEG_TIMEOUT`` sets."""
+    text = os.environ.get(FFMPEG_TIMEOUT_ENV)
+    if text is None or not text.strip():
+        return FFMPEG_ANSWER_S
     try:
-        reader = imageio.get_reader(str(path), format="FFMPEG")
-        meta = reader.get_meta_data()
-    except Exception as err:  # noqa: BLE001 - ffmpeg reports bad files through several exception types
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 < value <= 86400):
         raise MgdepthError(
-            f"cannot read video {path} ({type(err).__name__}: {err}); is it a valid video?"
-        ) from err
-    fps = meta.get("fps")
-    fps = float(fps) if fps and np.isfinite(fps) and fps > 0 else None
-    nframes = meta.get("nframes")
-    known = isinstance(nframes, int | float) and np.isfinite(nframes) and nframes > 0
-    total = int(nframes) if known else None
+            f"{FFMPEG_TIMEOUT_ENV}={text[:40]!r} is not a number of seconds in (0, 86400]; set it to, e.g., "
+            f"600, or unset it for the default of {FFMPEG_ANSWER_S:g} s."
+        )
+    return value
+
+
+def _ffmpeg_exe() -> str:
+    exe = os.environ.get("IMAGEIO_FFMPEG_EXE")  # imageio-ffmpeg's own override, read at every call
+    if exe:
+        return exe
+    try:
+        import imageio_ffmpeg
+
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception as err:  # noqa: BLE001 - RuntimeError or ImportError: no binary here
+        raise MgdepthError(
+            f"no ffmpeg to decode videos ({err}); install imageio-ffmpeg (pip install imageio-ffmpeg) or "
+            "set IMAGEIO_FFMPEG_EXE to an ffmpeg binary."
+        ) from None
+
+
+def ffmpeg_cause(lines: list[str]) -> str:
+    """The one line of ffmpeg's log that names why it failed (no banner, no stream listing, no
+    "Error opening input files" repeating it)."""
+    clean = [re.sub(r"^\[[^\]]*@ ?(0x)?[0-9a-fA-F]+\]\s*", "", ln).strip() for ln in lines if ln.strip()]
+    specific = [
+        ln for ln, raw in zip(clean, [ln for ln in lines if ln.strip()], strict=True)
+        if ln and not raw[:1].isspace() and not ln.startswith(_FFMPEG_GENERIC)
+        and "misdetection possible" not in ln
+    ]
+    cause = specific[0] if specific else (clean[-1] if clean else "no message")
+    cause = cause[:200]
+    if "moov atom not found" in cause:
+        cause += " (the file has no index: the recording was probably interrupted before it was finished)"
+    elif "matches no streams" in cause:
+        cause += " (the file holds no video stream)"
+    return cause
+
+
+class _FfmpegLog(threading.Thread):
+    """Reads ffmpeg's stderr (so it never blocks on a full pipe): the header up to the output video
+    stream, which ``ready`` announces (or the end of the log), then the last lines."""
+
+    def __init__(self, stream):
+        super().__init__(daemon=True)
+        self.stream, self.ready = stream, threading.Event()
+        self.header: list[str] = []
+        self.tail: collections.deque[str] = collections.deque(maxlen=100)
+        self.output_line: str | None = None
+        self.start()
+
+    def _line(self, line: str, in_output: list[bool]) -> None:
+        if self.ready.is_set():
+            self.tail.append(line)
+            return
+        self.header.append(line)
+        if line.lstrip().startswith("Output #"):
+            in_output[0] = True
+        elif in_output[0] and line.lstrip().startswith("Stream") and " Video:" in line:
+            self.output_line = line
+            self.ready.set()
+
+    def run(self) -> None:
+        rest, in_output = b"", [False]
+        try:
+            for chunk in iter(lambda: self.stream.read1(65536), b""):
+                *lines, rest = (rest + chunk).replace(b"\r", b"\n").split(b"\n")
+                for line in lines:
+                    self._line(line.decode("utf-8", "replace"), in_output)
+            if rest:
+                self._line(rest.decode("utf-8", "replace"), in_output)
+        except (OSError, ValueError):  # the pipe broke under us (close() killed ffmpeg)
+            pass
+        finally:
+            self.ready.set()
+            self.stream.close()  # here, not in _stop: closing it there would wait for this read
+
+    def lines(self) -> list[str]:
+        return [*self.header, *self.tail]
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
+    proc.stdout.close()  # stderr is closed by its reader, _FfmpegLog
+
+
+def open_video(path: Path) -> FrameSource:
+    """Frames decoded one at a time by ffmpeg (imageio-ffmpeg's binary), never the whole video in memory.
+
+    mgdepth runs ffmpeg itself rather than through imageio's reader: imageio gives ffmpeg a fixed 10 s
+    to report the streams and then calls the file invalid, which a busy machine exceeds. Here ffmpeg
+    has :func:`ffmpeg_answer_seconds`, and a failure is reported with the one line of its log that
+    names the cause (``-hide_banner``: no version banner)."""
+    require_regular_file(path, "video")  # ffmpeg would wait forever on a FIFO
+    cmd = [_ffmpeg_exe(), "-nostdin", "-hide_banner", "-nostats", "-i", str(path), "-map", "0:v:0",
+           "-f", "image2pipe", "-pix_fmt", "rgb24", "-vcodec", "rawvideo", "-"]  # fmt: skip
+    try:
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    except OSError as err:
+        raise MgdepthError(
+            f"cannot run ffmpeg ({cmd[0]}) to read video {path}: {err.strerror or err}; install "
+            "imageio-ffmpeg or set IMAGEIO_FFMPEG_EXE to a working ffmpeg."
+        ) from None
+    log = _FfmpegLog(proc.stderr)
+    seconds = ffmpeg_answer_seconds()
+    if not log.ready.wait(seconds):
+        _stop(proc)
+        raise MgdepthError(
+            f"ffmpeg did not answer in {seconds:g} s while opening video {path} (it had not reported the "
+            f"video's streams): the machine may be busy or the file slow to read, which says nothing about "
+            f"the video. Rerun, or give ffmpeg longer with {FFMPEG_TIMEOUT_ENV}=600."
+        )
+    if log.output_line is None:  # ffmpeg ended before it started decoding
+        _stop(proc)
+        log.join(5)
+        raise MgdepthError(
+            f"cannot read video {path}: ffmpeg says \"{ffmpeg_cause(log.lines())}\"; expected a video file "
+            "ffmpeg can decode (or give a folder of frames)."
+        )
+    size = re.search(r" (\d+)x(\d+)[, ]", log.output_line)
+    rates = [re.search(r" (\d+(?:\.\d+)?) fps", ln) for ln in log.header if " Video:" in ln]
+    rate = next((float(m.group(1)) for m in rates if m), 0.0)
+    fps = rate if math.isfinite(rate) and rate > 0 else None
+    if size is None or min(int(size.group(1)), int(size.group(2))) < 1:
+        _stop(proc)
+        raise MgdepthError(
+            f"cannot read video {path}: ffmpeg reports no frame size ({log.output_line.strip()[:120]}); "
+            "expected a video file ffmpeg can decode (or give a folder of frames)."
+        )
+    width, height = int(size.group(1)), int(size.group(2))
 
     def frames() -> Iterator[np.ndarray]:
+        nbytes = width * height * 3
         try:
-            for frame in reader:
-                yield np.ascontiguousarray(np.asarray(frame, dtype=np.uint8)[..., :3])
-        except MgdepthError:
-            raise
-        except Exception as err:  # noqa: BLE001 - a decode failure mid-stream
-            raise MgdepthError(f"decoding video {path} failed ({type(err).__name__}: {err}).") from err
+            while True:
+                data = proc.stdout.read(nbytes)
+                if len(data) < nbytes:
+                    break  # the end (a partial last frame is dropped, as imageio does)
+                yield np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3).copy()
+            code = proc.wait()
+            log.join(5)
+            if code != 0:
+                raise MgdepthError(
+                    f"decoding video {path} failed: ffmpeg says \"{ffmpeg_cause(list(log.tail))}\" (exit "
+                    f"{code}); check the file (re-encode or re-copy it), or give a folder of frames."
+                )
+        finally:
+            _stop(proc)
 
     it = frames()
     try:
         first = next(it)
     except StopIteration:
-        reader.close()
-        raise MgdepthError(f"video {path} decodes to no frames; is it a valid video?") from None
-    except MgdepthError:
-        reader.close()
+        raise MgdepthError(
+            f"video {path} decodes to no frames; expected a video with at least one frame (or give a folder "
+            "of frames)."
+        ) from None
+    except BaseException:
+        _stop(proc)
         raise
-    return FrameSource(it, first, fps, total, reader.close)
+    return FrameSource(it, first, fps, None, lambda: (it.close(), _stop(proc)))
 
 
 def open_input(path: Path) -> FrameSource:

@@ -40,6 +40,28 @@ def save_predictions(path: Path, names: Sequence[str], depths: Sequence[np.ndarr
         np.savez(f, depth=stacked, names=np.asarray(list(names), dtype=str), hw=hw)
 
 
+ZIP_MAGIC, NPY_MAGIC = b"PK\x03\x04", b"\x93NUMPY"
+
+
+def _magic(path: Path) -> bytes:
+    """The first 6 bytes of a regular file (b"" for anything else: never block on a FIFO)."""
+    if not path.is_file():
+        return b""
+    try:
+        with open(path, "rb") as f:
+            return f.read(6)
+    except OSError:
+        return b""
+
+
+def _has_member(path: Path, member: str) -> bool:
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return f"{member}.npy" in zf.namelist()
+    except (zipfile.BadZipFile, OSError, ValueError):
+        return True  # let _npz_member say what is wrong with the file
+
+
 def _npz_member(path: Path, member: str) -> np.ndarray:
     """Array ``member`` of an npz; memory-mapped when stored uncompressed (np.savez), so a large
     prediction file is read one image at a time."""
@@ -51,7 +73,7 @@ def _npz_member(path: Path, member: str) -> np.ndarray:
             except KeyError as err:
                 raise MgdepthError(f"{path} has no '{member}' array; keys are {zf.namelist()}") from err
             # The header first: no object, string or absurdly large array, no undecodable member.
-            check_npz_member(zf, info, f"predictions file {path} '{member}'", "biufUO")
+            check_npz_member(zf, info, f"predictions file {path} '{member}'", "biufSUO")
             if info.compress_type != zipfile.ZIP_STORED:
                 with zf.open(info) as f:
                     return np.lib.format.read_array(f, allow_pickle=False)
@@ -98,27 +120,88 @@ class PredictionFile:
             self.depths = self.depths[:, 0]
         if self.depths.ndim != 3:
             raise MgdepthError(f"{path}: 'depth' must be (N,H,W), got shape {self.depths.shape}")
-        names = _npz_member(path, "names")
-        if names.dtype.kind not in ("U", "S") or names.shape != (self.depths.shape[0],):
+        if self.depths.dtype.kind != "f":
             raise MgdepthError(
-                f"{path}: 'names' must be {self.depths.shape[0]} strings, got {names.dtype} {names.shape}"
+                f"predictions file {path}: 'depth' holds {self.depths.dtype} values; expected floating-point "
+                "depths (float32, as --save-predictions writes them). Regenerate the file."
             )
-        self.names = [str(n) for n in np.asarray(names).astype(str)]
+        if min(self.depths.shape[1:]) < 1:
+            raise MgdepthError(
+                f"predictions file {path}: 'depth' has shape {self.depths.shape}, maps without pixels; "
+                "expected (N,H,W) with H and W at least 1. Regenerate the file."
+            )
+        self.names = _names(path, _npz_member(path, "names"), self.depths.shape[0])
         if len(set(self.names)) != len(self.names):
             raise MgdepthError(f"{path}: 'names' has duplicates; each prediction needs its own name")
-        try:
-            self.hw = np.asarray(_npz_member(path, "hw"), dtype=np.int64)
-        except MgdepthError:
-            self.hw = np.tile(self.depths.shape[1:], (len(self.names), 1))
-        if self.hw.shape != (len(self.names), 2):
-            raise MgdepthError(f"{path}: 'hw' must be ({len(self.names)}, 2), got {self.hw.shape}")
+        self.hw = _sizes(path, self.depths.shape, self.names)
 
     def __len__(self) -> int:
         return len(self.names)
 
     def depth(self, i: int) -> np.ndarray:
         h, w = self.hw[i]
-        return np.array(self.depths[i, :h, :w], dtype=np.float32)
+        depth = np.array(self.depths[i, :h, :w], dtype=np.float32)
+        _check_finite(depth, f"predictions file {self.path}: prediction {i} ({self.names[i]!r})", "depths")
+        return depth
+
+
+def _names(path: Path, names: np.ndarray, n: int) -> list[str]:
+    """'names' as str: unicode, or byte strings in UTF-8 (numpy's 'S' arrays)."""
+    if names.dtype.kind not in ("U", "S") or names.shape != (n,):
+        raise MgdepthError(
+            f"predictions file {path}: 'names' must be {n} strings (one per map), got {names.dtype} "
+            f"{names.shape}. Regenerate the file."
+        )
+    if names.dtype.kind == "U":
+        return [str(name) for name in np.asarray(names)]
+    out = []
+    for i, name in enumerate(np.asarray(names)):
+        try:
+            out.append(bytes(name).decode("utf-8"))
+        except UnicodeDecodeError as err:
+            raise MgdepthError(
+                f"predictions file {path}: 'names' entry {i} ({bytes(name)[:60]!r}) is not UTF-8 text "
+                f"({err.reason}); expected the test set's image names. Regenerate the file."
+            ) from None
+    return out
+
+
+def _sizes(path: Path, shape: tuple[int, ...], names: list[str]) -> np.ndarray:
+    """'hw' (N,2) integers: each map's own height and width, from 1 up to the 'depth' array's; absent,
+    every map has the array's size."""
+    n, height, width = shape
+    if not _has_member(path, "hw"):
+        return np.tile([height, width], (n, 1)).astype(np.int64)
+    hw = _npz_member(path, "hw")
+    if hw.dtype.kind not in ("i", "u"):
+        raise MgdepthError(
+            f"predictions file {path}: 'hw' holds {hw.dtype} values; expected integers (int32), each map's "
+            "own height and width. Regenerate the file."
+        )
+    if hw.shape != (n, 2):
+        raise MgdepthError(
+            f"predictions file {path}: 'hw' must be ({n}, 2), one height and width per map, got {hw.shape}"
+        )
+    hw = np.asarray(hw)
+    bad = (hw < 1).any(axis=1) | (hw[:, 0] > height) | (hw[:, 1] > width)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise MgdepthError(
+            f"predictions file {path}: 'hw' of prediction {i} ({names[i]!r}) is {int(hw[i, 0])}x"
+            f"{int(hw[i, 1])} (height x width); expected a size from 1x1 to the 'depth' array's "
+            f"{height}x{width}. Regenerate the file (--save-predictions writes each map's own size)."
+        )
+    return hw.astype(np.int64)
+
+
+def _check_finite(values: np.ndarray, what: str, quantity: str) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        nan = int(np.isnan(values).sum())
+        raise MgdepthError(
+            f"{what} holds {nan} NaN and {int(bad.sum()) - nan} infinite {quantity} of {values.size}; "
+            "expected finite values: the model output or the file is broken. Regenerate the file."
+        )
 
 
 class ArrayPredictions:
@@ -129,6 +212,11 @@ class ArrayPredictions:
     names = None
 
     def __init__(self, path: Path, hold: str | None):
+        if _magic(path)[:4] == ZIP_MAGIC:
+            raise MgdepthError(
+                f"predictions file {path} is an .npz archive (a zip file) named .npy; expected a bare .npy "
+                "array. If --save-predictions wrote it, rename it to .npz (and drop --predictions-hold)."
+            )
         if hold not in ("disparity", "depth"):
             raise MgdepthError(
                 f"{path} is an .npy array without names; say what it holds with --predictions-hold "
@@ -143,9 +231,11 @@ class ArrayPredictions:
             raise MgdepthError(
                 f"predictions file {path} is not a readable .npy of plain numbers ({err})."
             ) from err
+        if not isinstance(maps, np.ndarray):  # a pickle or archive np.load still opened
+            raise MgdepthError(f"predictions file {path} is not a bare .npy array; expected N (H,W) maps.")
         if maps.ndim == 4 and maps.shape[1] == 1:
             maps = maps[:, 0]
-        if maps.ndim != 3 or maps.dtype.kind != "f":
+        if maps.ndim != 3 or maps.dtype.kind != "f" or min(maps.shape[1:]) < 1:
             raise MgdepthError(
                 f"{path} holds {maps.dtype} {maps.shape}; expected N floating-point (H,W) maps (N,H,W)."
             )
@@ -156,16 +246,25 @@ class ArrayPredictions:
 
     def depth(self, i: int) -> np.ndarray:
         m = np.array(self.maps[i], dtype=np.float64)
+        _check_finite(m, f"predictions file {self.path} map {i}", f"{self.hold} values")
         if self.hold == "depth":
             return m
         if not (m > 0).all():
-            raise MgdepthError(f"{self.path} map {i} has disparities <= 0; cannot invert them to depth.")
+            raise MgdepthError(
+                f"{self.path} map {i} has {int((m <= 0).sum())} disparities <= 0 (smallest {m.min():.3g}); "
+                "cannot invert them to depth: expected positive disparities (monodepth2's sigmoid output)."
+            )
         return disparity_to_depth(m)
 
 
 def open_predictions(path: Path, hold: str | None) -> PredictionFile | ArrayPredictions:
     if path.suffix.lower() == ".npy":
         return ArrayPredictions(path, hold)
+    if _magic(path) == NPY_MAGIC:
+        raise MgdepthError(
+            f"predictions file {path} is a bare .npy array, not an .npz archive; rename it to .npy and say "
+            "what it holds with --predictions-hold disparity or depth."
+        )
     if hold is not None:
         raise MgdepthError(
             "--predictions-hold is for an .npy array; mgdepth's .npz files hold depth and name each map."

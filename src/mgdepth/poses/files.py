@@ -36,6 +36,17 @@ ROTATION_TOLERANCE = 1e-3
 # Translations beyond this (metres or network units) are no trajectory: 1e308 would give inf figures.
 MAX_TRANSLATION = 1e8
 QUATERNION_NORM_TOLERANCE = 1e-2
+# A frame index above this is no frame of a sequence (1e19 would wrap to -9223372036854775808 in int64).
+MAX_FRAME_INDEX = 10**9
+# What a column count means, for the hint when a file of one format is read as the other.
+_OTHER_FORMAT = {
+    ("KITTI", 8): "8 numbers a line is a TUM trajectory (t tx ty tz qx qy qz qw), not KITTI: read it as TUM "
+    "(eval-pose --format tum) or convert it",
+    ("TUM", 12): "12 numbers a line is a KITTI pose file, not TUM: read it as KITTI (eval-pose --format "
+    "kitti) or convert it",
+    ("TUM", 13): "13 numbers a line is a KITTI pose file with frame indices, not TUM: read it as KITTI "
+    "(eval-pose --format kitti) or convert it",
+}
 
 
 @dataclass
@@ -79,9 +90,10 @@ def _to_array(
 ) -> np.ndarray:
     first_count = len(rows[0][1])
     if first_count not in columns:
+        other = _OTHER_FORMAT.get((what.split()[0], first_count))
         raise MgdepthError(
             f"{what} file {path} line {rows[0][0]}: {first_count} numbers, expected "
-            f"{' or '.join(map(str, columns))}."
+            f"{' or '.join(map(str, columns))}" + (f"; {other}." if other else ".")
         )
     for number, tokens in rows:
         if len(tokens) != first_count:
@@ -159,11 +171,13 @@ def read_kitti_poses(path: str | os.PathLike, rotation_tolerance: float = ROTATI
     indices = None
     if values.shape[1] == 13:
         raw = values[:, 0]
-        if np.any(raw != np.round(raw)) or np.any(raw < 0):
-            row = int(np.argmax((raw != np.round(raw)) | (raw < 0)))
+        bad = (raw != np.round(raw)) | (raw < 0) | (raw > MAX_FRAME_INDEX)
+        if bad.any():  # checked before the int64 cast, which would wrap 1e19 with a numpy warning
+            row = int(np.argmax(bad))
             raise MgdepthError(
                 f"KITTI pose file {path} line {numbers[row]}: frame index {float(raw[row])!r} is not a "
-                "non-negative integer."
+                f"non-negative integer up to {MAX_FRAME_INDEX}; fix the file: the first of 13 columns must "
+                "be the frame's number in the sequence."
             )
         indices = raw.astype(np.int64)
         steps = np.diff(indices)
@@ -295,15 +309,20 @@ def read_tum_trajectory(
 
 
 def read_kitti_times(path: str | os.PathLike) -> np.ndarray:
-    """A KITTI ``times.txt``: one timestamp (seconds) a frame, non-decreasing -> (N,) float64."""
+    """A KITTI ``times.txt``: one timestamp (seconds) a frame, strictly increasing -> (N,) float64.
+    Two frames of one camera are never taken at the same instant; equal stamps would give a TUM
+    trajectory whose poses no timestamp tells apart."""
     path = Path(path)
     rows = _read_rows(path, "KITTI times")
     stamps = _to_array(path, rows, (1,), "KITTI times")[:, 0]
-    bad = np.flatnonzero(np.diff(stamps) < 0)
+    bad = np.flatnonzero(np.diff(stamps) <= 0)
     if bad.size:
+        i = int(bad[0]) + 1
+        how = "repeats" if stamps[i] == stamps[i - 1] else "is before"
         raise MgdepthError(
-            f"KITTI times file {path} line {rows[bad[0] + 1][0]}: the time goes backwards; one stamp a "
-            "frame, in frame order."
+            f"KITTI times file {path} line {rows[i][0]}: stamp {float(stamps[i])!r} {how} the previous one "
+            f"({float(stamps[i - 1])!r}); expected one stamp a frame, strictly increasing, in frame order "
+            "(use the sequence's own times.txt)."
         )
     return stamps
 
