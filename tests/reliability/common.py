@@ -456,7 +456,8 @@ def _rewrite_manifest(folder: Path, name: str) -> None:
     from mgdepth import checkpoint as ckpt
 
     manifest = json.loads((folder / ckpt.MANIFEST_FILE).read_text())
-    manifest["files"][name] = {"bytes": (folder / name).stat().st_size, "sha256": ckpt.file_sha256(folder / name)}
+    file = folder / name
+    manifest["files"][name] = {"bytes": file.stat().st_size, "sha256": ckpt.file_sha256(file)}
     (folder / ckpt.MANIFEST_FILE).write_text(json.dumps(manifest))
 
 

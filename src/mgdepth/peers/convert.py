@@ -17,7 +17,7 @@ from typing import Any
 
 import torch
 
-from mgdepth.checkpoint import Progress, file_sha256, save_checkpoint
+from mgdepth.checkpoint import MANIFEST_FILE, STATE_FILE, WEIGHTS_FILE, Progress, file_sha256, save_checkpoint
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
 from mgdepth.networks import Networks, build_networks
@@ -86,8 +86,6 @@ def check_out(out: str | Path) -> Path:
     """``out`` if a checkpoint may be written there: a new path, an empty folder or a checkpoint folder
     (replaced). Any other existing path is refused: the swap that publishes a checkpoint deletes the
     folder it replaces, and with it every file the user kept there."""
-    from mgdepth.checkpoint import MANIFEST_FILE, STATE_FILE, WEIGHTS_FILE
-
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise MgdepthError(f"--out {out} exists and is not a folder; choose a new checkpoint folder.")
