@@ -125,6 +125,14 @@ def describe(
     return {**common, **_pose_description(cfg, height, width, with_masks)}
 
 
+# What each Config.depth_input_norm does to the [0, 1] input (networks/depth.py INPUT_NORMS).
+_DEPTH_NORMS = {
+    "imagenet": "(image - ImageNet mean) / ImageNet std",
+    "sc": "(image - 0.45) / 0.225",
+    "none": "none",
+}
+
+
 def _depth_description(cfg: Config, height: int, width: int) -> dict[str, Any]:
     """The DepthNet graph: its image input, its disparity output."""
     return {
@@ -138,7 +146,7 @@ def _depth_description(cfg: Config, height: int, width: int) -> dict[str, Any]:
                 "range": [0.0, 1.0],
             }
         ],
-        "normalisation": "inside the graph: (image - ImageNet mean) / ImageNet std; feed RGB / 255",
+        "normalisation": f"inside the graph: {_DEPTH_NORMS[cfg.depth_input_norm]}; feed RGB / 255",
         "outputs": [
             {
                 "name": "disparity",
@@ -175,7 +183,9 @@ def _pose_description(cfg: Config, height: int, width: int, with_masks: bool) ->
                 "meaning": "the other frames of the snippet in temporal order",
             },
         ],
-        "normalisation": "inside the graph: (x - 0.5) / 0.5",
+        "normalisation": "inside the graph: " + (
+            "(x - 0.45) / 0.225" if cfg.pose_encoder == "resnet18" else "(x - 0.5) / 0.5"
+        ),
         "outputs": _pose_outputs(cfg, height, width, with_masks),
     }
 
@@ -187,9 +197,11 @@ def _pose_outputs(cfg: Config, height: int, width: int, with_masks: bool) -> lis
             "name": "poses",
             "shape": ["batch", sources, 6],
             "dtype": "float32",
-            "meaning": "(tx, ty, tz, rx, ry, rz) of T_target->source for each source; rotation "
-            f"{cfg.rotation_mode} (euler: R = Rx @ Ry @ Rz, radians); translation in the "
-            "depth network's scale; mgdepth.geometry.pose_vec_to_mat builds the 4x4",
+            "meaning": "(tx, ty, tz, r1, r2, r3) of T_target->source for each source; rotation "
+            + ("Euler (rx, ry, rz), R = Rx @ Ry @ Rz, radians" if cfg.rotation_mode == "euler"
+               else "axis-angle (Rodrigues), radians")
+            + "; translation in the depth network's scale; mgdepth.geometry.pose_vec_to_mat builds the "
+            f"4x4 (rotation_mode={cfg.rotation_mode})",
         }
     ]
     if with_masks:
