@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import json
 import logging
 import math
 import re
@@ -19,7 +18,7 @@ from typing import Any
 
 from mgdepth.errors import MgdepthError
 from mgdepth.limits import LIMITS
-from mgdepth.safe_paths import MAX_CONFIG_BYTES, read_regular_text, shown
+from mgdepth.safe_paths import MAX_CONFIG_BYTES, parse_json, parse_yaml, read_regular_text, shown
 
 log = logging.getLogger(__name__)
 
@@ -626,22 +625,17 @@ def preset(name: str) -> Config:
 
 def load_config_file(path: str | Path) -> Config:
     """YAML or JSON mapping of config keys; an optional ``preset:`` key names the base preset."""
-    import yaml
-
     path = Path(path)
     try:
         text = read_regular_text(path, "config file", MAX_CONFIG_BYTES)  # no FIFO, no /dev/zero
     except (OSError, UnicodeDecodeError) as err:
         raise MgdepthError(f"cannot read config file {path}: {err}") from err
-    try:
-        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
-    except (yaml.YAMLError, ValueError, TypeError, RecursionError) as err:
-        # ValueError: JSON syntax, or a YAML scalar the loader cannot build (!!int x, 2001-13-01);
-        # RecursionError: absurdly deep nesting.
-        kind = "JSON" if path.suffix == ".json" else "YAML"
-        raise MgdepthError(
-            f"config file {path} is not valid {kind} ({err}); fix it or use a preset."
-        ) from None
+    # Both refuse a key given twice (the parsers keep the last one silently), YAML aliases and deep nesting.
+    advice = "fix it or use a preset"
+    if path.suffix == ".json":
+        data = parse_json(text, f"config file {path}", advice, finite=False)  # NaN: named by its key below
+    else:
+        data = parse_yaml(text, f"config file {path}", advice=advice)
     if data is None:
         data = {}
     if not isinstance(data, dict) or not all(isinstance(k, str) for k in data):

@@ -112,7 +112,7 @@ def read_regular_bytes(path: PathLike, what: str = "file", max_bytes: int = MAX_
         if info.st_size > max_bytes:
             raise MgdepthError(
                 f"{what} {path} is {info.st_size} bytes, above the {max_bytes} byte limit for this kind "
-                "of file; is it the right file?"
+                "of file; check that it is the right file."
             )
         data = f.read(max_bytes + 1)  # a file growing while read stops at the limit too
     if len(data) > max_bytes:
@@ -333,18 +333,102 @@ def _no_constant(name: str) -> float:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
-def parse_json(text: str | bytes, what: str) -> object:
+def _duplicate_key(what: str, key: object, where: str = "") -> MgdepthError:
+    return MgdepthError(
+        f"{what}: the key {shown(key)} appears twice{where}; a parser would silently keep only one of "
+        "the values. Remove one of them."
+    )
+
+
+def _unique_pairs(what: str):
+    def hook(pairs: list[tuple[str, object]]) -> dict:
+        out: dict = {}
+        for key, value in pairs:
+            if key in out:
+                raise _duplicate_key(what, key)
+            out[key] = value
+        return out
+
+    return hook
+
+
+def parse_json(
+    text: str | bytes, what: str, advice: str = "delete or regenerate it", finite: bool = True
+) -> object:
     """``json.loads`` that refuses what Python's json accepts but JSON does not (``NaN``, ``Infinity``),
-    numbers that overflow to infinity (``1e999``) and nesting deep enough to exhaust the stack."""
+    numbers that overflow to infinity (``1e999``), a key given twice in one object (json keeps the last
+    silently) and nesting deep enough to exhaust the stack. ``finite=False`` lets non-finite numbers
+    through, for a caller that names the key holding one (the config)."""
     import json
 
     try:
-        return json.loads(text, parse_float=_finite_float, parse_constant=_no_constant)
+        hook = _unique_pairs(what)
+        if not finite:
+            return json.loads(text, object_pairs_hook=hook)
+        return json.loads(text, parse_float=_finite_float, parse_constant=_no_constant,
+                          object_pairs_hook=hook)
     except RecursionError:
         reason = "it is nested too deeply to be a real file"
     except ValueError as err:  # JSONDecodeError, a non-finite number, bad UTF-8
         reason = shown(str(err))
-    raise MgdepthError(f"{what} is not valid JSON ({reason}); delete or regenerate it.")
+    raise MgdepthError(f"{what} is not valid JSON ({reason}); {advice}.")
+
+
+def parse_yaml(
+    text: str, what: str, constructors: Mapping[str, object] | None = None, advice: str = "fix it"
+) -> object:
+    """YAML read with :class:`yaml.SafeLoader` (no tags that build objects) that also refuses anchors and
+    aliases (``&a`` / ``*a``: an alias bomb of a few hundred bytes expands to 10^9 values), a key given
+    twice in one mapping (YAML keeps the last silently) and nesting deep enough to exhaust the stack.
+    ``constructors`` maps extra tags to SafeLoader constructors (OpenCV's ``!!opencv-matrix``). Every
+    problem is an :class:`MgdepthError` naming ``what`` and the line."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+                kind = "alias" if isinstance(event, yaml.AliasEvent) else "anchor"
+                raise MgdepthError(
+                    f"{what} line {event.start_mark.line + 1}: YAML {kind}s (&name, *name) are not accepted "
+                    "(a few of them can expand into billions of values); write the values out."
+                )
+            return super().compose_node(parent, index)
+
+        def construct_mapping(self, node, deep=False):
+            if isinstance(node, yaml.MappingNode):
+                seen: dict = {}
+                for key_node, _ in node.value:
+                    line = key_node.start_mark.line + 1
+                    if key_node.tag == "tag:yaml.org,2002:merge":
+                        raise MgdepthError(f"{what} line {line}: YAML merge keys (<<) are not accepted; "
+                                           "write the keys out.")
+                    key = self.construct_object(key_node, deep=True)
+                    try:
+                        first = seen.get(key)
+                    except TypeError:
+                        raise MgdepthError(
+                            f"{what} line {line}: a mapping key must be a plain value, not {shown(key)}."
+                        ) from None
+                    if first is not None:
+                        raise _duplicate_key(what, key, f" (lines {first} and {line})")
+                    seen[key] = line
+            return super().construct_mapping(node, deep)
+
+    for tag, constructor in (constructors or {}).items():
+        Loader.add_constructor(tag, constructor)
+    try:
+        return yaml.load(text, Loader=Loader)  # noqa: S506 - a SafeLoader subclass
+    except RecursionError:
+        reason = "it is nested too deeply to be a real file"
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        reason = where + " ".join(str(err.problem or err.context or "a syntax error")[:300].split())
+    except (yaml.YAMLError, ValueError, TypeError, OverflowError) as err:
+        # ValueError: a scalar the loader cannot build (!!int x, 2001-13-01, an int of > 4300 digits)
+        reason = " ".join(str(err)[:300].split())
+    raise MgdepthError(f"{what} is not valid YAML ({reason}); {advice}.")
 
 
 def read_json(path: PathLike, what: str = "JSON file", max_bytes: int = MAX_CONFIG_BYTES) -> object:

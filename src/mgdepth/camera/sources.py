@@ -22,7 +22,6 @@ A calibration made at another resolution with the same aspect ratio is rescaled 
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass, field, replace
@@ -33,6 +32,14 @@ import numpy as np
 from mgdepth.camera.cam_txt import read_intrinsics
 from mgdepth.errors import MgdepthError
 from mgdepth.limits import MIN_FOCAL
+from mgdepth.safe_paths import (
+    MAX_CONFIG_BYTES,
+    MAX_TEXT_BYTES,
+    parse_json,
+    parse_yaml,
+    read_regular_text,
+    shown,
+)
 
 DIAGONAL_35MM = math.hypot(36.0, 24.0)  # 43.27 mm
 EXIF_IFD = 0x8769
@@ -154,96 +161,162 @@ def fov_camera(hfov_deg: float, hw: tuple[int, int]) -> Camera:
     return Camera(_matrix(f, f, (w - 1) / 2, (h - 1) / 2), f"--hfov {hfov_deg:g} deg", hw=(h, w))
 
 
-def _yaml_load(text: str, path: Path):
-    import yaml
+# A calibration's image side and its matrices' number of values: far above any real camera, low enough that
+# a typo (an extra digit, 1e9) or a hostile file is one clear error.
+MAX_CALIBRATION_SIDE = 100_000
+MAX_CALIBRATION_VALUES = 64
+_OPENCV_TAG = "tag:yaml.org,2002:opencv-matrix"
 
-    class Loader(yaml.SafeLoader):
-        pass
 
-    def opencv_matrix(loader, node):
-        return loader.construct_mapping(node, deep=True)
+def _opencv_matrix(loader, node):
+    return loader.construct_mapping(node, deep=True)
 
-    Loader.add_constructor("tag:yaml.org,2002:opencv-matrix", opencv_matrix)
-    # cv::FileStorage writes "%YAML:1.0" (PyYAML wants "%YAML 1.0") and "!!opencv-matrix" tags.
-    text = re.sub(r"^%YAML:1\.0\s*$", "", text, flags=re.MULTILINE).lstrip("-\n ")
+
+def _load_calibration(path: Path, where: str):
+    """The calibration file's mapping: read guarded (regular file, 1 MiB), YAML without aliases, anchors or
+    duplicate keys (``!!opencv-matrix`` tags allowed), or JSON without duplicate keys or non-finite
+    numbers."""
     try:
-        return yaml.load(text, Loader=Loader)  # noqa: S506 - SafeLoader subclass, one mapping constructor
-    except yaml.YAMLError as err:
-        raise MgdepthError(f"calibration file {path} is not valid YAML ({err}).") from None
+        text = read_regular_text(path, "calibration file", MAX_CONFIG_BYTES)  # no FIFO, no /dev/zero, bounded
+    except FileNotFoundError:
+        raise MgdepthError(f"{where} does not exist; check the path given to --calibration.") from None
+    except (OSError, UnicodeDecodeError) as err:
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)[:200]
+        raise MgdepthError(f"cannot read {where} ({reason}); give an OpenCV YAML or JSON file.") from None
+    if Path(path).suffix.lower() == ".json":
+        data = parse_json(text, where, "give an OpenCV calibration as JSON or YAML")
+    else:
+        # cv::FileStorage writes "%YAML:1.0" (PyYAML wants "%YAML 1.0") and "!!opencv-matrix" tags.
+        text = re.sub(r"^%YAML:1\.0\s*$", "", text, flags=re.MULTILINE).lstrip("-\n ")
+        data = parse_yaml(text, where, {_OPENCV_TAG: _opencv_matrix}, "fix the file")
+    if not isinstance(data, dict):
+        raise MgdepthError(f"{where} must hold a mapping of names to values, not {shown(data)}.")
+    return data
 
 
-def _lookup(data: dict, names: tuple[str, ...]):
-    lowered = {str(k).lower(): v for k, v in data.items()}
+def _lookup(data: dict, names: tuple[str, ...], where: str):
+    """The value of the first of ``names`` (case-insensitive) in ``data``; a name spelled twice in other
+    cases (``K`` and ``k``) is ambiguous."""
+    lowered: dict[str, object] = {}
+    for key, value in data.items():
+        low = str(key).lower()
+        if low in lowered and low in (n.lower() for n in names):
+            raise MgdepthError(
+                f"{where}: the key {shown(low)} is given twice (in other cases); remove one of them."
+            )
+        lowered[low] = value
     for name in names:
         if name.lower() in lowered:
             return lowered[name.lower()]
     return None
 
 
+def _number(value, where: str, integer: bool = False) -> float | int:
+    """A finite number (an integer where ``integer``) of a calibration file, or one clear error."""
+    kind = "an integer" if integer else "a finite number"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise MgdepthError(f"{where} must be {kind}, not {shown(value)}.")
+    if isinstance(value, int) and value.bit_length() > 63:
+        raise MgdepthError(f"{where} must be {kind} of sane size, not {shown(value)}.")
+    if not math.isfinite(value):
+        raise MgdepthError(f"{where} must be {kind}, not {value}.")
+    if integer:
+        if isinstance(value, float) and not value.is_integer():
+            raise MgdepthError(f"{where} must be an integer, not {value!r}.")
+        return int(value)
+    return float(value)
+
+
+def _numbers(value, where: str) -> np.ndarray:
+    """A flat list of numbers, or a list of rows of equal length (a matrix), as float64."""
+    if not isinstance(value, list | tuple):
+        raise MgdepthError(f"{where} must be a list of numbers, not {shown(value)}.")
+    if len(value) > MAX_CALIBRATION_VALUES:
+        raise MgdepthError(f"{where} has {len(value)} values; a calibration matrix has at most "
+                           f"{MAX_CALIBRATION_VALUES}. Check that it is the right file.")
+    if value and all(isinstance(v, list | tuple) for v in value):
+        lengths = {len(v) for v in value}
+        if len(lengths) != 1:
+            raise MgdepthError(f"{where} has rows of different lengths ({sorted(lengths)}); a matrix "
+                               "needs rows of equal length.")
+        rows = [[_number(x, f"{where} row {i + 1} value {j + 1}") for j, x in enumerate(r)] for i, r in
+                enumerate(value)]
+        return np.asarray(rows, dtype=np.float64)
+    return np.asarray([_number(x, f"{where} value {i + 1}") for i, x in enumerate(value)], dtype=np.float64)
+
+
 def _as_array(value, where: str) -> np.ndarray:
     if isinstance(value, dict):  # opencv-matrix / ROS: {rows, cols, data}
         data = value.get("data")
         if data is None:
-            raise MgdepthError(f"{where} has no 'data' list")
-        arr = np.asarray(data, dtype=np.float64)
+            raise MgdepthError(f"{where} has no 'data' list; an OpenCV matrix is {{rows, cols, data}}.")
+        arr = _numbers(data, f"{where} 'data'").reshape(-1)
         rows, cols = value.get("rows"), value.get("cols")
-        if rows is not None and cols is not None:
-            if int(rows) * int(cols) != arr.size:
-                raise MgdepthError(f"{where}: rows x cols = {rows}x{cols} but {arr.size} values")
-            arr = arr.reshape(int(rows), int(cols))
+        if rows is not None or cols is not None:
+            if rows is None or cols is None:
+                raise MgdepthError(f"{where} gives only one of 'rows' and 'cols'; give both, or neither.")
+            rows = _number(rows, f"{where} 'rows'", integer=True)
+            cols = _number(cols, f"{where} 'cols'", integer=True)
+            if rows < 1 or cols < 1 or rows * cols != arr.size:
+                raise MgdepthError(f"{where}: rows x cols = {rows}x{cols}, but 'data' holds {arr.size} "
+                                   "values; they must agree.")
+            arr = arr.reshape(rows, cols)
         return arr
-    try:
-        return np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise MgdepthError(f"{where} is not a list of numbers: {value!r}") from None
+    return _numbers(value, where)
+
+
+def _image_size(data: dict, where: str) -> tuple[int, int] | None:
+    """(H, W) from ``image_width``/``image_height`` (or ``width``/``height``), else ``image_size`` [W, H]."""
+    w, h = _lookup(data, ("image_width", "width"), where), _lookup(data, ("image_height", "height"), where)
+    if w is not None or h is not None:
+        if w is None or h is None:
+            raise MgdepthError(f"{where} gives only one of image_width and image_height; give both.")
+        w = _number(w, f"{where}: image_width", integer=True)
+        h = _number(h, f"{where}: image_height", integer=True)
+    else:
+        size = _lookup(data, ("image_size", "imageSize"), where)
+        if size is None:
+            return None
+        values = _as_array(size, f"{where}: image_size").reshape(-1)
+        if values.size != 2:
+            raise MgdepthError(f"{where}: image_size must be 2 values [width, height], got {values.size}.")
+        w, h = (_number(float(v), f"{where}: image_size", integer=True) for v in values)
+    if not (1 <= w <= MAX_CALIBRATION_SIDE and 1 <= h <= MAX_CALIBRATION_SIDE):
+        raise MgdepthError(f"{where}: image size {w}x{h} must be 1 to {MAX_CALIBRATION_SIDE} pixels a side.")
+    return (h, w)
 
 
 def read_opencv_calibration(path: Path) -> Camera:
     """A camera from an OpenCV-style calibration file (YAML or JSON; see the module docstring)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise MgdepthError(f"cannot read calibration file {path} ({err}).") from None
-    if Path(path).suffix.lower() == ".json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as err:
-            raise MgdepthError(f"calibration file {path} is not valid JSON ({err}).") from None
-    else:
-        data = _yaml_load(text, path)
-    if not isinstance(data, dict):
-        raise MgdepthError(f"calibration file {path} must hold a mapping of names to values.")
     where = f"calibration file {path}"
-    K_value = _lookup(data, ("camera_matrix", "cameraMatrix", "K", "intrinsic_matrix", "M"))
+    data = _load_calibration(Path(path), where)
+    K_value = _lookup(data, ("camera_matrix", "cameraMatrix", "K", "intrinsic_matrix", "M"), where)
     if K_value is None:
+        keys = [shown(str(k), 40) for k in list(data)[:20]]
         raise MgdepthError(
-            f"{where} has no camera matrix (camera_matrix, cameraMatrix or K); keys: {sorted(map(str, data))}"
+            f"{where} has no camera matrix (camera_matrix, cameraMatrix or K); keys: {', '.join(keys)}"
         )
     K_array = _as_array(K_value, f"{where}: camera matrix")
     if K_array.size != 9:
         raise MgdepthError(f"{where}: the camera matrix has {K_array.size} values; expected 9 (3x3).")
     K = checked_K(K_array.reshape(3, 3), where)
-    model_name = str(_lookup(data, ("distortion_model", "model")) or "radtan").lower()
+    model_value = _lookup(data, ("distortion_model", "model"), where)
+    if model_value is not None and not isinstance(model_value, str):
+        raise MgdepthError(f"{where}: distortion_model must be a name (plumb_bob, fisheye), not "
+                           f"{shown(model_value)}.")
+    model_name = (model_value or "radtan").lower()
     model = "fisheye" if model_name in ("fisheye", "equidistant", "kannala_brandt") else "radtan"
     if model_name not in ("fisheye", "equidistant", "kannala_brandt", "radtan", "plumb_bob", "pinhole"):
         raise MgdepthError(
-            f"{where}: distortion model {model_name!r} is not supported; use plumb_bob/radtan or "
+            f"{where}: distortion model {shown(model_name)} is not supported; use plumb_bob/radtan or "
             "fisheye/equidistant."
         )
     d_value = _lookup(
-        data, ("distortion_coefficients", "dist_coeffs", "distCoeffs", "distortion", "D", "dist")
+        data, ("distortion_coefficients", "dist_coeffs", "distCoeffs", "distortion", "D", "dist"), where
     )
-    distortion = _distortion(np.zeros(1) if d_value is None else _as_array(d_value, where), model, where)
-    w, h = _lookup(data, ("image_width", "width")), _lookup(data, ("image_height", "height"))
-    size = _lookup(data, ("image_size", "imageSize"))
-    if (w is None or h is None) and size is not None:
-        w, h = (int(v) for v in _as_array(size, where).reshape(-1)[:2])
-    hw = None
-    if w is not None and h is not None:
-        if int(w) < 1 or int(h) < 1:
-            raise MgdepthError(f"{where}: image size {w}x{h} must be positive")
-        hw = (int(h), int(w))
-    return Camera(K, f"OpenCV calibration {path}", hw, model, distortion)
+    coefficients = np.zeros(1) if d_value is None else _as_array(d_value, f"{where}: distortion coefficients")
+    distortion = _distortion(coefficients, model, where)
+    return Camera(K, f"OpenCV calibration {path}", _image_size(data, where), model, distortion)
 
 
 # COLMAP model -> (parameter names, our distortion model)
@@ -262,22 +335,46 @@ _COLMAP_MODELS = {
 def read_colmap_cameras(path: Path, camera_id: int | None = None) -> Camera:
     """A camera of a COLMAP ``cameras.txt`` (``CAMERA_ID MODEL WIDTH HEIGHT PARAMS...`` a line);
     ``camera_id`` picks one when the file holds several."""
+    what = f"COLMAP cameras file {path}"
     try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
+        lines = read_regular_text(path, "COLMAP cameras file", MAX_TEXT_BYTES).splitlines()  # no FIFO
+    except FileNotFoundError:
+        raise MgdepthError(f"{what} does not exist; check the path given to --colmap.") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise MgdepthError(f"cannot read COLMAP cameras file {path} ({err}).") from None
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)[:200]
+        raise MgdepthError(f"cannot read {what} ({reason}); give COLMAP's cameras.txt.") from None
     cameras = {}
     for number, line in enumerate(lines, 1):
         tokens = line.split("#", 1)[0].replace(",", " ").split()
         if not tokens:
             continue
+        at = f"{path} line {number}"
         try:
             cid, model, width, height = int(tokens[0]), tokens[1].upper(), int(tokens[2]), int(tokens[3])
             params = [float(t) for t in tokens[4:]]
         except (ValueError, IndexError):
             raise MgdepthError(
-                f"{path} line {number} is not 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...': {line.strip()!r}"
+                f"{at} is not 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...': expected integers, then numbers, got "
+                f"{shown(line.strip())}"
             ) from None
+        if not (0 <= cid < 2**63):
+            raise MgdepthError(f"{at}: the camera id {shown(cid)} must be an integer from 0 to 2^63 - 1.")
+        if not (1 <= width <= MAX_CALIBRATION_SIDE and 1 <= height <= MAX_CALIBRATION_SIDE):
+            raise MgdepthError(
+                f"{at}: the image size (WIDTH {shown(width, 40)}, HEIGHT {shown(height, 40)}) must be 1 to "
+                f"{MAX_CALIBRATION_SIDE} pixels a side."
+            )
+        names = _COLMAP_MODELS.get(model, ("",))[0].split()
+        for i, (token, value) in enumerate(zip(tokens[4:], params, strict=True)):
+            if not math.isfinite(value):
+                name = f"parameter {names[i]}" if i < len(names) else f"parameter {i + 1}"
+                raise MgdepthError(f"{at}: {model} {name} is {shown(token, 40)}; it must be a finite number.")
+        if len(params) > MAX_CALIBRATION_VALUES:
+            raise MgdepthError(f"{at} has {len(params)} parameters; no COLMAP model has more than 12.")
+        if cid in cameras:
+            raise MgdepthError(
+                f"{path} lists camera {cid} twice (lines {cameras[cid][4]} and {number}); remove one of them."
+            )
         cameras[cid] = (model, width, height, params, number)
     if not cameras:
         raise MgdepthError(f"COLMAP cameras file {path} lists no camera.")
@@ -309,8 +406,6 @@ def read_colmap_cameras(path: Path, camera_id: int | None = None) -> Camera:
         coeffs = [p.get(k, 0.0) for k in ("k1", "k2", "k3", "k4")]
     else:
         coeffs = [p.get(k, 0.0) for k in ("k1", "k2", "p1", "p2")] + [0.0]
-    if width < 1 or height < 1:
-        raise MgdepthError(f"{path} line {number}: image size {width}x{height} must be positive.")
     where = f"COLMAP {path} camera {camera_id} ({model})"
     return Camera(K, where, (height, width), dist_model, _distortion(coeffs, dist_model, where))
 
