@@ -55,7 +55,7 @@ def row_silent_int32_tiff(tmp, shared):
 def row_silent_nan_weights(tmp, shared):
     from safetensors.torch import load_file, save_file
 
-    from mgdepth.checkpoint import _sha256, read_weights
+    from mgdepth.checkpoint import file_sha256, read_weights
 
     folder = _copy_checkpoint(shared, tmp / "ckpt")
     weights = folder / "model.safetensors"
@@ -66,7 +66,7 @@ def row_silent_nan_weights(tmp, shared):
     _write_manifest(
         folder,
         lambda m: m["files"].update(
-            {"model.safetensors": {"bytes": weights.stat().st_size, "sha256": _sha256(weights)}}
+            {"model.safetensors": {"bytes": weights.stat().st_size, "sha256": file_sha256(weights)}}
         ),
     )
     return Scenario(
