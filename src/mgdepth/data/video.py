@@ -205,24 +205,21 @@ def _stop(proc: subprocess.Popen) -> None:
     proc.stdout.close()  # stderr is closed by its reader, _FfmpegLog
 
 
-def open_video(path: Path) -> FrameSource:
-    """Frames decoded one at a time by ffmpeg (imageio-ffmpeg's binary), never the whole video in memory.
-
-    mgdepth runs ffmpeg itself rather than through imageio's reader: imageio gives ffmpeg a fixed 10 s
-    to report the streams and then calls the file invalid, which a busy machine exceeds. Here ffmpeg
-    has :func:`ffmpeg_answer_seconds`, and a failure is reported with the one line of its log that
-    names the cause (``-hide_banner``: no version banner)."""
-    require_regular_file(path, "video")  # ffmpeg would wait forever on a FIFO
+def _start_ffmpeg(path: Path) -> subprocess.Popen:
+    """Start ffmpeg decoding the first video stream of ``path`` to raw RGB on its stdout."""
     cmd = [_ffmpeg_exe(), "-nostdin", "-hide_banner", "-nostats", "-i", str(path), "-map", "0:v:0",
            "-f", "image2pipe", "-pix_fmt", "rgb24", "-vcodec", "rawvideo", "-"]  # fmt: skip
     try:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     except OSError as err:
         raise MgdepthError(
             f"cannot run ffmpeg ({cmd[0]}) to read video {path}: {err.strerror or err}; install "
             "imageio-ffmpeg or set IMAGEIO_FFMPEG_EXE to a working ffmpeg."
         ) from None
-    log = _FfmpegLog(proc.stderr)
+
+
+def _await_output_stream(proc: subprocess.Popen, log: _FfmpegLog, path: Path) -> str:
+    """Wait for ffmpeg to report its output video stream; return that line (or stop it and raise)."""
     seconds = ffmpeg_answer_seconds()
     if not log.ready.wait(seconds):
         _stop(proc)
@@ -238,39 +235,54 @@ def open_video(path: Path) -> FrameSource:
             f"cannot read video {path}: ffmpeg says \"{ffmpeg_cause(log.lines())}\"; expected a video file "
             "ffmpeg can decode (or give a folder of frames)."
         )
-    size = re.search(r" (\d+)x(\d+)[, ]", log.output_line)
-    rates = [re.search(r" (\d+(?:\.\d+)?) fps", ln) for ln in log.header if " Video:" in ln]
+    return log.output_line
+
+
+def _header_fps(header: list[str]) -> float | None:
+    """The input video's frame rate from ffmpeg's stream lines, or None when unknown."""
+    rates = [re.search(r" (\d+(?:\.\d+)?) fps", ln) for ln in header if " Video:" in ln]
     rate = next((float(m.group(1)) for m in rates if m), 0.0)
-    fps = rate if math.isfinite(rate) and rate > 0 else None
+    return rate if math.isfinite(rate) and rate > 0 else None
+
+
+def _output_size(proc: subprocess.Popen, output_line: str, path: Path) -> tuple[int, int]:
+    """(width, height) of the decoded frames from ffmpeg's output stream line (or stop it and raise)."""
+    size = re.search(r" (\d+)x(\d+)[, ]", output_line)
     if size is None or min(int(size.group(1)), int(size.group(2))) < 1:
         _stop(proc)
         raise MgdepthError(
-            f"cannot read video {path}: ffmpeg reports no frame size ({log.output_line.strip()[:120]}); "
+            f"cannot read video {path}: ffmpeg reports no frame size ({output_line.strip()[:120]}); "
             "expected a video file ffmpeg can decode (or give a folder of frames)."
         )
-    width, height = int(size.group(1)), int(size.group(2))
+    return int(size.group(1)), int(size.group(2))
 
-    def frames() -> Iterator[np.ndarray]:
-        nbytes = width * height * 3
-        try:
-            while True:
-                data = proc.stdout.read(nbytes)
-                if len(data) < nbytes:
-                    break  # the end (a partial last frame is dropped, as imageio does)
-                yield np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3).copy()
-            code = proc.wait()
-            log.join(5)
-            if code != 0:
-                raise MgdepthError(
-                    f"decoding video {path} failed: ffmpeg says \"{ffmpeg_cause(list(log.tail))}\" (exit "
-                    f"{code}); check the file (re-encode or re-copy it), or give a folder of frames."
-                )
-        finally:
-            _stop(proc)
 
-    it = frames()
+def _decoded_frames(
+    proc: subprocess.Popen, log: _FfmpegLog, path: Path, width: int, height: int
+) -> Iterator[np.ndarray]:
+    """The frames ffmpeg writes to its stdout; raises if it then exits with an error."""
+    nbytes = width * height * 3
     try:
-        first = next(it)
+        while True:
+            data = proc.stdout.read(nbytes)
+            if len(data) < nbytes:
+                break  # the end (a partial last frame is dropped, as imageio does)
+            yield np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3).copy()
+        code = proc.wait()
+        log.join(5)
+        if code != 0:
+            raise MgdepthError(
+                f"decoding video {path} failed: ffmpeg says \"{ffmpeg_cause(list(log.tail))}\" (exit "
+                f"{code}); check the file (re-encode or re-copy it), or give a folder of frames."
+            )
+    finally:
+        _stop(proc)
+
+
+def _first_frame(it: Iterator[np.ndarray], proc: subprocess.Popen, path: Path) -> np.ndarray:
+    """Take the first decoded frame; a video with none is an error."""
+    try:
+        return next(it)
     except StopIteration:
         raise MgdepthError(
             f"video {path} decodes to no frames; expected a video with at least one frame (or give a folder "
@@ -279,6 +291,23 @@ def open_video(path: Path) -> FrameSource:
     except BaseException:
         _stop(proc)
         raise
+
+
+def open_video(path: Path) -> FrameSource:
+    """Frames decoded one at a time by ffmpeg (imageio-ffmpeg's binary), never the whole video in memory.
+
+    mgdepth runs ffmpeg itself rather than through imageio's reader: imageio gives ffmpeg a fixed 10 s
+    to report the streams and then calls the file invalid, which a busy machine exceeds. Here ffmpeg
+    has :func:`ffmpeg_answer_seconds`, and a failure is reported with the one line of its log that
+    names the cause (``-hide_banner``: no version banner)."""
+    require_regular_file(path, "video")  # ffmpeg would wait forever on a FIFO
+    proc = _start_ffmpeg(path)
+    log = _FfmpegLog(proc.stderr)
+    output_line = _await_output_stream(proc, log, path)
+    fps = _header_fps(log.header)
+    width, height = _output_size(proc, output_line, path)
+    it = _decoded_frames(proc, log, path, width, height)
+    first = _first_frame(it, proc, path)
     return FrameSource(it, first, fps, None, lambda: (it.close(), _stop(proc)))
 
 
