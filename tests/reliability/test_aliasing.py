@@ -182,6 +182,93 @@ def row_alias_predict_depth_out_inside_input(tmp, shared):
     return _alias_row(argv, [folder], "--out", absent=[folder / "depth"])
 
 
+def _pointcloud_argv(inputs: list[Path], shared: dict, out: Path, ply: Path) -> list[str]:
+    return [
+        "predict-depth",
+        *map(str, inputs),
+        "--checkpoint",
+        str(shared["run"]),
+        "--out",
+        str(out),
+        "--pointcloud",
+        str(ply),
+        "--hfov",
+        "60",
+        "--no-progress",
+    ]
+
+
+@row(
+    "predict-depth",
+    "--pointcloud inside the input image folder (the report's reproduction)",
+    "exit 2, names --pointcloud and the folder; no .ply written there",
+    klass="alias",
+)
+def row_alias_predict_depth_pointcloud_in_input(tmp, shared):
+    folder = _image_inputs(tmp)
+    argv = _pointcloud_argv([folder], shared, tmp / "depth", folder / "cloud.ply")
+    return _alias_row(
+        argv,
+        [folder],
+        "--pointcloud",
+        "the input INPUTS",
+        str(folder),
+        absent=[folder / "cloud.ply", tmp / "depth"],
+    )
+
+
+@row(
+    "predict-depth",
+    "--pointcloud equal to the one input image",
+    "exit 2, names --pointcloud; the image untouched",
+    klass="alias",
+)
+def row_alias_predict_depth_pointcloud_is_input(tmp, shared):
+    image = write_png(tmp / "shot.png", gradient_image((40, 80), seed=3))
+    argv = _pointcloud_argv([image], shared, tmp / "depth", image)
+    return _alias_row(
+        argv, [image], "--pointcloud", "is the input INPUTS", str(image), absent=[tmp / "depth"]
+    )
+
+
+@row(
+    "predict-depth",
+    "--pointcloud a symlink into the input folder",
+    "exit 2, resolved through the link; the images untouched",
+    klass="alias",
+)
+def row_alias_predict_depth_pointcloud_links_into_input(tmp, shared):
+    folder = _image_inputs(tmp)
+    (tmp / "clouds").symlink_to(folder)
+    argv = _pointcloud_argv([folder], shared, tmp / "depth", tmp / "clouds" / "c.ply")
+    return _alias_row(argv, [folder], "--pointcloud", "lies inside the input INPUTS", absent=[tmp / "depth"])
+
+
+@row(
+    "predict-trajectory",
+    "no --out, run from inside the input folder (the default ./<name>_kitti.txt lands in it)",
+    "exit 2, names --out and the input; nothing written",
+    klass="alias",
+)
+def row_alias_predict_trajectory_default_out_in_input(tmp, shared):
+    import os
+
+    frames = frames_folder(tmp)
+    argv = ["predict-trajectory", str(frames), "--checkpoint", str(shared["run"]), "--no-progress"]
+    scenario = _alias_row(argv, [frames], "--out", "the input INPUT", absent=[frames / "frames_kitti.txt"])
+    here = os.getcwd()
+
+    class InFrames:
+        def __enter__(self):
+            os.chdir(frames)
+
+        def __exit__(self, *exc):
+            os.chdir(here)
+
+    scenario.hold = InFrames
+    return scenario
+
+
 @row("export", "--out the checkpoint folder itself", "exit 2; the checkpoint untouched", klass="alias")
 def row_alias_export_into_checkpoint(tmp, shared):
     run = copy_run(shared, tmp)

@@ -20,7 +20,9 @@ from mgdepth.errors import MgdepthError
 
 NAME = "predict-depth"
 HELP = "predict depth maps (16-bit PNG / .npy / colour PNG) for images, folders of images or videos"
-OUTPUTS = ("out",)  # checked against the inputs (mgdepth.cli); per-image outputs in run()
+# checked against the inputs (mgdepth.cli): --out and --pointcloud (whose OUT_<frame>.ply siblings share its
+# folder); the per-image outputs in run()
+OUTPUTS = ("out", "pointcloud")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -58,13 +60,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     depth_metric.add_arguments(parser)
 
 
-def _refuse_overwriting_inputs(plans: list[InputPlan], fmt: str, colour: bool) -> None:
-    """No depth or colour PNG may land on an input image (e.g. --out being the images' own folder)."""
+def _refuse_overwriting_inputs(plans: list[InputPlan], fmt: str, colour: bool, metric) -> None:
+    """No depth or colour PNG nor point cloud may land on an input image (e.g. --out being the images'
+    own folder)."""
     from mgdepth.inference.depth_files import output_paths
     from mgdepth.safe_paths import refuse_overwriting
 
     stills = [p for p in plans if p.kind != "video"]  # frames_of is lazy: nothing is decoded here
-    outputs = [path for base, *_ in frames_of(stills) for path in output_paths(base, fmt, colour).values()]
+    outputs = [
+        path
+        for base, *_ in frames_of(stills)
+        for path in (*output_paths(base, fmt, colour).values(), *metric.extra_paths(base).values())
+    ]
     inputs = [f for p in stills for f in ([p.path] if p.kind == "image" else p.files or [])]
     refuse_overwriting(NAME, outputs, inputs)
 
@@ -82,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         raise MgdepthError(f"--out {args.out} exists and is not a folder; give a folder for the depth maps.")
     plans = plan_inputs(list(args.inputs), args.out)
     metric = DepthMetric(args, single_image=len(plans) == 1 and plans[0].kind == "image")
-    _refuse_overwriting_inputs(plans, args.format, args.colour)
+    _refuse_overwriting_inputs(plans, args.format, args.colour, metric)
     checkpoint = checkpoint_or_shipped(args.checkpoint)
     warn_if_shipped(checkpoint, "depth")
     model = load_model(checkpoint, device=args.device)

@@ -241,8 +241,9 @@ def run(args: argparse.Namespace) -> int:
     warn_if_shipped(checkpoint, "trajectory")
     model = load_model(checkpoint, device=args.device)
     seq = open_sequence(args.input)
-    poses, metric, camera, kept, n_input = predict_poses(args, model, seq)
     out = args.out or Path(f"{seq.name}_{args.format}.txt")
+    _check_derived_outputs(args, out)
+    poses, metric, camera, kept, n_input = predict_poses(args, model, seq)
     indices = np.asarray(kept, dtype=np.int64)
     stamps = frame_stamps(indices, n_input, times, args.rate or seq.fps, args.times)
     write_poses(args, out, poses, indices, stamps, n_input, "in network units" if metric is None else "m")
@@ -253,6 +254,18 @@ def run(args: argparse.Namespace) -> int:
         write_plot(args.plot, poses, truth, title=seq.name)
         print(f"wrote {args.plot}")
     return 0
+
+
+def _check_derived_outputs(args: argparse.Namespace, out: Path) -> None:
+    """The default --out (./<input name>_<format>.txt, checked like a given one: the working folder may
+    be the input's) and the ``<out>_metric.json`` beside it may not alias an input."""
+    from mgdepth.safe_paths import check_command_paths, refuse_overwriting
+
+    if args.out is None:
+        check_command_paths(NAME, argparse.Namespace(**{**vars(args), "out": out}), OUTPUTS)
+    if args.camera_height is not None:
+        given = [p for p in (args.input, args.times, args.gt, args.calibration, args.colmap) if p is not None]
+        refuse_overwriting(NAME, [out.with_name(out.stem + "_metric.json")], given)
 
 
 def predict_poses(args: argparse.Namespace, model, seq: FrameSequence):
