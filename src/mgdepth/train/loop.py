@@ -539,6 +539,106 @@ def _periodic_saves(cfg: Config, step: int) -> list[str]:
     return [ckpt.LAST, ckpt.kept_name(step)] if keep else [ckpt.LAST]
 
 
+def _run_networks(run: _Run, device: torch.device):
+    """The networks the steps run: wrapped for DDP, compiled when ``cfg.compile``."""
+    run_nets = ddp.wrap_networks(run.nets, run.ctx, device)
+    return _compiled(run_nets) if run.cfg.compile else run_nets
+
+
+def _validation_at_start(run: _Run, val_set, device: torch.device, validate_start: bool) -> bool:
+    """Whether validation runs at all (saying so when not); fine-tuning validates the start first."""
+    cfg, ctx, progress = run.cfg, run.ctx, run.progress
+    has_val = val_set is not None and cfg.val_batches > 0 and len(val_set) > 0
+    if ctx.is_main and not has_val:
+        run.logger.say(
+            "no validation data (val split missing or val_batches=0): no 'best' checkpoint is kept."
+        )
+    if has_val and validate_start and progress.step == 0:
+        # Fine-tuning: the starting weights compete for 'best', so it is never worse than the start.
+        if ckpt.BEST in _validation_round(run, val_set, 0, device):
+            run.save([ckpt.BEST])
+    return has_val
+
+
+def _restore_resumed_rng(run: _Run, rng_states) -> None:
+    """Put back this rank's saved RNG states of a resumed run (none for a fresh one)."""
+    if not rng_states:
+        return
+    ctx, progress = run.ctx, run.progress
+    mine = rng_states[ctx.rank] if len(rng_states) == ctx.world_size else rng_states[0]
+    ckpt.restore_rng_state(mine)
+    run.logger.say(
+        f"resumed at step {progress.step} (epoch {progress.epoch}, batch {progress.batch_in_epoch})."
+    )
+
+
+def _seed_epoch(train_set, sampler, loader, seed: int, epoch: int, batch_in_epoch: int) -> None:
+    """Set the data set's, the sampler's and the loader's epoch so a resumed epoch draws the same."""
+    set_epoch = getattr(train_set, "set_epoch", None)
+    if callable(set_epoch):
+        set_epoch(epoch)
+    sampler.set_epoch(epoch, batch_in_epoch)
+    loader.generator.manual_seed(seed * 100_003 + epoch)
+
+
+def _close_epoch(
+    run: _Run, val_set, epoch: int, device, has_val: bool, stopper, stop_reason: str, signum: int
+):
+    """Validate (when there is data) and save at the end of ``epoch``; a signal any rank got then stops
+    the run: (stop reason, signal number)."""
+    names = _validation_round(run, val_set, epoch, device) if has_val else [ckpt.LAST]
+    run.progress.epoch, run.progress.batch_in_epoch = epoch + 1, 0
+    run.save(names)
+    if stop_reason == "finished":
+        signum = ddp.max_int(run.ctx, stopper.signum or 0, device)
+        stop_reason = "signal" if signum else stop_reason
+    return stop_reason, signum
+
+
+def _run_epochs(run: _Run, run_nets, train_set, val_set, sampler, loader, spe: int, device, stopper,
+                deadline: float | None, has_val: bool):  # fmt: skip
+    """The epochs from ``progress.epoch`` on, until done or stopped: (stop reason, step of the last
+    save or -1, signal number)."""
+    cfg, progress = run.cfg, run.progress
+    stop_reason, saved_step, signum = "finished", -1, 0
+    window = _Window()
+    for epoch in range(progress.epoch, cfg.epochs):
+        progress.epoch = epoch
+        if cfg.max_steps and progress.step >= cfg.max_steps:
+            stop_reason = "max_steps"
+            break
+        if progress.batch_in_epoch < spe:
+            _seed_epoch(train_set, sampler, loader, cfg.seed, epoch, progress.batch_in_epoch)
+            reason, signum, saved = _train_epoch(
+                run, run_nets, loader, epoch, device, stopper, deadline, window
+            )
+            stop_reason = reason or stop_reason
+            saved_step = saved if saved is not None else saved_step
+        if progress.batch_in_epoch >= spe and stop_reason != "signal":
+            stop_reason, signum = _close_epoch(
+                run, val_set, epoch, device, has_val, stopper, stop_reason, signum
+            )
+            saved_step = progress.step
+        if stop_reason != "finished":
+            break
+    return stop_reason, saved_step, signum
+
+
+def _train_result(run: _Run, stop_reason: str, signum: int) -> TrainResult:
+    """The run's outcome; a signal stop says how to continue and exits with the signal's code."""
+    if stop_reason == "signal":
+        code = EXIT_CODES.get(signal.Signals(signum), 128 + signum)
+        run.logger.say(
+            f"stopped by signal at step {run.progress.step}; 'last' saved. Continue with --resume."
+        )
+    else:
+        code = 0
+    best = run.checkpoints / ckpt.BEST
+    return TrainResult(
+        run.progress, stop_reason, code, run.checkpoints / ckpt.LAST, best if best.is_dir() else None
+    )
+
+
 def _train(
     run: _Run,
     train_set,
@@ -549,62 +649,17 @@ def _train(
     deadline: float | None,
     validate_start: bool = False,
 ) -> TrainResult:
-    cfg, ctx, progress, logger = run.cfg, run.ctx, run.progress, run.logger
-    run_nets = ddp.wrap_networks(run.nets, ctx, device)
-    if cfg.compile:
-        run_nets = _compiled(run_nets)
+    """Train from ``run.progress`` on: set up the loader, then the epochs, then a final ``last``."""
+    cfg, ctx = run.cfg, run.ctx
+    run_nets = _run_networks(run, device)
     sampler = EpochBatchSampler(len(train_set), cfg.batch_size, spe, cfg.seed, ctx.rank, ctx.world_size)
     loader = _loader(train_set, sampler, cfg, device, persistent=True)
-    has_val = val_set is not None and cfg.val_batches > 0 and len(val_set) > 0
-    if ctx.is_main and not has_val:
-        logger.say("no validation data (val split missing or val_batches=0): no 'best' checkpoint is kept.")
-    if has_val and validate_start and progress.step == 0:
-        # Fine-tuning: the starting weights compete for 'best', so it is never worse than the start.
-        if ckpt.BEST in _validation_round(run, val_set, 0, device):
-            run.save([ckpt.BEST])
-    if rng_states:
-        mine = rng_states[ctx.rank] if len(rng_states) == ctx.world_size else rng_states[0]
-        ckpt.restore_rng_state(mine)
-        logger.say(
-            f"resumed at step {progress.step} (epoch {progress.epoch}, batch {progress.batch_in_epoch})."
-        )
-    stop_reason, saved_step, signum = "finished", -1, 0
-    window = _Window()
+    has_val = _validation_at_start(run, val_set, device, validate_start)
+    _restore_resumed_rng(run, rng_states)
     with StopRequest() as stopper, _workers_closed_after(loader):
-        for epoch in range(progress.epoch, cfg.epochs):
-            progress.epoch = epoch
-            if cfg.max_steps and progress.step >= cfg.max_steps:
-                stop_reason = "max_steps"
-                break
-            if progress.batch_in_epoch < spe:
-                set_epoch = getattr(train_set, "set_epoch", None)
-                if callable(set_epoch):
-                    set_epoch(epoch)
-                sampler.set_epoch(epoch, progress.batch_in_epoch)
-                loader.generator.manual_seed(cfg.seed * 100_003 + epoch)
-                reason, signum, saved = _train_epoch(
-                    run, run_nets, loader, epoch, device, stopper, deadline, window
-                )
-                stop_reason = reason or stop_reason
-                saved_step = saved if saved is not None else saved_step
-            if progress.batch_in_epoch >= spe and stop_reason != "signal":
-                names = _validation_round(run, val_set, epoch, device) if has_val else [ckpt.LAST]
-                progress.epoch, progress.batch_in_epoch = epoch + 1, 0
-                run.save(names)
-                saved_step = progress.step
-                if stop_reason == "finished":
-                    signum = ddp.max_int(ctx, stopper.signum or 0, device)
-                    stop_reason = "signal" if signum else stop_reason
-            if stop_reason != "finished":
-                break
-        if saved_step != progress.step:
+        stop_reason, saved_step, signum = _run_epochs(
+            run, run_nets, train_set, val_set, sampler, loader, spe, device, stopper, deadline, has_val
+        )
+        if saved_step != run.progress.step:
             run.save([ckpt.LAST])
-    if stop_reason == "signal":
-        code = EXIT_CODES.get(signal.Signals(signum), 128 + signum)
-        logger.say(f"stopped by signal at step {progress.step}; 'last' saved. Continue with --resume.")
-    else:
-        code = 0
-    best = run.checkpoints / ckpt.BEST
-    return TrainResult(
-        progress, stop_reason, code, run.checkpoints / ckpt.LAST, best if best.is_dir() else None
-    )
+    return _train_result(run, stop_reason, signum)
