@@ -88,6 +88,65 @@ def _listing(kind: str, names: list[str]) -> str:
     return f"{len(names)} {kind} ({', '.join(names[:_SHOW])}{more})"
 
 
+def _networks_to_load(present, modules: list[str] | None) -> list[str]:
+    """The networks to load (all of ``present`` or ``modules``); unknown or absent names are an error."""
+    names = list(present) if modules is None else list(modules)
+    unknown = [m for m in names if m not in MODULE_NAMES]
+    if unknown:
+        raise MgdepthError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(MODULE_NAMES)}.")
+    absent = [m for m in names if m not in present]
+    if absent:
+        raise MgdepthError(
+            f"the networks of this config have no {', '.join(absent)} (e.g. disc needs use_gan=true); "
+            "drop it from the list of networks to load."
+        )
+    return names
+
+
+def _require_stored(checkpoint: Path, tensors: dict[str, torch.Tensor], names: list[str]) -> None:
+    """Each network asked for by name must have weights in the checkpoint."""
+    stored_modules = sorted({key.split(".", 1)[0] for key in tensors})
+    lacking = [m for m in names if m not in stored_modules]
+    if lacking:
+        raise MgdepthError(
+            f"checkpoint {checkpoint} has no {', '.join(lacking)} weights (it holds "
+            f"{', '.join(stored_modules) or 'nothing'})."
+        )
+
+
+def _mismatches(expected: dict[str, torch.Tensor], given: dict[str, torch.Tensor], strict: bool) -> list[str]:
+    """One listing per kind of mismatch: missing and unexpected (strict only), wrongly shaped."""
+    missing = sorted(set(expected) - set(given))
+    extra = sorted(set(given) - set(expected))
+    shapes = sorted(
+        f"{k} {tuple(given[k].shape)} vs {tuple(expected[k].shape)}"
+        for k in set(expected) & set(given)
+        if tuple(given[k].shape) != tuple(expected[k].shape)
+    )
+    return [
+        _listing(kind, items)
+        for kind, items in (
+            ("missing", missing if strict else []),
+            ("unexpected", extra if strict else []),
+            ("wrongly shaped (checkpoint vs model)", shapes),
+        )
+        if items
+    ]
+
+
+def _mismatch_error(
+    checkpoint: Path, problems: list[str], metadata: dict[str, str], expected_architecture: str | None
+) -> MgdepthError:
+    """The error for a checkpoint whose tensors do not fit the networks, naming both architectures."""
+    stored = metadata.get("architecture", "unknown")
+    wanted = f"; the model is {expected_architecture}" if expected_architecture else ""
+    return MgdepthError(
+        f"checkpoint {checkpoint} does not match the networks: {'; '.join(problems)} tensors. "
+        f"The checkpoint is {stored}{wanted}. Use a checkpoint of the same architecture or the config it "
+        "was trained with."
+    )
+
+
 def load_weights(
     nets,
     path: str | Path,
@@ -102,52 +161,16 @@ def load_weights(
     checkpoint = Path(path)
     tensors, metadata = weights if weights is not None else read_weights(checkpoint)  # read (and hashed) once
     present = nets.modules()
-    names = list(present) if modules is None else list(modules)
-    unknown = [m for m in names if m not in MODULE_NAMES]
-    if unknown:
-        raise MgdepthError(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(MODULE_NAMES)}.")
-    absent = [m for m in names if m not in present]
-    if absent:
-        raise MgdepthError(
-            f"the networks of this config have no {', '.join(absent)} (e.g. disc needs use_gan=true); "
-            "drop it from the list of networks to load."
-        )
-    stored_modules = sorted({key.split(".", 1)[0] for key in tensors})
+    names = _networks_to_load(present, modules)
     if modules is not None:
-        lacking = [m for m in names if m not in stored_modules]
-        if lacking:
-            raise MgdepthError(
-                f"checkpoint {checkpoint} has no {', '.join(lacking)} weights (it holds "
-                f"{', '.join(stored_modules) or 'nothing'})."
-            )
+        _require_stored(checkpoint, tensors, names)
     expected = {f"{m}.{k}": v for m in names for k, v in present[m].state_dict().items()}
     given = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in names}
     if modules is None:
         given = tensors  # loading everything: tensors of networks we lack are extra
-    missing = sorted(set(expected) - set(given))
-    extra = sorted(set(given) - set(expected))
-    shapes = sorted(
-        f"{k} {tuple(given[k].shape)} vs {tuple(expected[k].shape)}"
-        for k in set(expected) & set(given)
-        if tuple(given[k].shape) != tuple(expected[k].shape)
-    )
-    problems = [
-        _listing(kind, items)
-        for kind, items in (
-            ("missing", missing if strict else []),
-            ("unexpected", extra if strict else []),
-            ("wrongly shaped (checkpoint vs model)", shapes),
-        )
-        if items
-    ]
+    problems = _mismatches(expected, given, strict)
     if problems:
-        stored = metadata.get("architecture", "unknown")
-        wanted = f"; the model is {expected_architecture}" if expected_architecture else ""
-        raise MgdepthError(
-            f"checkpoint {checkpoint} does not match the networks: {'; '.join(problems)} tensors. "
-            f"The checkpoint is {stored}{wanted}. Use a checkpoint of the same architecture or the config it "
-            "was trained with."
-        )
+        raise _mismatch_error(checkpoint, problems, metadata, expected_architecture)
     for m in names:
         prefix = f"{m}."
         state = {k[len(prefix) :]: v for k, v in given.items() if k.startswith(prefix) and k in expected}
