@@ -404,6 +404,72 @@ class StepResult:
     output: GeneratorOutput | None = None
 
 
+def _gan_active(nets, opts: Optimizers, cfg: Config, step: int) -> bool:
+    """Whether this step trains adversarially: a GAN config with a discriminator, past the warm-up."""
+    return cfg.use_gan and nets.disc is not None and opts.disc is not None and step >= cfg.gan_warmup_steps
+
+
+def _update_discriminator(nets, opts: Optimizers, precision: Precision, cfg: Config, operands, valid):
+    """One discriminator update on the masked adversarial objective; returns its statistics."""
+
+    def d_forward(x: torch.Tensor) -> torch.Tensor:
+        with precision.autocast():
+            return nets.disc(x).float()
+
+    # One forward over real and fake together: one DDP reduction, one pass of the convs.
+    d_loss, real_logits, fake_logits = losses.masked_gan_loss(d_forward, *operands, "discriminator", valid)
+    if all_finite(d_loss):  # agreed across DDP ranks, so no rank waits in a skipped all-reduce
+        opts.disc.zero_grad(set_to_none=True)
+        precision.backward(d_loss)
+        precision.unscale(opts.disc)
+        precision.step(opts.disc, nets.disc.parameters(), cfg.grad_clip)
+    return {
+        "disc": float(d_loss.detach()),
+        "d_real": float(torch.sigmoid(real_logits.detach()).mean()),
+        "d_fake": float(torch.sigmoid(fake_logits.detach()).mean()),
+        "d_acc": _accuracy(real_logits.detach(), fake_logits.detach()),
+    }
+
+
+def _generator_gan_term(nets, precision: Precision, operands, valid) -> torch.Tensor:
+    """The generator's adversarial loss, through a discriminator whose gradients it leaves alone."""
+    disc = _unwrap(nets.disc)
+    disc.requires_grad_(False)  # the generator's adversarial pass must not touch D's gradients
+    try:
+        with precision.autocast():
+            return losses.masked_gan_loss(disc, *operands, "generator", valid)
+    finally:
+        disc.requires_grad_(True)
+
+
+def _adversarial_stage(nets, opts: Optimizers, out, batch, cfg: Config, precision: Precision):
+    """The masked adversarial objective (Eq. (11), Eq. (15) or Eq. (17) by cfg.mask_processing): update
+    the discriminator, then give the generator's term: (discriminator statistics, generator term)."""
+    target, synthesized, mask, valid = gan_operands(out, batch, cfg)
+    operands = (target, synthesized, mask, cfg.mask_processing, cfg.theta)
+    d_stats = _update_discriminator(nets, opts, precision, cfg, operands, valid)
+    return d_stats, _generator_gan_term(nets, precision, operands, valid)
+
+
+def _update_generator(nets, opts: Optimizers, precision: Precision, cfg: Config, total) -> bool:
+    """Step the generator on ``total``; False (no update) when the loss or a gradient is not finite."""
+    if not all_finite(total):
+        opts.gen.zero_grad(set_to_none=True)
+        precision.update()
+        return False
+    opts.gen.zero_grad(set_to_none=True)
+    precision.backward(total)
+    params = list(nets.generator_parameters())
+    precision.unscale(opts.gen)  # the check below reads true gradients, and the scaler sees an overflow
+    if not _grads_finite(params):
+        opts.gen.zero_grad(set_to_none=True)
+        precision.update()
+        return False
+    precision.step(opts.gen, params, cfg.grad_clip)
+    precision.update()
+    return True
+
+
 def train_step(
     nets,
     opts: Optimizers,
@@ -419,54 +485,15 @@ def train_step(
     with precision.autocast():
         out = forward_generator(nets, batch, cfg, step)
     stats: dict[str, float] = {}
-    gan_on = cfg.use_gan and nets.disc is not None and opts.disc is not None and step >= cfg.gan_warmup_steps
     terms = dict(out.terms)
-    if gan_on:
-        # The masked adversarial objective (Eq. (11), Eq. (15) or Eq. (17) by cfg.mask_processing).
-        target, synthesized, mask, valid = gan_operands(out, batch, cfg)
-        operands = (target, synthesized, mask, cfg.mask_processing, cfg.theta)
-
-        def d_forward(x: torch.Tensor) -> torch.Tensor:
-            with precision.autocast():
-                return nets.disc(x).float()
-
-        # One forward over real and fake together: one DDP reduction, one pass of the convs.
-        d_loss, real_logits, fake_logits = losses.masked_gan_loss(
-            d_forward, *operands, "discriminator", valid
-        )
-        if all_finite(d_loss):  # agreed across DDP ranks, so no rank waits in a skipped all-reduce
-            opts.disc.zero_grad(set_to_none=True)
-            precision.backward(d_loss)
-            precision.unscale(opts.disc)
-            precision.step(opts.disc, nets.disc.parameters(), cfg.grad_clip)
-        stats["disc"] = float(d_loss.detach())
-        stats["d_real"] = float(torch.sigmoid(real_logits.detach()).mean())
-        stats["d_fake"] = float(torch.sigmoid(fake_logits.detach()).mean())
-        stats["d_acc"] = _accuracy(real_logits.detach(), fake_logits.detach())
-        disc = _unwrap(nets.disc)
-        disc.requires_grad_(False)  # the generator's adversarial pass must not touch D's gradients
-        try:
-            with precision.autocast():
-                terms["gan"] = losses.masked_gan_loss(disc, *operands, "generator", valid)
-        finally:
-            disc.requires_grad_(True)
+    if _gan_active(nets, opts, cfg, step):
+        d_stats, terms["gan"] = _adversarial_stage(nets, opts, out, batch, cfg, precision)
+        stats.update(d_stats)
     total = losses.total_generator_loss(terms, cfg)
     stats.update({k: float(v.detach()) for k, v in terms.items()})
     stats["total"] = float(total.detach())
-    if not all_finite(total):
-        opts.gen.zero_grad(set_to_none=True)
-        precision.update()
+    if not _update_generator(nets, opts, precision, cfg, total):
         return StepResult(stats, skipped=True)
-    opts.gen.zero_grad(set_to_none=True)
-    precision.backward(total)
-    params = list(nets.generator_parameters())
-    precision.unscale(opts.gen)  # the check below reads true gradients, and the scaler sees an overflow
-    if not _grads_finite(params):
-        opts.gen.zero_grad(set_to_none=True)
-        precision.update()
-        return StepResult(stats, skipped=True)
-    precision.step(opts.gen, params, cfg.grad_clip)
-    precision.update()
     return StepResult(stats, skipped=False, output=_detach(out) if keep_output else None)
 
 
