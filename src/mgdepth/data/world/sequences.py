@@ -117,21 +117,8 @@ def _check_or_write_settings(out: Path, settings: dict) -> None:
         atomic_write_json(path, settings)
 
 
-def render_world_dataset(
-    out_dir: str | Path,
-    height: int = 128,
-    width: int = 416,
-    train_scenes: int = 8,
-    val_scenes: int = 2,
-    test_scenes: int = 2,
-    frames_per_scene: int = 200,
-    seed: int = 0,
-    progress: bool = True,
-    traffic: bool = True,
-) -> Path:
-    """Write the world dataset in the prepared format; complete scenes are skipped on a rerun.
-    ``traffic=False`` renders the same scenes without their moving cars."""
-    counts = {"train": train_scenes, "val": val_scenes, "test": test_scenes}
+def _check_world_arguments(counts: dict[str, int], frames_per_scene: int, seed: int, height: int, width: int):
+    """Reject scene counts, frame counts, seeds and sizes the world dataset cannot use."""
     for split, n in counts.items():
         if n < 0 or n > SPLIT_SEED_OFFSET["test"] - SPLIT_SEED_OFFSET["val"]:
             raise MgdepthError(f"--{split}-scenes must be between 0 and 20000, got {n}")
@@ -149,10 +136,45 @@ def render_world_dataset(
         raise MgdepthError(
             f"--height/--width {height}x{width} is above the {LIMITS['height']}x{LIMITS['width']} limit"
         )
+
+
+def _world_folder(out_dir: str | Path) -> Path:
+    """The output folder, created; a file in its place is an error."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise MgdepthError(f"--out {out} exists and is not a folder; choose another path")
     out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _write_counted_scene(out: Path, name: str, seq, tick: Callable[[int], object]) -> None:
+    """Write ``seq``'s frames as scene ``name`` of ``out``, calling ``tick(1)`` after each frame."""
+
+    def counted():
+        for frame in seq.frames():
+            yield frame
+            tick(1)
+
+    write_scene(out, name, counted(), seq.intrinsics)
+
+
+def render_world_dataset(
+    out_dir: str | Path,
+    height: int = 128,
+    width: int = 416,
+    train_scenes: int = 8,
+    val_scenes: int = 2,
+    test_scenes: int = 2,
+    frames_per_scene: int = 200,
+    seed: int = 0,
+    progress: bool = True,
+    traffic: bool = True,
+) -> Path:
+    """Write the world dataset in the prepared format; complete scenes are skipped on a rerun.
+    ``traffic=False`` renders the same scenes without their moving cars."""
+    counts = {"train": train_scenes, "val": val_scenes, "test": test_scenes}
+    _check_world_arguments(counts, frames_per_scene, seed, height, width)
+    out = _world_folder(out_dir)
     _check_or_write_settings(
         out,
         {
@@ -173,13 +195,7 @@ def render_world_dataset(
                     bar.update(frames_per_scene)
                     continue
                 seq = render_sequence(scene_seed(seed, split, i), frames_per_scene, height, width, traffic)
-
-                def counted(seq=seq):
-                    for frame in seq.frames():
-                        yield frame
-                        bar.update(1)
-
-                write_scene(out, name, counted(), seq.intrinsics)
+                _write_counted_scene(out, name, seq, bar.update)
     write_split_files(out, splits)
     return out
 
@@ -199,6 +215,52 @@ def held_out_seed(train_seed: int, seed: int = 0) -> int:
     return base + 1 if base == int(train_seed) else base
 
 
+def _check_held_out_arguments(scenes: tuple[int, int, int], frames: int, test_frames: int) -> None:
+    """Reject held-out scene and frame counts the evaluation cannot use."""
+    if min(scenes) < 0 or scenes[0] + scenes[2] < 1 or scenes[2] < 1:
+        raise MgdepthError(f"world scenes {scenes} must be TRAIN,VAL,TEST counts with TEST >= 1")
+    if frames < 3 or test_frames < 5:
+        raise MgdepthError(
+            f"world frames {frames}/{test_frames}: train/val scenes need >= 3 frames, test scenes >= 5"
+        )
+
+
+def _check_or_write_held_out_settings(out: Path, settings: dict) -> None:
+    """A folder rendered with other settings is refused; otherwise create it and (re)write them."""
+    settings_file = out / SETTINGS_FILE
+    if settings_file.is_file():
+        try:
+            stored = read_json(settings_file, "world settings")
+        except (OSError, MgdepthError) as err:
+            raise MgdepthError(
+                f"{settings_file} is unreadable ({err}); delete it or choose another --out"
+            ) from err
+        if stored != settings:
+            raise MgdepthError(f"{out} holds a world rendered with other settings; choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(settings_file, settings)
+
+
+def _render_held_out_split(out: Path, split: str, count: int, n: int, base: int, size: tuple[int, int],
+                           progress: Callable[[int], None] | None) -> list[str]:  # fmt: skip
+    """Render (or keep, when complete) the ``count`` scenes of ``split``, ``n`` frames each; their names."""
+    names = []
+    for i in range(count):
+        name = f"heldout_{split}_{i:03d}"
+        names.append(name)
+        if scene_is_complete(out / name):
+            if progress:
+                progress(n)
+            continue
+        seq = render_sequence(scene_seed(base, split, i), n, *size)
+        _write_counted_scene(out, name, seq, progress or _no_tick)
+    return names
+
+
+def _no_tick(n: int) -> None:
+    """A progress callback that reports nowhere."""
+
+
 def render_held_out_world(
     out: str | Path,
     height: int,
@@ -214,12 +276,7 @@ def render_held_out_world(
     prepared format); the test scenes get ``test_frames`` frames (a long drive), the others ``frames``.
     Complete scenes are kept on a rerun. Returns the scene names of each split; ``progress(n)`` is
     told of every ``n`` frames done."""
-    if min(scenes) < 0 or scenes[0] + scenes[2] < 1 or scenes[2] < 1:
-        raise MgdepthError(f"world scenes {scenes} must be TRAIN,VAL,TEST counts with TEST >= 1")
-    if frames < 3 or test_frames < 5:
-        raise MgdepthError(
-            f"world frames {frames}/{test_frames}: train/val scenes need >= 3 frames, test scenes >= 5"
-        )
+    _check_held_out_arguments(scenes, frames, test_frames)
     out = Path(out)
     base = held_out_seed(train_seed, seed)
     settings = {
@@ -231,37 +288,10 @@ def render_held_out_world(
         "test_frames": test_frames,
         "world_version": WORLD_VERSION,
     }
-    settings_file = out / SETTINGS_FILE
-    if settings_file.is_file():
-        try:
-            stored = read_json(settings_file, "world settings")
-        except (OSError, MgdepthError) as err:
-            raise MgdepthError(
-                f"{settings_file} is unreadable ({err}); delete it or choose another --out"
-            ) from err
-        if stored != settings:
-            raise MgdepthError(f"{out} holds a world rendered with other settings; choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(settings_file, settings)
+    _check_or_write_held_out_settings(out, settings)
     splits: dict[str, list[str]] = {}
     for split, count in zip(("train", "val", "test"), scenes, strict=True):
         n = test_frames if split == "test" else frames
-        splits[split] = []
-        for i in range(count):
-            name = f"heldout_{split}_{i:03d}"
-            splits[split].append(name)
-            if scene_is_complete(out / name):
-                if progress:
-                    progress(n)
-                continue
-            seq = render_sequence(scene_seed(base, split, i), n, height, width)
-
-            def counted(seq=seq):
-                for frame in seq.frames():
-                    yield frame
-                    if progress:
-                        progress(1)
-
-            write_scene(out, name, counted(), seq.intrinsics)
+        splits[split] = _render_held_out_split(out, split, count, n, base, (height, width), progress)
     write_split_files(out, {k: v for k, v in splits.items() if v})
     return splits
