@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mgdepth.limits import check_intrinsics
+
 
 def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """Intrinsics after resizing an image by factors (sx, sy) (new_size / old_size)."""
@@ -21,6 +23,16 @@ def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
 def resize_intrinsics(K: np.ndarray, old_hw: tuple[int, int], new_hw: tuple[int, int]) -> np.ndarray:
     """Intrinsics after resizing from ``old_hw`` = (H, W) to ``new_hw``."""
     return scale_intrinsics(K, new_hw[1] / old_hw[1], new_hw[0] / old_hw[0])
+
+
+def resize_checked(K: np.ndarray, old_hw: tuple[int, int], new_hw: tuple[int, int], where: str) -> np.ndarray:
+    """:func:`resize_intrinsics`, the result checked against the ranges a real camera has
+    (mgdepth.limits.RANGES): a derivation may not turn a valid camera into an impossible one."""
+    out = resize_intrinsics(K, old_hw, new_hw)
+    check_intrinsics(
+        out, new_hw, f"{where} rescaled from {old_hw[1]}x{old_hw[0]} to the network's {new_hw[1]}x{new_hw[0]}"
+    )
+    return out
 
 
 def crop_intrinsics(K: np.ndarray, top: int, left: int) -> np.ndarray:

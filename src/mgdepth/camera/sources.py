@@ -31,7 +31,7 @@ import numpy as np
 
 from mgdepth.camera.cam_txt import read_intrinsics
 from mgdepth.errors import MgdepthError
-from mgdepth.limits import MIN_FOCAL
+from mgdepth.limits import MIN_FOCAL, RANGES, check_distortion, check_intrinsics
 from mgdepth.safe_paths import (
     MAX_CONFIG_BYTES,
     MAX_TEXT_BYTES,
@@ -65,9 +65,11 @@ class Camera:
 
     def at_size(self, hw: tuple[int, int]) -> Camera:
         """This camera for frames of size ``hw``: rescaled when calibrated at another size of the
-        same aspect ratio; :class:`MgdepthError` when the aspect ratios differ."""
+        same aspect ratio; :class:`MgdepthError` when the aspect ratios differ or the intrinsics at
+        that size are outside the range a real camera has (mgdepth.limits.RANGES)."""
         hw = (int(hw[0]), int(hw[1]))
         if self.hw is None or self.hw == hw:
+            check_intrinsics(self.K, hw, f"{self.source} at {hw[1]}x{hw[0]}")
             return replace(self, hw=hw)
         h0, w0 = self.hw
         if abs(hw[1] / hw[0] - w0 / h0) > 0.01 * (w0 / h0):
@@ -83,6 +85,7 @@ class Camera:
         K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
         K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
         source = f"{self.source}, rescaled from {w0}x{h0} to {hw[1]}x{hw[0]}"
+        check_intrinsics(K, hw, source)
         return replace(self, K=K, hw=hw, source=source)
 
     def describe(self) -> str:
@@ -116,6 +119,7 @@ def checked_K(K, where: str) -> np.ndarray:
         )
     if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
         raise MgdepthError(f"{where}: not a camera matrix (last row 0 0 1, upper triangular): {K.tolist()}")
+    check_intrinsics(K, None, where)
     return K
 
 
@@ -126,13 +130,17 @@ def _distortion(values, model: str, where: str) -> np.ndarray:
     if model == "fisheye":
         if d.size > 4 and np.any(d[4:] != 0):
             raise MgdepthError(f"{where}: the fisheye model has 4 coefficients (k1..k4), got {d.size}")
-        return np.pad(d[:4], (0, 4 - min(d.size, 4)))
+        d = np.pad(d[:4], (0, 4 - min(d.size, 4)))
+        check_distortion(model, d, where)
+        return d
     if d.size > 5 and np.any(d[5:] != 0):
         raise MgdepthError(
             f"{where}: only k1 k2 p1 p2 k3 are supported (the rational and thin-prism terms k4.. are not), "
             f"got {d.size} non-zero-padded coefficients"
         )
-    return np.pad(d[:5], (0, 5 - min(d.size, 5)))
+    d = np.pad(d[:5], (0, 5 - min(d.size, 5)))
+    check_distortion(model, d, where)
+    return d
 
 
 # --------------------------------------------------------------------------- the sources
@@ -163,7 +171,7 @@ def fov_camera(hfov_deg: float, hw: tuple[int, int]) -> Camera:
 
 # A calibration's image side and its matrices' number of values: far above any real camera, low enough that
 # a typo (an extra digit, 1e9) or a hostile file is one clear error.
-MAX_CALIBRATION_SIDE = 100_000
+MAX_CALIBRATION_SIDE = int(RANGES["image_side"][1])
 MAX_CALIBRATION_VALUES = 64
 _OPENCV_TAG = "tag:yaml.org,2002:opencv-matrix"
 

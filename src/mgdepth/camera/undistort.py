@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.limits import MIN_UNDISTORTED_INSIDE
 
 
 def distort_normalized(x: np.ndarray, y: np.ndarray, model: str, coeffs) -> tuple[np.ndarray, np.ndarray]:
@@ -85,14 +86,37 @@ def remap_bilinear(image: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> n
     return out.astype(img.dtype)
 
 
+def _check_map(
+    maps: tuple[np.ndarray, np.ndarray], hw: tuple[int, int], model: str, coeffs, where: str
+) -> None:
+    """Refuse a degenerate undistortion: most of the undistorted frame taken from outside the input
+    image (black), which no real lens gives (mgdepth.limits.MIN_UNDISTORTED_INSIDE)."""
+    h, w = hw
+    u, v = maps
+    inside = np.isfinite(u) & np.isfinite(v) & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
+    share = float(inside.mean()) if inside.size else 0.0
+    if share < MIN_UNDISTORTED_INSIDE:
+        coeffs_text = " ".join(f"{float(c):.4g}" for c in np.asarray(coeffs).reshape(-1))
+        raise MgdepthError(
+            f"{where}: the {model} distortion {coeffs_text} maps {100 * (1 - share):.0f}% of the "
+            f"undistorted {w}x{h} frame outside the image (at least {100 * MIN_UNDISTORTED_INSIDE:.0f}% "
+            "must come from inside); no real lens does this. Check the distortion coefficients and that "
+            "the camera matrix is for this image size."
+        )
+
+
 class Undistorter:
     """Removes one camera's distortion from images of one size; ``K`` is the undistorted
     images' intrinsics. Build it once and call it on every frame."""
 
-    def __init__(self, K: np.ndarray, model: str, coeffs, hw: tuple[int, int], K_new=None) -> None:
+    def __init__(
+        self, K: np.ndarray, model: str, coeffs, hw: tuple[int, int], K_new=None, where: str = "the camera"
+    ) -> None:
         self.K = np.asarray(K if K_new is None else K_new, dtype=np.float64).copy()
         self.hw = (int(hw[0]), int(hw[1]))
-        self._maps = undistort_maps(K, model, coeffs, self.hw, self.K)
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._maps = undistort_maps(K, model, coeffs, self.hw, self.K)
+        _check_map(self._maps, self.hw, model, coeffs, where)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         if tuple(image.shape[:2]) != self.hw:
@@ -110,7 +134,7 @@ def undistorter_for(camera) -> Undistorter | None:
         return None
     if camera.hw is None:
         raise MgdepthError("undistortion needs the camera's image size; call Camera.at_size(hw) first")
-    return Undistorter(camera.K, camera.model, camera.distortion, camera.hw)
+    return Undistorter(camera.K, camera.model, camera.distortion, camera.hw, where=camera.source)
 
 
 __all__ = ["Undistorter", "distort_normalized", "remap_bilinear", "undistort_maps", "undistorter_for"]

@@ -78,8 +78,10 @@ class DepthMetric:
         self.height = None if args.camera_height is None else check_camera_height(args.camera_height)
         self.fit_options = plane_fit_options(args)
         self.parallax_refine_steps = parallax_refine_steps(args)
-        if args.pointcloud_max_depth is not None and not args.pointcloud_max_depth > 0:
-            raise MgdepthError(f"--pointcloud-max-depth must be positive, got {args.pointcloud_max_depth}")
+        if args.pointcloud_max_depth is not None:
+            from mgdepth.limits import check_range
+
+            check_range("depth_cap", args.pointcloud_max_depth, "--pointcloud-max-depth")
         if args.pointcloud is not None and args.pointcloud.suffix.lower() != ".ply":
             raise MgdepthError(f"--pointcloud {args.pointcloud} must name a .ply file.")
         # The per-frame scale policy (mgdepth.metric.policy); None without --camera-height: relative depth.

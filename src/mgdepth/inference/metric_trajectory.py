@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from mgdepth.camera.intrinsics import resize_intrinsics
+from mgdepth.camera.intrinsics import resize_checked
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import disparity_to_depth
 from mgdepth.inference.frames import KeptFrames, check_pose_options, checked_intrinsics
@@ -203,7 +203,7 @@ def metric_trajectory(
     check_pose_options(combine, refine_steps)
     K = checked_intrinsics(intrinsics, "a metric trajectory", "predict_trajectory (network units)")
     relative, kept = relative_poses_and_frames(model, frames, batch_size, combine, refine_steps, K)
-    K_net = resize_intrinsics(K, kept.frame_hw, (model.height, model.width))
+    K_net = resize_checked(K, kept.frame_hw, (model.height, model.width), "the intrinsics")
     K_t = torch.as_tensor(K_net, dtype=torch.float32, device=model.device)
     fits = RoadFits()
     step_factors = np.full(len(relative), np.nan)

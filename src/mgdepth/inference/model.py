@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mgdepth.camera.intrinsics import resize_intrinsics
+from mgdepth.camera.intrinsics import resize_checked
 from mgdepth.checkpoint import load_networks, resolve_checkpoint
 from mgdepth.config import Config
 from mgdepth.errors import MgdepthError
@@ -370,7 +370,7 @@ class DepthPoseModel:
         self, relative: np.ndarray, kept: KeptFrames, K: np.ndarray, steps: int, batch_size: int
     ) -> np.ndarray:
         """Photometric refinement of every T_{i->i+1}, in chunks of ``2 * batch_size`` pairs."""
-        K_net = resize_intrinsics(K, kept.frame_hw, (self.height, self.width))
+        K_net = resize_checked(K, kept.frame_hw, (self.height, self.width), "the intrinsics")
         K_net = torch.as_tensor(K_net, dtype=torch.float32, device=self.device)
         out = relative.copy()
         chunk = 2 * batch_size
@@ -470,7 +470,7 @@ class DepthPoseModel:
                 raise MgdepthError(f"source {i} is {s.shape} but the target is {target.shape}; use one size.")
         K = checked_intrinsics(intrinsics)
         hw = (self.height, self.width)
-        K_net = resize_intrinsics(K, target.shape[:2], hw)
+        K_net = resize_checked(K, target.shape[:2], hw, "the intrinsics")
         with torch.inference_mode():
             tgt = self._image_tensor(target)  # (1,3,h,w)
             src = torch.cat([self._image_tensor(s) for s in srcs])  # (S,3,h,w)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mgdepth.errors import MgdepthError
+from mgdepth.limits import check_range
 
 KITTI_CAMERA_HEIGHT = 1.65  # metres, KITTI's colour cameras above the road
 
@@ -76,13 +77,10 @@ class NoGroundPlaneError(MgdepthError):
     """A frame whose road plane could not be found (the message says why)."""
 
 
-def check_camera_height(camera_height: float) -> float:
-    value = float(camera_height)
-    if not np.isfinite(value) or value <= 0:
-        raise MgdepthError(
-            f"camera height {camera_height!r} must be a positive number of metres (KITTI: 1.65)."
-        )
-    return value
+def check_camera_height(camera_height: float, name: str = "camera height (--camera-height)") -> float:
+    """A camera height within mgdepth.limits.RANGES (0.05 to 1000 m; KITTI's is 1.65): an impossible
+    height (1e308) would scale every depth to Inf."""
+    return check_range("camera_height", camera_height, name)
 
 
 def _checked_K(K) -> np.ndarray:
@@ -262,9 +260,8 @@ def known_road_normal(pitch_deg: float, roll_deg: float = 0.0) -> np.ndarray:
     """The road's unit normal in the camera frame of a camera mounted at ``pitch_deg`` (positive:
     looking down) and ``roll_deg``: ``n = R^T (0, 1, 0)`` with camera-to-road ``R = R_x(pitch) R_z(roll)``
     (the convention of :class:`GroundPlane`)."""
-    for name, angle in (("camera pitch", pitch_deg), ("camera roll", roll_deg)):
-        if not (np.isfinite(angle) and -60.0 <= angle <= 60.0):
-            raise MgdepthError(f"{name} must be a number of degrees in [-60, 60], got {angle}")
+    check_range("camera_pitch", pitch_deg, "camera pitch (--camera-pitch)")
+    check_range("camera_roll", roll_deg, "camera roll (--camera-roll)")
     p, r = np.radians(pitch_deg), np.radians(roll_deg)
     return np.array([np.sin(r) * np.cos(p), np.cos(r) * np.cos(p), np.sin(p)])
 
