@@ -242,3 +242,10 @@ def test_the_peers_layer_keys_are_checked_where_their_networks_exist():
         Config(depth_encoder="resnet50", depth_padding="reflect").validate()
     with pytest.raises(MgdepthError, match="input_resize"):
         Config(input_resize="bicubic").validate()
+
+
+def test_convert_takes_height_and_width_together(tmp_path, capsys):
+    argv = ["convert", "--from", "sc-depth", "--ckpt", str(tmp_path / "x.ckpt"), "--height", "256",
+            "--out", str(tmp_path / "o")]  # fmt: skip
+    assert main(argv) == 2
+    assert "both --height and --width" in capsys.readouterr().err

@@ -49,12 +49,6 @@ def _depth_decoder_sc_depth(name: str) -> str:
     return f"{'upconvs1' if kind == 'upconvs' else 'upconvs0'}.{index}.conv.conv.{param}"
 
 
-def _pose_decoder(name: str, squeeze: str, convs: str) -> str:
-    index, param = _POSE.match(name).groups()
-    n = _POSE_CONV_INDEX[index]
-    return f"{squeeze}.{param}" if n == 0 else f"{convs}.{n - 1}.{param}"
-
-
 def depth_map(encoder_prefix: str, decoder_prefix: str, decoder: str) -> NameMap:
     """The DepthNet's map: ``decoder`` is ``monodepth2`` (SC-SfMLearner's and monodepth2's ModuleList)
     or ``sc-depth``."""
@@ -70,15 +64,15 @@ def depth_map(encoder_prefix: str, decoder_prefix: str, decoder: str) -> NameMap
 
 def pose_map(encoder_prefix: str, decoder_prefix: str, decoder: str) -> NameMap:
     """The resnet18 PoseNet's map: ``decoder`` is ``monodepth2`` (``net.<n>``) or ``sc-depth``."""
-    squeeze, convs = ("net.0", "net") if decoder == "monodepth2" else ("conv_squeeze", "convs_pose")
 
     def peer_name(name: str) -> str:
         if name.startswith("encoder."):
             return encoder_prefix + name[len("encoder."):]
+        index, param = _POSE.match(name).groups()
+        n = _POSE_CONV_INDEX[index]  # 0 squeeze, 1..3 the pose convolutions
         if decoder == "monodepth2":
-            index, param = _POSE.match(name).groups()
-            return f"{decoder_prefix}net.{_POSE_CONV_INDEX[index]}.{param}"
-        return decoder_prefix + _pose_decoder(name, squeeze, convs)
+            return f"{decoder_prefix}net.{n}.{param}"
+        return decoder_prefix + (f"conv_squeeze.{param}" if n == 0 else f"convs_pose.{n - 1}.{param}")
 
     return peer_name
 

@@ -37,16 +37,14 @@ def _encoder_name(state: dict, path: Path) -> str:
 
 def _input_size(raw: dict, path: Path, height: int | None, width: int | None) -> tuple[int, int]:
     """The size ``encoder.pth`` records (what its test_simple.py feeds), unless given."""
+    if height is not None and width is not None:
+        return height, width
     stored = raw.get("height"), raw.get("width")
-    if height is None and width is None:
-        if not all(isinstance(v, int) and not isinstance(v, bool) for v in stored):
-            raise MgdepthError(
-                f"{path} records no input size (height/width); give --height and --width of the model."
-            )
-        return stored
-    if height is None or width is None:
-        raise MgdepthError("give both --height and --width, or neither (encoder.pth records them).")
-    return height, width
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in stored):
+        raise MgdepthError(
+            f"{path} records no input size (height/width); give --height and --width of the model."
+        )
+    return stored
 
 
 def config(encoder: str, height: int, width: int) -> Config:

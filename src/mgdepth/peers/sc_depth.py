@@ -38,8 +38,6 @@ def _hparams(raw: dict) -> dict[str, Any]:
 def _input_size(hparams: dict, path: Path, height: int | None, width: int | None) -> tuple[int, int]:
     if height is not None and width is not None:
         return height, width
-    if height is not None or width is not None:
-        raise MgdepthError("give both --height and --width, or neither (the checkpoint names its dataset).")
     dataset = hparams.get("dataset_name")
     if dataset not in TRAINING_SIZE:
         raise MgdepthError(

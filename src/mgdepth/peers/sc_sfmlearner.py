@@ -51,7 +51,7 @@ def convert(depth: str | Path, pose: str | Path | None = None, height: int | Non
     depth = Path(depth)
     depth_state = state_dict_of(read_peer_file(depth, "--depth"), depth, "--depth")
     encoder = _depth_encoder(depth_state, depth)
-    h, w = height or INPUT_HW[0], width or INPUT_HW[1]
+    h, w = (height, width) if height is not None and width is not None else INPUT_HW
     cfg = config(encoder, h, w)
     nets = build(cfg)
     load_into(nets.depth, depth_state, depth_map("encoder.encoder.", "decoder.decoder.", "monodepth2"),
