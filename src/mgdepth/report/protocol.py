@@ -24,7 +24,7 @@ import numpy as np
 from mgdepth.checkpoint import read_manifest, resolve_checkpoint
 from mgdepth.data.classes import read_class_map
 from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
-from mgdepth.data.world import CAMERA_HEIGHT, held_out_seed, render_held_out_world
+from mgdepth.data.world import CAMERA_HEIGHT, held_out_seed, read_scene_styles, render_held_out_world
 from mgdepth.defaults import REFINE_STEPS
 from mgdepth.errors import MgdepthError
 from mgdepth.evaluation import baselines
@@ -277,12 +277,15 @@ def _trajectory_metrics(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[str, flo
     return metrics, sim3["aligned_poses"]
 
 
-def _metric_trajectory_metrics(model, scene, gt: np.ndarray) -> dict[str, float]:
-    """The built-in world's camera is mounted level, CAMERA_HEIGHT above the road: PoseNet's trajectory
+def _metric_trajectory_metrics(model, scene, gt: np.ndarray, style: dict | None) -> dict[str, float]:
+    """The default world's camera is mounted level, CAMERA_HEIGHT above the road: PoseNet's trajectory
     in metres from that alone (``predict-trajectory --camera-height``, docs/metric.md), scored with no
-    alignment at all; ``length_ratio`` is the least-squares scale that would still align it."""
+    alignment at all; ``length_ratio`` is the least-squares scale that would still align it. A styled
+    scene (styles.json) gives its own true height, and its mounting is left to the road fit."""
+    height = float(style["camera_height"]) if style else CAMERA_HEIGHT
+    pitch = None if style else 0.0
     metric = model.predict_metric_trajectory(
-        (read_image(f) for f in scene.frames), scene.intrinsics, CAMERA_HEIGHT, camera_pitch_deg=0.0
+        (read_image(f) for f in scene.frames), scene.intrinsics, height, camera_pitch_deg=pitch
     )
     none = evaluate_trajectory(gt, metric.poses, align_mode="none")
     scaled = evaluate_trajectory(gt, metric.poses, align_mode="scale")
@@ -293,7 +296,9 @@ def _metric_trajectory_metrics(model, scene, gt: np.ndarray) -> dict[str, float]
         "ate": none["ate"],
         "rpe_trans": none["rpe_trans"],
         "rpe_rot": none["rpe_rot"],
-        "camera_height": CAMERA_HEIGHT,
+        "camera_height": height,
+        "path_length": _path_length(metric.poses),
+        "path_length_true": _path_length(gt),
         "depth_scale": metric.scale,
         "length_factor": metric.length_factor,
         "length_ratio": scaled["alignment"]["scale"],
@@ -414,7 +419,8 @@ def _evaluate_trajectory(
     if (data.root / "world.json").is_file():
         stage("metric trajectory")
         try:
-            trajectory["metric"] = _metric_trajectory_metrics(model, scene, gt)
+            style = read_scene_styles(data.root).get(name)
+            trajectory["metric"] = _metric_trajectory_metrics(model, scene, gt, style)
         except MgdepthError as err:  # e.g. an untrained model's depth has no road plane
             notes.append(f"no metric trajectory from the camera height: {err}")
     trajectory["straight"], aligned["straight"] = line_metrics, line_aligned

@@ -20,6 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="leave the moving cars out (the same scenes otherwise): what moving objects cost a model",
     )
+    parser.add_argument(
+        "--style",
+        default="default",
+        choices=("default", "randomised", "tall_narrow", "low_wide", "dusk_clutter"),
+        help="ranges each scene's look and camera are drawn from: default (the fixed world), randomised "
+        "(domain randomisation: textures, light, object sizes and density, camera height 1.2-2.0 m, "
+        "pitch/roll, field of view) or a held-out variant; the drawn values go to styles.json",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -37,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=not args.no_progress,
         traffic=not args.no_traffic,
+        style=args.style,
     )
     scenes = args.train_scenes + args.val_scenes + args.test_scenes
     print(
@@ -44,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         f"{scenes * args.frames_per_scene} frames at {args.width}x{args.height} "
         f"(train {args.train_scenes}, val {args.val_scenes}, test {args.test_scenes})"
         + (", no moving cars" if args.no_traffic else "")
+        + (f", {args.style} style" if args.style != "default" else "")
     )
     return 0
 

@@ -17,7 +17,8 @@ sun per surface normal; the sky depends on the ray direction only. That is what 
 view reconstruction between frames (Eq. (3)) exact up to occlusion and sampling.
 
 The package follows the renderer's seams: :mod:`.road` (constants, centre line, road map),
-:mod:`.textures` (the atlas), :mod:`.objects` (static and moving primitives, the camera's drive, the
+:mod:`.textures` (the atlas), :mod:`.style` (looks, camera mounting, the held-out variants),
+:mod:`.objects` (static and moving primitives, the camera's drive, the
 world of a seed), :mod:`.rendering` (ray casting a frame) and :mod:`.sequences` (drives, datasets
 and the held-out world). Everything a user needs is importable from ``mgdepth.data.world``.
 """
@@ -32,34 +33,45 @@ from mgdepth.data.world.sequences import (
     WORLD_VERSION,
     WorldSequence,
     held_out_seed,
+    read_scene_styles,
     render_held_out_world,
     render_sequence,
     render_world_dataset,
     scene_seed,
+    scene_style,
     world_intrinsics,
 )
+from mgdepth.data.world.style import DEFAULT_STYLE, RANDOMISED, VARIANTS, StyleRanges, WorldStyle, draw_style
 from mgdepth.data.world.textures import build_atlas, sample_atlas
 
 __all__ = [
     "CAMERA_HEIGHT",
+    "DEFAULT_STYLE",
     "HELD_OUT_SEED_BASE",
     "SEEDS_PER_BASE",
     "SPLIT_SEED_OFFSET",
     "WORLD_VERSION",
     "Primitives",
+    "RANDOMISED",
+    "StyleRanges",
+    "VARIANTS",
     "RenderedFrame",
     "World",
     "WorldSequence",
+    "WorldStyle",
     "build_atlas",
     "build_world",
+    "draw_style",
     "held_out_seed",
     "moving_primitives",
     "render_frame",
     "render_held_out_world",
     "render_sequence",
+    "read_scene_styles",
     "render_world_dataset",
     "road_coordinates",
     "sample_atlas",
     "scene_seed",
+    "scene_style",
     "world_intrinsics",
 ]

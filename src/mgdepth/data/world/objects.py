@@ -10,7 +10,6 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
 from mgdepth.data.world.road import (
-    CAMERA_HEIGHT,
     CULL_RADIUS,
     KERB_WIDTH,
     KIND_BOX,
@@ -27,6 +26,7 @@ from mgdepth.data.world.road import (
     build_road_map,
     generate_path,
 )
+from mgdepth.data.world.style import DEFAULT_STYLE, WorldStyle
 from mgdepth.data.world.textures import FACADE_DENSITY, ROOF_DENSITY, TextureAtlas, TextureIds, make_textures
 from mgdepth.poses.se3 import rotation_x, rotation_y, rotation_z
 
@@ -139,24 +139,27 @@ class CarShape:
     length: float
     width: float
     colour: np.ndarray
+    height_scale: float = 1.0  # of the 1.45 m car
 
 
-def random_car(rng: np.random.Generator) -> CarShape:
-    colour = CAR_COLOURS[rng.integers(len(CAR_COLOURS))] * rng.uniform(0.9, 1.05)
-    return CarShape(rng.uniform(3.8, 4.8), rng.uniform(1.68, 1.9), colour)
+def random_car(rng: np.random.Generator, style: WorldStyle = DEFAULT_STYLE) -> CarShape:
+    palette = CAR_COLOURS * np.asarray(style.car_palette_gain)
+    colour = palette[rng.integers(len(CAR_COLOURS))] * rng.uniform(0.9, 1.05)
+    length, width = rng.uniform(3.8, 4.8) * style.car_scale, rng.uniform(1.68, 1.9) * style.car_scale
+    return CarShape(length, width, colour, style.car_height_scale)
 
 
 def add_car(out: PrimitiveList, ids: TextureIds, car: CarShape, x, z, yaw, moving: bool) -> None:
     """A car as two boxes: body (0-1.0 m, wheels painted on) and a narrower cabin (1.0-1.45 m)."""
-    L, W = car.length, car.width
+    L, W, h = car.length, car.width, car.height_scale
     fwd = np.array([np.sin(yaw), 0.0, np.cos(yaw)])
     base = np.array([x, 0.0, z])
     body_tex = [ids.car_side, ids.car_side, ids.car_front, ids.car_back, ids.car_top, ids.car_top]
     out.add(
         KIND_BOX,
-        base + [0, -0.5, 0],
+        base + [0, -0.5 * h, 0],
         yaw,
-        (W / 2, 0.5, L / 2),
+        (W / 2, 0.5 * h, L / 2),
         body_tex,
         [128 / L, 128 / L, 64 / W, 64 / W, 64 / W, 64 / W],
         [128.0, 128.0, 64.0, 64.0, 64 / L, 64 / L],
@@ -167,9 +170,9 @@ def add_car(out: PrimitiveList, ids: TextureIds, car: CarShape, x, z, yaw, movin
     cabin_tex = [ids.cabin_side, ids.cabin_side, ids.cabin_end, ids.cabin_end, ids.car_top, ids.car_top]
     out.add(
         KIND_BOX,
-        base - 0.08 * L * fwd + [0, -1.225, 0],
+        base - 0.08 * L * fwd + [0, -1.225 * h, 0],
         yaw,
-        (cw / 2, 0.225, cl / 2),
+        (cw / 2, 0.225 * h, cl / 2),
         cabin_tex,
         [64 / cl, 64 / cl, 64 / cw, 64 / cw, 64 / cw, 64 / cw],
         [64 / 0.45, 64 / 0.45, 64 / 0.45, 64 / 0.45, 64 / cl, 64 / cl],
@@ -191,18 +194,21 @@ def _footprint(x, z, yaw, half_x, half_z, step=1.0) -> tuple[np.ndarray, np.ndar
     return x + A * np.cos(yaw) + B * np.sin(yaw), z - A * np.sin(yaw) + B * np.cos(yaw)
 
 
-def place_static(rng: np.random.Generator, path: RoadPath, ids: TextureIds) -> Primitives:
+def place_static(
+    rng: np.random.Generator, path: RoadPath, ids: TextureIds, style: WorldStyle = DEFAULT_STYLE
+) -> Primitives:
     """Buildings, parked cars, trees, street lights and signs along both sides of the road."""
     out = PrimitiveList()
     end = path.length - 5.0
     for side in (1.0, -1.0):
-        _place_buildings(rng, path, ids, side, end, out)
-        _place_parked_cars(rng, path, ids, side, end, out)
-        _place_trees_and_poles(rng, path, ids, side, end, out)
+        _place_buildings(rng, path, ids, side, end, out, style)
+        _place_parked_cars(rng, path, ids, side, end, out, style)
+        _place_trees_and_poles(rng, path, ids, side, end, out, style)
     return out.build()
 
 
-def _place_buildings(rng, path: RoadPath, ids: TextureIds, side: float, end: float, out: PrimitiveList):
+def _place_buildings(rng, path: RoadPath, ids: TextureIds, side: float, end: float, out: PrimitiveList,
+                     look: WorldStyle):  # fmt: skip
     s = rng.uniform(-5, 10)
     sidewalk = rng.uniform(2.5, 4.0)
     while s < end:
@@ -210,7 +216,7 @@ def _place_buildings(rng, path: RoadPath, ids: TextureIds, side: float, end: flo
         depth = rng.uniform(8, 16)
         height = rng.choice(
             [rng.uniform(6, 10), rng.uniform(10, 16), rng.uniform(15, 22)], p=[0.4, 0.45, 0.15]
-        )
+        ) * look.building_height_scale
         front = ROAD_HALF + sidewalk + rng.uniform(0.0, 2.5)
         sc = s + length / 2
         for extra in (0.0, 3.0, 8.0):  # on the inside of bends, push the block back until clear
@@ -219,7 +225,8 @@ def _place_buildings(rng, path: RoadPath, ids: TextureIds, side: float, end: flo
             fx, fz = _footprint(x, z, yaw, depth / 2, length / 2)
             if _clear_of_road(path, fx.ravel(), fz.ravel(), ROAD_HALF + sidewalk - 0.3):
                 style = int(rng.integers(4))
-                tint = WALL_COLOURS[rng.integers(len(WALL_COLOURS))] * rng.uniform(0.85, 1.1)
+                palette = WALL_COLOURS * np.asarray(look.wall_palette_gain)
+                tint = palette[rng.integers(len(WALL_COLOURS))] * rng.uniform(0.85, 1.1)
                 tex = [ids.facades[style]] * 4 + [ids.roof, ids.roof]
                 out.add(
                     KIND_BOX,
@@ -227,21 +234,22 @@ def _place_buildings(rng, path: RoadPath, ids: TextureIds, side: float, end: flo
                     yaw,
                     (depth / 2, height / 2, length / 2),
                     tex,
-                    [FACADE_DENSITY] * 4 + [ROOF_DENSITY] * 2,
-                    [FACADE_DENSITY] * 4 + [ROOF_DENSITY] * 2,
+                    [FACADE_DENSITY * look.texture_scale] * 4 + [ROOF_DENSITY * look.texture_scale] * 2,
+                    [FACADE_DENSITY * look.texture_scale] * 4 + [ROOF_DENSITY * look.texture_scale] * 2,
                     tint,
                 )
                 break
         s += length + (0.0 if rng.random() < 0.45 else rng.uniform(2, 12))
 
 
-def _place_parked_cars(rng, path: RoadPath, ids: TextureIds, side: float, end: float, out: PrimitiveList):
+def _place_parked_cars(rng, path: RoadPath, ids: TextureIds, side: float, end: float, out: PrimitiveList,
+                       style: WorldStyle):  # fmt: skip
     s = rng.uniform(0, 8)
-    density = rng.uniform(0.3, 0.8)
+    density = min(rng.uniform(0.3, 0.8) * style.parked_density_scale, 0.97)
     while s < end:
         slot = rng.uniform(5.5, 7.5)
         if rng.random() < density:
-            car = random_car(rng)
+            car = random_car(rng, style)
             d = side * (LANES_HALF + PARKING_WIDTH / 2 + rng.uniform(-0.15, 0.15))
             x, z, yaw = path.offset_point(s + slot / 2, d)
             yaw = yaw + rng.uniform(-0.04, 0.04) + (0.0 if side > 0 else np.pi)
@@ -251,16 +259,17 @@ def _place_parked_cars(rng, path: RoadPath, ids: TextureIds, side: float, end: f
         s += slot
 
 
-def _place_trees_and_poles(rng, path: RoadPath, ids: TextureIds, side: float, end: float, out: PrimitiveList):
+def _place_trees_and_poles(rng, path: RoadPath, ids: TextureIds, side: float, end: float, out: PrimitiveList,
+                           style: WorldStyle):  # fmt: skip
     s = rng.uniform(0, 10)
-    tree_prob = rng.uniform(0.3, 0.8)
+    tree_prob = min(rng.uniform(0.3, 0.8) * style.tree_density_scale, 0.97)
     while s < end:
         if rng.random() < tree_prob:
             x, z, _ = path.offset_point(s, side * (ROAD_HALF + KERB_WIDTH + rng.uniform(0.6, 1.0)))
             if _clear_of_road(path, np.array([x]), np.array([z]), ROAD_HALF + 0.4):
-                r = rng.uniform(0.12, 0.22)
-                trunk = rng.uniform(2.8, 4.0)
-                rxz, ry = rng.uniform(1.3, 2.2), rng.uniform(1.2, 2.0)
+                r = rng.uniform(0.12, 0.22) * style.tree_scale
+                trunk = rng.uniform(2.8, 4.0) * style.tree_scale
+                rxz, ry = rng.uniform(1.3, 2.2) * style.tree_scale, rng.uniform(1.2, 2.0) * style.tree_scale
                 circ = 2 * np.pi * r
                 out.add(
                     KIND_CYLINDER,
@@ -291,7 +300,7 @@ def _place_trees_and_poles(rng, path: RoadPath, ids: TextureIds, side: float, en
                 _add_street_light(rng, ids, x, z, yaw, side, out)
             else:
                 _add_sign(rng, ids, x, z, yaw, side, out)
-        s += rng.uniform(18, 40)
+        s += rng.uniform(18, 40) * style.pole_spacing_scale
 
 
 def _add_street_light(rng, ids: TextureIds, x, z, yaw, side, out: PrimitiveList):
@@ -380,23 +389,25 @@ class MovingCars:
         return s, d, direction, shapes
 
 
-def plan_moving_cars(rng: np.random.Generator, path: RoadPath, cam_s: np.ndarray) -> MovingCars:
+def plan_moving_cars(
+    rng: np.random.Generator, path: RoadPath, cam_s: np.ndarray, style: WorldStyle = DEFAULT_STYLE
+) -> MovingCars:
     num_frames = len(cam_s)
     speed = rng.uniform(0.6, 1.3)  # one speed for all oncoming cars, so they never overlap
     s0, ds, shapes = [], [], []
     s = cam_s[0] + rng.uniform(10, 60)
     while s < path.length + speed * num_frames:
-        shapes.append(random_car(rng))
+        shapes.append(random_car(rng, style))
         s0.append(s)
         ds.append(-LANE_WIDTH / 2 + rng.uniform(-0.2, 0.2))
-        s += rng.uniform(15, 120)
+        s += rng.uniform(15, 120) * style.traffic_gap_scale
     lead_s, lead_shape = None, None
     if rng.random() < 0.7:  # a lead car in our lane, always 10-40 m ahead
         f = np.arange(num_frames)
         p1, p2 = rng.uniform(80, 250), rng.uniform(30, 70)
         a1, a2 = rng.uniform(0, 2 * np.pi, 2)
         gap = 22 + 10 * np.sin(2 * np.pi * f / p1 + a1) + 5 * np.sin(2 * np.pi * f / p2 + a2)
-        lead_s, lead_shape = cam_s + np.clip(gap, 10, MAX_LEAD_GAP), random_car(rng)
+        lead_s, lead_shape = cam_s + np.clip(gap, 10, MAX_LEAD_GAP), random_car(rng, style)
     return MovingCars(np.array(s0), np.full(len(s0), -speed), np.array(ds), shapes, lead_s, lead_shape)
 
 
@@ -415,8 +426,11 @@ def moving_primitives(
     return out.build()
 
 
-def plan_camera(rng: np.random.Generator, path: RoadPath, num_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-to-world poses (num_frames, 4, 4) in the internal frame, and the arc length of each."""
+def plan_camera(
+    rng: np.random.Generator, path: RoadPath, num_frames: int, style: WorldStyle = DEFAULT_STYLE
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-to-world poses (num_frames, 4, 4) in the internal frame, and the arc length of each; the
+    style's mounting (height, pitch down, roll) under the small sway of the drive."""
     f = np.arange(num_frames, dtype=np.float64)
 
     def wave(amplitude: float, periods: tuple[float, float]) -> np.ndarray:
@@ -435,9 +449,9 @@ def plan_camera(rng: np.random.Generator, path: RoadPath, num_frames: int) -> tu
     lateral = LANE_WIDTH / 2 + wave(0.15, (60, 200))
     x, z, heading = path.offset_point(s, lateral)
     yaw = heading + wave(np.deg2rad(0.6), (30, 90))
-    pitch = wave(np.deg2rad(0.4), (15, 40))
-    roll = wave(np.deg2rad(0.3), (20, 50))
-    height = CAMERA_HEIGHT + wave(0.01, (10, 30))
+    pitch = wave(np.deg2rad(0.4), (15, 40)) - np.deg2rad(style.mount_pitch_deg)  # rotation_x > 0 looks up
+    roll = wave(np.deg2rad(0.3), (20, 50)) + np.deg2rad(style.mount_roll_deg)
+    height = style.camera_height + wave(0.01, (10, 30))
     poses = np.zeros((num_frames, 4, 4))
     for i in range(num_frames):
         poses[i, :3, :3] = rotation_y(yaw[i]) @ rotation_x(pitch[i]) @ rotation_z(roll[i])
@@ -462,6 +476,7 @@ class World:
     sun: np.ndarray  # unit vector towards the sun (internal frame, y down)
     crossings: np.ndarray  # arc lengths where zebra crossings start
     centre_dash: float  # period of the dashed centre line (m)
+    style: WorldStyle = DEFAULT_STYLE
 
 
 def no_traffic() -> MovingCars:
@@ -469,17 +484,19 @@ def no_traffic() -> MovingCars:
     return MovingCars(np.zeros(0), np.zeros(0), np.zeros(0), [], None, None)
 
 
-def build_world(seed: int, num_frames: int, traffic: bool = True) -> World:
+def build_world(seed: int, num_frames: int, traffic: bool = True, style: WorldStyle = DEFAULT_STYLE) -> World:
     """The world of ``seed``. ``traffic=False`` leaves the moving cars out and changes nothing else (they
-    draw from their own random stream): the same streets, parked cars, drive and light."""
+    draw from their own random stream): the same streets, parked cars, drive and light. ``style`` scales,
+    tints and mounts without changing what the seed draws (:mod:`.style`)."""
     root = np.random.SeedSequence(seed)
     r_tex, r_path, r_static, r_cam, r_cars, r_misc = (np.random.default_rng(s) for s in root.spawn(6))
-    atlas, ids = make_textures(r_tex)
+    atlas, ids = make_textures(r_tex, style.texture_gain)
     path = generate_path(r_path, 8.0 + 1.2 * num_frames + CULL_RADIUS + 60.0)
-    static = place_static(r_static, path, ids)
-    poses, cam_s = plan_camera(r_cam, path, num_frames)
-    cars = plan_moving_cars(r_cars, path, cam_s) if traffic else no_traffic()
-    elevation, azimuth = r_misc.uniform(np.deg2rad(30), np.deg2rad(60)), r_misc.uniform(0, 2 * np.pi)
+    static = place_static(r_static, path, ids, style)
+    poses, cam_s = plan_camera(r_cam, path, num_frames, style)
+    cars = plan_moving_cars(r_cars, path, cam_s, style) if traffic else no_traffic()
+    low, high = np.deg2rad(style.sun_elevation_deg[0]), np.deg2rad(style.sun_elevation_deg[1])
+    elevation, azimuth = r_misc.uniform(low, high), r_misc.uniform(0, 2 * np.pi)
     sun = np.array(
         [np.cos(elevation) * np.sin(azimuth), -np.sin(elevation), np.cos(elevation) * np.cos(azimuth)]
     )
@@ -496,4 +513,5 @@ def build_world(seed: int, num_frames: int, traffic: bool = True) -> World:
         sun,
         crossings,
         float(r_misc.choice([9.0, 12.0])),
+        style,
     )

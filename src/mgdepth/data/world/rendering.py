@@ -37,7 +37,6 @@ BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz 
 BOX_EDGES = np.array(
     [[a, b] for a in range(8) for b in range(a + 1, 8) if np.abs(BOX_CORNERS[a] - BOX_CORNERS[b]).sum() == 2]
 )
-AMBIENT, DIFFUSE = 0.5, 0.6
 
 
 def screen_rects(
@@ -195,6 +194,7 @@ def _ground_surface(world: World, gx, gz, dx, dy, dz, depth, fx: float) -> _Surf
     ids = world.ids
     tex = np.take(np.array([ids.asphalt, ids.kerb, ids.sidewalk, ids.grass]), band)
     density = np.take(np.array([ASPHALT_DENSITY, KERB_DENSITY, SIDEWALK_DENSITY, GRASS_DENSITY]), band)
+    density = density * world.style.texture_scale
     verge = band == 3
     u = np.where(verge, gx, d) * density
     v = np.where(verge, gz, s) * density
@@ -210,7 +210,7 @@ def _ground_surface(world: World, gx, gz, dx, dy, dz, depth, fx: float) -> _Surf
         paint[road] = _road_paint(
             world, np.take(s, road), np.take(d, road), acr, acr / np.take(cos_inc, road)
         )
-    shade = np.float32(AMBIENT + DIFFUSE * max(-float(world.sun[1]), 0.0))
+    shade = np.float32(world.style.ambient + world.style.diffuse * max(-float(world.sun[1]), 0.0))
     return _Surface(
         tex,
         u.astype(np.float32),
@@ -303,6 +303,8 @@ def _shade(world: World, prims: Primitives, ids: np.ndarray, zbuf: np.ndarray, d
         out[sky] = (1 - w) * np.array([0.80, 0.85, 0.90], np.float32) + w * np.array(
             [0.38, 0.56, 0.86], np.float32
         )
+        if world.style.sky_gain != (1.0, 1.0, 1.0):
+            out[sky] *= np.asarray(world.style.sky_gain, np.float32)
 
     ground = np.flatnonzero(flat_ids == GROUND_ID)
     objects = np.flatnonzero(flat_ids >= 0)
@@ -323,9 +325,9 @@ def _shade(world: World, prims: Primitives, ids: np.ndarray, zbuf: np.ndarray, d
         centre = np.take(prims.centre - cam_t, gid, axis=0)
         qx, qy, qz = gdx * gz - centre[:, 0], gdy * gz - centre[:, 1], gdz * gz - centre[:, 2]
         surf = surface_fn(prims, gid, qx, qy, qz)
-        parts.append(_finish_surface(surf, prims, gid, gdx, gdy, gdz, gz, fx, world.sun))
+        parts.append(_finish_surface(surf, prims, gid, gdx, gdy, gdz, gz, fx, world))
     if not parts:
-        return _to_uint8(out, H, W)
+        return _to_uint8(out, H, W, world.style.exposure)
     order = np.concatenate([g[0] for g in groups])
     tex = np.concatenate([p.tex for p in parts])
     u = np.concatenate([p.u for p in parts])
@@ -342,7 +344,7 @@ def _shade(world: World, prims: Primitives, ids: np.ndarray, zbuf: np.ndarray, d
         colour_rgb = albedo * part.shade[:, None] if np.ndim(part.shade) else albedo * part.shade
         out[order[start : start + n]] = colour_rgb
         start += n
-    return _to_uint8(out, H, W)
+    return _to_uint8(out, H, W, world.style.exposure)
 
 
 @dataclass
@@ -406,12 +408,13 @@ def _round_surface(prims: Primitives, pid, qx, qy, qz):
     )
 
 
-def _finish_surface(surf, prims: Primitives, pid, dx, dy, dz, depth, fx: float, sun: np.ndarray) -> _Surface:
+def _finish_surface(surf, prims: Primitives, pid, dx, dy, dz, depth, fx: float, world: World) -> _Surface:
     tex, u, v, density, nx, ny, nz = surf
     norm = np.sqrt(dx * dx + dy * dy + dz * dz)
     cos_inc = np.abs(nx * dx + ny * dy + nz * dz) / norm
     texels = depth * norm / fx * density / np.sqrt(np.maximum(cos_inc, 0.05))
-    shade = AMBIENT + DIFFUSE * np.maximum(nx * sun[0] + ny * sun[1] + nz * sun[2], 0.0)
+    sun, style = world.sun, world.style
+    shade = style.ambient + style.diffuse * np.maximum(nx * sun[0] + ny * sun[1] + nz * sun[2], 0.0)
     return _Surface(
         tex,
         u.astype(np.float32),
@@ -422,5 +425,7 @@ def _finish_surface(surf, prims: Primitives, pid, dx, dy, dz, depth, fx: float, 
     )
 
 
-def _to_uint8(colour: np.ndarray, H: int, W: int) -> np.ndarray:
-    return np.clip(colour * 255.0 + 0.5, 0, 255).astype(np.uint8).reshape(H, W, 3)
+def _to_uint8(colour: np.ndarray, H: int, W: int, exposure: float = 1.0) -> np.ndarray:
+    """8-bit sRGB-like values; ``exposure`` scales the whole frame (one gain a scene: constancy holds)."""
+    scale = 255.0 * exposure
+    return np.clip(colour * scale + 0.5, 0, 255).astype(np.uint8).reshape(H, W, 3)

@@ -22,6 +22,7 @@ from mgdepth.data.prepared_format import (
 from mgdepth.data.world.objects import World, build_world
 from mgdepth.data.world.rendering import RenderedFrame, render_frame
 from mgdepth.data.world.road import FX_OVER_WIDTH
+from mgdepth.data.world.style import DEFAULT_STYLE, StyleRanges, WorldStyle, draw_style, variant_ranges
 from mgdepth.defaults import HELD_OUT_FRAMES, HELD_OUT_TEST_FRAMES
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_json
@@ -36,9 +37,10 @@ SEEDS_PER_BASE = 100_000
 # --------------------------------------------------------------------------- public API
 
 
-def world_intrinsics(height: int, width: int) -> np.ndarray:
-    """KITTI-like pinhole intrinsics: square pixels, fx = 0.58 W, principal point at the centre."""
-    f = FX_OVER_WIDTH * width
+def world_intrinsics(height: int, width: int, fx_over_width: float = FX_OVER_WIDTH) -> np.ndarray:
+    """KITTI-like pinhole intrinsics: square pixels, fx = 0.58 W (a style's own ratio), principal point at
+    the centre."""
+    f = fx_over_width * width
     return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
 
 
@@ -64,18 +66,24 @@ class WorldSequence:
 
 
 def render_sequence(
-    seed: int, num_frames: int, height: int, width: int, traffic: bool = True
+    seed: int,
+    num_frames: int,
+    height: int,
+    width: int,
+    traffic: bool = True,
+    style: WorldStyle = DEFAULT_STYLE,
 ) -> WorldSequence:
     """Generate the world of ``seed`` and a drive of ``num_frames`` frames; frames render on demand.
-    ``traffic=False``: the same world without its moving cars."""
+    ``traffic=False``: the same world without its moving cars; ``style``: its look and camera mounting."""
     if int(seed) < 0:
         raise MgdepthError(f"seed must be >= 0, got {seed}")
     if num_frames < 1:
         raise MgdepthError(f"num_frames must be >= 1, got {num_frames}")
     if height < 8 or width < 8:
         raise MgdepthError(f"image size {height}x{width} is too small; use at least 8x8 (default 128x416)")
-    world = build_world(int(seed), int(num_frames), traffic=bool(traffic))
-    return WorldSequence(world_intrinsics(height, width), int(num_frames), int(height), int(width), world)
+    world = build_world(int(seed), int(num_frames), traffic=bool(traffic), style=style)
+    K = world_intrinsics(height, width, style.fx_over_width)
+    return WorldSequence(K, int(num_frames), int(height), int(width), world)
 
 
 def scene_seed(seed: int, split: str, index: int) -> int:
@@ -86,7 +94,19 @@ def scene_seed(seed: int, split: str, index: int) -> int:
 WORLD_VERSION = 1  # bump when the generator changes, so stale folders are not silently mixed in
 SETTINGS_FILE = "world.json"
 # Settings added after folders were written: a folder without one was rendered with this value.
-SETTING_DEFAULTS = {"traffic": True}
+SETTING_DEFAULTS = {"traffic": True, "style": "default"}
+STYLES_FILE = "styles.json"  # each scene's drawn style (camera height, mounting, ...), for evaluation
+
+
+def scene_style(ranges: StyleRanges, seed: int, split: str, index: int) -> WorldStyle:
+    """The style of scene ``index`` of ``split``: drawn with the scene's own seed."""
+    return draw_style(ranges, scene_seed(seed, split, index))
+
+
+def read_scene_styles(folder: str | Path) -> dict[str, dict]:
+    """Scene name -> style values of a world folder (empty for a default-style world)."""
+    path = Path(folder) / STYLES_FILE
+    return read_json(path, "world styles") if path.is_file() else {}
 
 
 def _check_or_write_settings(out: Path, settings: dict) -> None:
@@ -169,33 +189,41 @@ def render_world_dataset(
     seed: int = 0,
     progress: bool = True,
     traffic: bool = True,
+    style: str = "default",
 ) -> Path:
     """Write the world dataset in the prepared format; complete scenes are skipped on a rerun.
-    ``traffic=False`` renders the same scenes without their moving cars."""
+    ``traffic=False`` renders the same scenes without their moving cars; ``style`` names the ranges each
+    scene's look and camera are drawn from (:data:`mgdepth.data.world.style.VARIANTS`; ``randomised``
+    for domain randomisation), and the drawn styles are written to ``styles.json``."""
     counts = {"train": train_scenes, "val": val_scenes, "test": test_scenes}
     _check_world_arguments(counts, frames_per_scene, seed, height, width)
+    ranges = variant_ranges(style)
     out = _world_folder(out_dir)
-    _check_or_write_settings(
-        out,
-        {
-            "height": height,
-            "width": width,
-            "frames_per_scene": frames_per_scene,
-            "seed": seed,
-            "world_version": WORLD_VERSION,
-            "traffic": bool(traffic),
-        },
-    )
+    settings = {
+        "height": height,
+        "width": width,
+        "frames_per_scene": frames_per_scene,
+        "seed": seed,
+        "world_version": WORLD_VERSION,
+        "traffic": bool(traffic),
+    }
+    _check_or_write_settings(out, settings | {"style": style})
     splits = {split: [f"world_{split}_{i:03d}" for i in range(n)] for split, n in counts.items()}
     total = sum(counts.values()) * frames_per_scene
+    styles = {}
     with tqdm(total=total, unit="frame", disable=not progress, desc="world") as bar:
         for split, names in splits.items():
             for i, name in enumerate(names):
+                look = scene_style(ranges, seed, split, i)
+                styles[name] = look.as_dict()
                 if scene_is_complete(out / name):  # resume: skip without building the world
                     bar.update(frames_per_scene)
                     continue
-                seq = render_sequence(scene_seed(seed, split, i), frames_per_scene, height, width, traffic)
+                scene = scene_seed(seed, split, i)
+                seq = render_sequence(scene, frames_per_scene, height, width, traffic, look)
                 _write_counted_scene(out, name, seq, bar.update)
+    if not ranges.is_default():
+        atomic_write_json(out / STYLES_FILE, styles)
     write_split_files(out, splits)
     return out
 
@@ -242,7 +270,8 @@ def _check_or_write_held_out_settings(out: Path, settings: dict) -> None:
 
 
 def _render_held_out_split(out: Path, split: str, count: int, n: int, base: int, size: tuple[int, int],
-                           progress: Callable[[int], None] | None) -> list[str]:  # fmt: skip
+                           progress: Callable[[int], None] | None,
+                           ranges: StyleRanges) -> list[str]:  # fmt: skip
     """Render (or keep, when complete) the ``count`` scenes of ``split``, ``n`` frames each; their names."""
     names = []
     for i in range(count):
@@ -252,7 +281,7 @@ def _render_held_out_split(out: Path, split: str, count: int, n: int, base: int,
             if progress:
                 progress(n)
             continue
-        seq = render_sequence(scene_seed(base, split, i), n, *size)
+        seq = render_sequence(scene_seed(base, split, i), n, *size, style=scene_style(ranges, base, split, i))
         _write_counted_scene(out, name, seq, progress or _no_tick)
     return names
 
@@ -271,11 +300,13 @@ def render_held_out_world(
     frames: int = HELD_OUT_FRAMES,
     test_frames: int = HELD_OUT_TEST_FRAMES,
     progress: Callable[[int], None] | None = None,
+    variant: str = "default",
 ) -> dict[str, list[str]]:
     """Render train/val/test scenes of held-out world seeds (:func:`held_out_seed`) into ``out`` (the
     prepared format); the test scenes get ``test_frames`` frames (a long drive), the others ``frames``.
     Complete scenes are kept on a rerun. Returns the scene names of each split; ``progress(n)`` is
-    told of every ``n`` frames done."""
+    told of every ``n`` frames done. ``variant`` draws each scene's look and camera from a held-out
+    variant's ranges (:data:`mgdepth.data.world.style.VARIANTS`); its styles go to ``styles.json``."""
     _check_held_out_arguments(scenes, frames, test_frames)
     out = Path(out)
     base = held_out_seed(train_seed, seed)
@@ -288,10 +319,20 @@ def render_held_out_world(
         "test_frames": test_frames,
         "world_version": WORLD_VERSION,
     }
+    ranges = variant_ranges(variant)
+    if variant != "default":
+        settings["variant"] = variant
     _check_or_write_held_out_settings(out, settings)
     splits: dict[str, list[str]] = {}
     for split, count in zip(("train", "val", "test"), scenes, strict=True):
         n = test_frames if split == "test" else frames
-        splits[split] = _render_held_out_split(out, split, count, n, base, (height, width), progress)
+        splits[split] = _render_held_out_split(out, split, count, n, base, (height, width), progress, ranges)
+    if variant != "default":
+        styles = {
+            name: scene_style(ranges, base, split, i).as_dict()
+            for split, names in splits.items()
+            for i, name in enumerate(names)
+        }
+        atomic_write_json(out / STYLES_FILE, styles)
     write_split_files(out, {k: v for k, v in splits.items() if v})
     return splits

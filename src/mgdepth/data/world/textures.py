@@ -355,7 +355,10 @@ class TextureIds:
     sign: int
 
 
-def make_textures(rng: np.random.Generator) -> tuple[TextureAtlas, TextureIds]:
+def make_textures(
+    rng: np.random.Generator, gains: dict[str, tuple[float, float, float]] | None = None
+) -> tuple[TextureAtlas, TextureIds]:
+    """The world's tiles; ``gains`` multiplies the albedo of texture families (:mod:`.style`)."""
     tiles: list[np.ndarray] = []
 
     def add(tile: np.ndarray) -> int:
@@ -380,6 +383,13 @@ def make_textures(rng: np.random.Generator) -> tuple[TextureAtlas, TextureIds]:
         leaves=add(_leaves(rng)),
         sign=add(_sign(rng)),
     )
+    families = {
+        "asphalt": [ids.asphalt], "sidewalk": [ids.sidewalk], "kerb": [ids.kerb], "grass": [ids.grass],
+        "facade": ids.facades, "roof": [ids.roof], "bark": [ids.bark], "leaves": [ids.leaves],
+    }  # fmt: skip
+    for family, gain in (gains or {}).items():
+        for t in families[family]:
+            tiles[t] = np.concatenate([tiles[t][..., :3] * np.asarray(gain), tiles[t][..., 3:]], axis=-1)
     return build_atlas(tiles), ids
 
 
