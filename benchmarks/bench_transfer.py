@@ -12,7 +12,10 @@ drive beside the constant-depth and the variant's own average-layout prior:
   its path length against the truth and its t_err with no alignment at all.
 
     python benchmarks/bench_transfer.py --old OLD_CKPT --work /tmp/transfer --json transfer.json \\
-        [--new CKPT] [--variants default,randomised] [--finetune-steps 1000]
+        [--new CKPT] [--variants default,randomised] [--finetune-steps 1000] [--only old]
+
+Each model's figures on a variant are kept in ``WORK/VARIANT/NAME.json`` and reused by a rerun (delete one
+to score again), so the rows can be made one at a time (``--only``).
 
 ``--finetune-steps N`` adds the row "new, fine-tuned N steps": ``mgdepth train --init-from NEW`` on the
 variant's two train scenes (the fine-tune defaults of ``mgdepth train``), scored the same way. The JSON
@@ -101,41 +104,57 @@ def fine_tune(new: Path, data, run: Path, steps: int) -> Path:
     return run / "checkpoints" / "last"
 
 
+def cached_score(path: Path, checkpoint: Path, data) -> dict:
+    """``score``, kept in ``path`` so that a rerun reuses it."""
+    if path.is_file():
+        return json.loads(path.read_text())
+    scored = score(checkpoint, data) | {"checkpoint": str(checkpoint)}
+    path.write_text(json.dumps(scored, indent=1, default=str))
+    return scored
+
+
 def variant_rows(args, variant: str) -> dict:
     data = render_variant(args.work, variant, args.height, args.width)
-    scored = {"old": score(args.old, data), "new": score(args.new, data)}
+    models = {"old": args.old, "new": args.new}
     if args.finetune_steps:
-        tuned = fine_tune(
-            args.new, data, args.work / variant / f"ft{args.finetune_steps}", args.finetune_steps
-        )
-        scored["new_finetuned"] = score(tuned, data)
+        models["new_finetuned"] = args.work / variant / f"ft{args.finetune_steps}" / "checkpoints" / "last"
+    scored = {}
+    for name, checkpoint in models.items():
+        path = args.work / variant / f"{name}.json"
+        if args.only and name not in args.only.split(",") and not path.is_file():
+            continue
+        if name == "new_finetuned":
+            fine_tune(args.new, data, checkpoint.parent.parent, args.finetune_steps)
+        scored[name] = cached_score(path, checkpoint, data)
     rows = {name: s["model"] for name, s in scored.items()}
-    return {**scored["new"]["baselines"], **rows, "description": data.description}
+    baselines = next(iter(scored.values()))["baselines"] if scored else {}
+    return {**baselines, **rows, "description": data.description}
 
 
 def _f(value, digits=3) -> str:
     return "n/a" if value is None else f"{value:.{digits}f}"
 
 
+MODELS = {"old": "old shipped", "new": "new shipped", "new_finetuned": "new, fine-tuned"}
+
+
 def print_table(results: dict) -> None:
-    models = ["old", "new", "new_finetuned"]
-    print(
-        "| variant (abs rel / objects) | constant | layout prior | old shipped | new shipped | new, fine-tuned |"
-    )
+    print("| variant (abs rel / objects) | constant | layout prior | " + " | ".join(MODELS.values()) + " |")
     print("|---|---|---|---|---|---|")
     for variant, r in results.items():
         cells = [f"{_f(r[k]['abs_rel'])} / {_f(r[k]['objects'])}" if k in r else "" for k in
-                 ["constant", "layout", *models]]  # fmt: skip
+                 ["constant", "layout", *MODELS]]  # fmt: skip
         print(f"| {variant} | " + " | ".join(cells) + " |")
-    print("\n| variant | straight line t_err | old / new / fine-tuned t_err | metric path / true (m) | "
-          "metric t_err none | new t_err sim3 |")  # fmt: skip
-    print("|---|---|---|---|---|---|")
+    print("\n| variant, model | t_err (Sim(3)) | line | metric path / true (m) | metric t_err, none |")
+    print("|---|---|---|---|---|")
     for variant, r in results.items():
-        t = " / ".join(_f(r[k]["t_err"], 2) for k in models if k in r)
-        new = r["new"]
-        path = f"{_f(new['metric_path_length'], 1)} / {_f(new['path_length_true'], 1)}"
-        print(f"| {variant} | {_f(r['straight']['t_err'], 2)} | {t} | {path} | "
-              f"{_f(new['metric_t_err_none'], 2)} | {_f(new['t_err'], 2)} |")  # fmt: skip
+        for key, label in MODELS.items():
+            if key not in r:
+                continue
+            m = r[key]
+            path = f"{_f(m['metric_path_length'], 1)} / {_f(m['path_length_true'], 1)}"
+            print(f"| {variant}, {label} | {_f(m['t_err'], 2)} | {_f(r['straight']['t_err'], 2)} | {path} | "
+                  f"{_f(m['metric_t_err_none'], 2)} |")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -150,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", type=Path, required=True, help="folder for the variants' worlds and runs")
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated (default: all)")
     parser.add_argument("--finetune-steps", type=int, default=0, help="add the fine-tuned row (0: no)")
+    parser.add_argument("--only", default="", help="score only these rows now (comma-separated names)")
     parser.add_argument("--height", type=int, default=64)
     parser.add_argument("--width", type=int, default=224)
     parser.add_argument("--json", type=Path, default=None)
