@@ -88,27 +88,16 @@ def parse_command_line(parser: argparse.ArgumentParser, argv: list[str]) -> argp
     return args
 
 
-def _check_arguments(args: argparse.Namespace) -> None:
-    """Checks shared by every command before it runs: size options within mgdepth.limits, and outputs
-    never aliasing inputs. Each command declares which path arguments it writes (``OUTPUTS`` files,
-    ``FOLDER_OUTPUTS`` folders); every other path argument is an input (mgdepth.safe_paths)."""
+def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Checks shared by every command before it runs: size options within mgdepth.limits, and every path
+    an option names through the one door (mgdepth.commands.paths: each path option declares its kind;
+    inputs must be readable regular files or folders, outputs never alias inputs)."""
+    from mgdepth.commands.paths import check_declared_paths
     from mgdepth.limits import check_options
 
     check_options(f"{args.command}", args)  # --height, --batch-size, ... against their bounds
-    module = args._module
-    outputs, folders = getattr(module, "OUTPUTS", ()), getattr(module, "FOLDER_OUTPUTS", ())
-    if outputs or folders:
-        from mgdepth.safe_paths import check_command_paths
-
-        check_command_paths(
-            module.NAME,
-            args,
-            outputs,
-            folders,
-            unchecked=getattr(module, "UNCHECKED_PATHS", ()),
-            path_args=getattr(module, "PATH_ARGS", ()),
-            roots=getattr(module, "ROOT_INPUTS", ()),
-        )
+    command = f"prepare {args.kind}" if args.command == "prepare" else args.command
+    check_declared_paths(command, parser, args)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        _check_arguments(args)
+        _check_arguments(parser, args)
         return int(args._run(args) or 0)
     except MgdepthError as err:
         if args.debug:

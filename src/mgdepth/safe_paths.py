@@ -434,3 +434,217 @@ def parse_yaml(
 def read_json(path: PathLike, what: str = "JSON file", max_bytes: int = MAX_CONFIG_BYTES) -> object:
     """A JSON file (regular, at most ``max_bytes``) parsed by :func:`parse_json`; problems name ``path``."""
     return parse_json(read_regular_bytes(path, what, max_bytes), f"{what} {path}")
+
+
+# --------------------------------------------------------------------------- the door: user-named paths
+
+# The kinds of path a command-line option or config key names (mgdepth.commands.paths declares them).
+INPUT_FILE = "input file"
+INPUT_FOLDER = "input folder"
+INPUT_ANY = "input file or folder"
+OUTPUT_FILE = "output file"
+OUTPUT_FOLDER = "output folder"
+KINDS = (INPUT_FILE, INPUT_FOLDER, INPUT_ANY, OUTPUT_FILE, OUTPUT_FOLDER)
+# Bytes read from the start of an input file to tell a real file from a sparse or pre-allocated one.
+HEAD_BYTES = 4096
+
+
+def display_path(path: PathLike) -> str:
+    """``path`` as text that can always be printed: bytes that are not UTF-8 shown as ``\\xff``."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def _door_error(label: str, path: PathLike, cause: str) -> MgdepthError:
+    return MgdepthError(f"{label} {display_path(path)}: {cause}")
+
+
+def check_utf8_name(label: str, path: PathLike) -> None:
+    """Path names must be UTF-8: they are written into JSON, run folders and messages."""
+    try:
+        os.fsencode(path).decode("utf-8")
+    except UnicodeDecodeError:
+        raise _door_error(
+            label, path, "the name is not valid UTF-8 (it could not be written into the run's JSON and text "
+            "files or shown in messages); rename it with UTF-8 characters and rerun."
+        ) from None
+
+
+def _link_cause(path: Path) -> str | None:
+    """Why the symlink ``path`` cannot be followed (a loop, nothing at its end), or None."""
+    try:
+        os.stat(path)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            return "is a symlink loop; replace the link by the real path."
+        try:
+            target = shown(os.readlink(path))
+        except OSError:
+            target = "?"
+        return f"is a dangling symlink (to {target}, which does not exist); fix or remove the link."
+    return None
+
+
+def _existing_mode(label: str, path: Path, missing: str) -> int:
+    """The mode of what ``path`` names (links followed); a missing path, a broken link -> MgdepthError."""
+    try:
+        os.lstat(path)
+    except OSError as err:
+        cause = missing if err.errno == errno.ENOENT else f"cannot be read: {_os_reason(err)}; check it."
+        raise _door_error(label, path, cause) from None
+    if os.path.islink(path) and (cause := _link_cause(path)) is not None:
+        raise _door_error(label, path, cause)
+    try:
+        return os.stat(path).st_mode
+    except OSError as err:
+        raise _door_error(label, path, f"cannot be read: {_os_reason(err)}.") from None
+
+
+def check_input_file(label: str, path: PathLike, max_bytes: int = MAX_TEXT_BYTES) -> bytes:
+    """Refuse what ``path`` must not be as an input file (missing, a broken link, a folder, FIFO or
+    device, unreadable, empty, over ``max_bytes``, a head of zero bytes) and return its first
+    :data:`HEAD_BYTES` bytes. Opened non-blocking and checked with ``fstat``: a FIFO never hangs it."""
+    path = Path(path)
+    check_utf8_name(label, path)
+    _existing_mode(label, path, "does not exist; check the path.")
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as err:
+        raise _door_error(label, path, f"cannot be read: {_os_reason(err)}; check its permissions.") from None
+    try:
+        info = os.fstat(fd)
+        if stat.S_ISDIR(info.st_mode):
+            raise _door_error(label, path, "is a folder; give a file.")
+        if not stat.S_ISREG(info.st_mode):
+            raise _door_error(label, path, f"is {_kind(info.st_mode)}, not a regular file; give a file "
+                              "(a pipe or device could block forever or never end).")
+        if info.st_size == 0:
+            raise _door_error(label, path, "is empty (0 bytes); give the complete file.")
+        if info.st_size > max_bytes:
+            raise _door_error(label, path, f"is {info.st_size} bytes, above the {max_bytes} byte limit for "
+                              "this kind of file; check that it is the right file.")
+        head = os.pread(fd, HEAD_BYTES, 0)
+    finally:
+        os.close(fd)
+    if not head.strip(b"\0"):
+        raise _door_error(label, path, f"starts with {len(head)} zero bytes, which no file mgdepth reads "
+                          "does (a sparse or pre-allocated file, an unfinished download?); give the complete "
+                          "file.")
+    return head
+
+
+def check_input_folder(label: str, path: PathLike) -> None:
+    """Refuse an input folder that is missing, a broken link, not a folder or unreadable."""
+    path = Path(path)
+    check_utf8_name(label, path)
+    mode = _existing_mode(label, path, "does not exist; check the path.")
+    if not stat.S_ISDIR(mode):
+        what = "a file" if stat.S_ISREG(mode) else _kind(mode)
+        raise _door_error(label, path, f"is {what}, not a folder; give a folder.")
+    try:
+        with os.scandir(path) as entries:
+            next(entries, None)
+    except OSError as err:
+        raise _door_error(label, path, f"cannot be read: {_os_reason(err)}; check its permissions.") from None
+
+
+def check_output_path(label: str, path: PathLike, folder: bool) -> None:
+    """Refuse an output whose place is taken by what it must not replace or write through: a broken
+    link, a FIFO or device, a folder where a file goes, a file where a folder goes."""
+    path = Path(path)
+    check_utf8_name(label, path)
+    if not os.path.lexists(path):
+        return
+    mode = _existing_mode(label, path, "does not exist; check the path.")
+    if folder and not stat.S_ISDIR(mode):
+        what = "a file" if stat.S_ISREG(mode) else _kind(mode)
+        raise _door_error(label, path, f"is {what}, not a folder; give a folder to write into (or remove "
+                          "what is there).")
+    if not folder and stat.S_ISDIR(mode):
+        raise _door_error(label, path, "is a folder; give the name of the file to write.")
+    if not folder and not stat.S_ISREG(mode):
+        raise _door_error(label, path, f"is {_kind(mode)}, not a regular file; mgdepth writes its outputs "
+                          "as regular files: choose another name (or remove it).")
+
+
+def _check_zip(label: str, path: Path) -> None:
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except (zipfile.BadZipFile, OSError, ValueError) as err:
+        raise _door_error(label, path, f"is not a complete zip archive ({shown(str(err))}): truncated or "
+                          "damaged; give the complete file (download or write it again).") from None
+    if not names:
+        raise _door_error(label, path, "is a zip archive holding nothing; give the complete file.")
+
+
+def _check_npy(label: str, path: Path, size: int) -> None:
+    import numpy as np
+
+    try:
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            shape, fortran, dtype = np.lib.format._read_array_header(f, version)  # noqa: SLF001
+            offset = f.tell()
+    except (ValueError, OSError, SyntaxError, TypeError) as err:
+        raise _door_error(label, path, f"has no valid .npy header ({shown(str(err))}); give the complete "
+                          "file.") from None
+    count = 1
+    for n in shape:
+        count *= int(n)
+    expected = offset + count * dtype.itemsize
+    if not dtype.hasobject and size < expected:
+        raise _door_error(label, path, f"is truncated: {size} bytes where its header {shape} {dtype} needs "
+                          f"{expected}; give the complete file.")
+
+
+def _check_safetensors(label: str, path: Path, head: bytes, size: int) -> None:
+    n = int.from_bytes(head[:8], "little") if len(head) >= 8 else -1
+    reason = ""
+    if not 2 <= n <= size - 8 or n > MAX_CONFIG_BYTES * 100:
+        reason = "its header length does not fit the file"
+    else:
+        with open(path, "rb") as f:
+            f.seek(8)
+            try:
+                header = parse_json(f.read(n), f"{label} {display_path(path)} header")
+            except MgdepthError as err:
+                reason = str(err)
+                header = {}
+        ends = [v["data_offsets"][1] for v in header.values() if isinstance(v, dict) and "data_offsets" in v]
+        if not reason and ends and 8 + n + max(ends) > size:
+            reason = f"it is truncated ({size} bytes, its tensors need {8 + n + max(ends)})"
+    if reason:
+        raise _door_error(label, path, f"is not a complete .safetensors file: {reason}; give the complete "
+                          "file (a checkpoint folder or its model.safetensors).")
+
+
+def check_format(label: str, path: PathLike, fmt: str, head: bytes, max_bytes: int = MAX_TEXT_BYTES) -> None:
+    """Cheap structural checks of an input file of format ``fmt`` (truncation, the wrong kind of file):
+    ``text`` UTF-8, ``yaml`` / ``json`` parsed by :func:`parse_yaml` / :func:`parse_json`, ``zip``
+    (``.npz``), ``npy-npz``, ``safetensors``, ``torch`` (a zip or pickle). The readers check the rest."""
+    path = Path(path)
+    size = os.stat(path).st_size
+    if fmt in ("text", "yaml", "json"):
+        try:
+            text = read_regular_text(path, label, max_bytes)
+        except UnicodeDecodeError as err:
+            cause = f"is not UTF-8 text (byte {err.start}); give the text file."
+            raise _door_error(label, path, cause) from None
+        if fmt == "yaml":
+            parse_yaml(text, f"{label} {display_path(path)}")
+        elif fmt == "json":
+            parse_json(text, f"{label} {display_path(path)}")
+    elif fmt == "zip" or (fmt in ("npy-npz", "torch") and head.startswith(b"PK")):
+        _check_zip(label, path)
+    elif fmt == "npy-npz":
+        _check_npy(label, path, size)
+    elif fmt == "safetensors":
+        _check_safetensors(label, path, head, size)
+    elif fmt == "torch" and not head.startswith(b"\x80"):
+        raise _door_error(label, path, "is neither a zip nor a pickle, so no PyTorch checkpoint; give the "
+                          ".pth/.ckpt file itself.")
+    elif fmt not in ("", "torch"):
+        raise ValueError(f"unknown file format {fmt!r}")

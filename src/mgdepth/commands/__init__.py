@@ -5,16 +5,22 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mgdepth.commands.paths import MAX_MODEL_BYTES, declare
+from mgdepth.safe_paths import INPUT_ANY
+
 
 def add_checkpoint_argument(parser: argparse.ArgumentParser) -> None:
     """The ``--checkpoint`` of the commands that run a trained model; :func:`checkpoint_or_shipped`
     turns its default into the shipped model."""
-    parser.add_argument(
-        "--checkpoint",
-        default=None,
-        type=Path,
-        help="run folder (best, else last checkpoint), checkpoint folder or .safetensors (default: the "
-        "shipped model, trained on the built-in world at 224x64: docs/shipped_model.md)",
+    declare(
+        parser.add_argument(
+            "--checkpoint",
+            default=None,
+            type=Path,
+            help="run folder (best, else last checkpoint), checkpoint folder or .safetensors (default: the "
+            "shipped model, trained on the built-in world at 224x64: docs/shipped_model.md)",
+        ),
+        INPUT_ANY, max_bytes=MAX_MODEL_BYTES, fmt="safetensors",
     )
 
 

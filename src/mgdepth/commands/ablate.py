@@ -7,21 +7,30 @@ import shlex
 import sys
 from pathlib import Path
 
+from mgdepth.commands.paths import declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_FOLDER, OUTPUT_FOLDER
 
 NAME = "ablate"
 HELP = "train the Table 1 presets for a fixed step budget and print a Table-1-style depth table"
-FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--data",
-        type=Path,
-        help="prepared dataset with depth/*.npy ground truth; "
-        "default: render the built-in world into OUT/world_data",
+    declare(
+        parser.add_argument(
+            "--data",
+            type=Path,
+            help="prepared dataset with depth/*.npy ground truth; "
+            "default: render the built-in world into OUT/world_data",
+        ),
+        INPUT_FOLDER,
     )
-    parser.add_argument("--out", type=Path, required=True, help="folder for one run per preset and the table")
+    declare(
+        parser.add_argument(
+            "--out", type=Path, required=True, help="folder for one run per preset and the table"
+        ),
+        OUTPUT_FOLDER,
+    )
     parser.add_argument("--presets", nargs="+", help="default: every Table 1 row")
     parser.add_argument("--steps", type=int, default=300, help="training steps per preset (default 300)")
     parser.add_argument("--device", default="auto")

@@ -8,6 +8,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mgdepth.commands.paths import declare
+from mgdepth.safe_paths import INPUT_FILE, MAX_CONFIG_BYTES
+
 SOURCES_HELP = (
     "intrinsics, first given wins: --intrinsics, --hfov, --calibration, --colmap, a prepared scene's "
     "cam.txt, a photo's EXIF 35 mm focal length; the one used is printed"
@@ -16,22 +19,33 @@ SOURCES_HELP = (
 
 def add_camera_arguments(parser: argparse.ArgumentParser, intrinsics_help: str | None = None) -> None:
     group = parser.add_argument_group("camera", SOURCES_HELP)
-    group.add_argument(
-        "--intrinsics",
-        nargs="+",
-        default=None,
-        metavar="FX_FY_CX_CY|CAM_TXT",
-        help=intrinsics_help
-        or "four numbers FX FY CX CY in pixels at the input frames' size, or a cam.txt file (3x3, or "
-        "a 3x4 projection)",
+    declare(
+        group.add_argument(
+            "--intrinsics",
+            nargs="+",
+            default=None,
+            metavar="FX_FY_CX_CY|CAM_TXT",
+            help=intrinsics_help
+            or "four numbers FX FY CX CY in pixels at the input frames' size, or a cam.txt file (3x3, or "
+            "a 3x4 projection)",
+        ),
+        INPUT_FILE, max_bytes=MAX_CONFIG_BYTES, fmt="text", parse="mgdepth.camera.cam_txt:read_intrinsics",
+        skip="numbers",
     )
     group.add_argument("--hfov", type=float, default=None, metavar="DEG",
                        help="horizontal field of view in degrees (square pixels, centred principal point)")
-    group.add_argument("--calibration", type=Path, default=None, metavar="FILE",
-                       help="OpenCV calibration (YAML from cv::FileStorage or ROS camera_info, or JSON): "
-                       "camera matrix, distortion (k1 k2 p1 p2 k3, or fisheye k1..k4), image size")
-    group.add_argument("--colmap", type=Path, default=None, metavar="CAMERAS_TXT",
-                       help="a COLMAP cameras.txt (PINHOLE, SIMPLE_RADIAL, OPENCV, OPENCV_FISHEYE, ...)")
+    declare(
+        group.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                           help="OpenCV calibration (YAML from cv::FileStorage or ROS camera_info, or JSON): "
+                           "camera matrix, distortion (k1 k2 p1 p2 k3, or fisheye k1..k4), image size"),
+        INPUT_FILE, max_bytes=MAX_CONFIG_BYTES, fmt="text",
+        parse="mgdepth.camera.sources:read_opencv_calibration",
+    )
+    declare(
+        group.add_argument("--colmap", type=Path, default=None, metavar="CAMERAS_TXT",
+                           help="a COLMAP cameras.txt (PINHOLE, SIMPLE_RADIAL, OPENCV, OPENCV_FISHEYE, ...)"),
+        INPUT_FILE, fmt="text",
+    )
     group.add_argument("--colmap-camera", type=int, default=None, metavar="ID",
                        help="which camera of --colmap, when it lists several")
 

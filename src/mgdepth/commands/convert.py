@@ -6,11 +6,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mgdepth.commands.paths import MAX_PEER_FILE_BYTES, declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_FILE, INPUT_FOLDER, OUTPUT_FOLDER
 
 NAME = "convert"
 HELP = "convert a peer's trained model (SC-SfMLearner, monodepth2, SC-Depth) into an mgdepth checkpoint"
-FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 # Which inputs each peer takes (the others are refused, so a mistyped option does not pass silently).
 INPUTS = {"sc-sfmlearner": ("depth", "pose"), "monodepth2": ("model_dir",), "sc-depth": ("ckpt",)}
@@ -19,21 +20,36 @@ INPUTS = {"sc-sfmlearner": ("depth", "pose"), "monodepth2": ("model_dir",), "sc-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--from", dest="peer", choices=tuple(INPUTS), required=True,
                         help="the project the model comes from")
-    parser.add_argument("--depth", type=Path, default=None, metavar="FILE",
-                        help="sc-sfmlearner: its DispResNet file (dispnet_model_best.pth.tar)")
-    parser.add_argument("--pose", type=Path, default=None, metavar="FILE",
-                        help="sc-sfmlearner: its PoseResNet file (exp_pose_model_best.pth.tar); without it "
-                        "the checkpoint holds the DepthNet only")
-    parser.add_argument("--model-dir", type=Path, default=None, metavar="DIR",
-                        help="monodepth2: its model folder (encoder.pth, depth.pth, pose_encoder.pth, "
-                        "pose.pth)")
-    parser.add_argument("--ckpt", type=Path, default=None, metavar="FILE",
-                        help="sc-depth: its Lightning checkpoint (.ckpt) of SC-DepthV1, V2 or V3")
+    declare(
+        parser.add_argument("--depth", type=Path, default=None, metavar="FILE",
+                            help="sc-sfmlearner: its DispResNet file (dispnet_model_best.pth.tar)"),
+        INPUT_FILE, max_bytes=MAX_PEER_FILE_BYTES, fmt="torch",
+    )
+    declare(
+        parser.add_argument("--pose", type=Path, default=None, metavar="FILE",
+                            help="sc-sfmlearner: its PoseResNet file (exp_pose_model_best.pth.tar); without "
+                            "it the checkpoint holds the DepthNet only"),
+        INPUT_FILE, max_bytes=MAX_PEER_FILE_BYTES, fmt="torch",
+    )
+    declare(
+        parser.add_argument("--model-dir", type=Path, default=None, metavar="DIR",
+                            help="monodepth2: its model folder (encoder.pth, depth.pth, pose_encoder.pth, "
+                            "pose.pth)"),
+        INPUT_FOLDER,
+    )
+    declare(
+        parser.add_argument("--ckpt", type=Path, default=None, metavar="FILE",
+                            help="sc-depth: its Lightning checkpoint (.ckpt) of SC-DepthV1, V2 or V3"),
+        INPUT_FILE, max_bytes=MAX_PEER_FILE_BYTES, fmt="torch",
+    )
     parser.add_argument("--height", type=int, default=None,
                         help="the model's input height where the file does not record it (SC-SfMLearner: "
                         "default 256; monodepth2 and SC-Depth record theirs)")
     parser.add_argument("--width", type=int, default=None, help="the model's input width (see --height)")
-    parser.add_argument("--out", type=Path, required=True, help="the checkpoint folder to write")
+    declare(
+        parser.add_argument("--out", type=Path, required=True, help="the checkpoint folder to write"),
+        OUTPUT_FOLDER,
+    )
 
 
 def _check_inputs(args: argparse.Namespace) -> None:

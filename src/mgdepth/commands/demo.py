@@ -17,11 +17,12 @@ import sys
 from pathlib import Path
 
 from mgdepth.commands import add_refine_steps_argument
+from mgdepth.commands.paths import MAX_MODEL_BYTES, declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_ANY, OUTPUT_FOLDER
 
 NAME = "demo"
 HELP = "the method end to end in minutes: held-out world, fine-tuning, evaluation, HTML report"
-FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 
 def _counts(text: str) -> tuple[int, int, int]:
@@ -42,8 +43,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mgdepth.defaults import HELD_OUT_FRAMES as DEFAULT_FRAMES
     from mgdepth.defaults import HELD_OUT_TEST_FRAMES as DEFAULT_TEST_FRAMES
 
-    parser.add_argument(
-        "--out", type=Path, default=None, help="run folder (default ./mgdepth-demo-DATE-TIME)"
+    declare(
+        parser.add_argument(
+            "--out", type=Path, default=None, help="run folder (default ./mgdepth-demo-DATE-TIME)"
+        ),
+        OUTPUT_FOLDER,
     )
     parser.add_argument(
         "--minutes",
@@ -53,11 +57,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "rendering and evaluation leave; 0 = evaluate the starting model without training",
     )
     parser.add_argument("--from-scratch", action="store_true", help="train a new cpu-small model instead")
-    parser.add_argument(
-        "--checkpoint",
-        type=Path,
-        default=None,
-        help="start from this checkpoint or run instead of the shipped model",
+    declare(
+        parser.add_argument(
+            "--checkpoint",
+            type=Path,
+            default=None,
+            help="start from this checkpoint or run instead of the shipped model",
+        ),
+        INPUT_ANY, max_bytes=MAX_MODEL_BYTES, fmt="safetensors",
     )
     parser.add_argument("--height", type=int, default=None, help="image height (default: the model's, 64)")
     parser.add_argument("--width", type=int, default=None, help="image width (default: the model's, 224)")

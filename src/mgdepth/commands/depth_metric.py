@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mgdepth.commands.paths import declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import OUTPUT_FILE
 
 INFO_NAME = "depth_info.json"
 RELATIVE_UNITS = "relative (network scale: up to an unknown factor)"
@@ -42,13 +44,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mgdepth.commands.camera_options import add_parallax_refine_argument
 
     add_parallax_refine_argument(parser)
-    parser.add_argument(
-        "--pointcloud",
-        type=Path,
-        default=None,
-        metavar="OUT.ply",
-        help="also write a coloured point cloud (binary PLY, camera frame x right, y down, z forward; "
-        "metres with --camera-height): OUT.ply for one image, OUT_<frame>.ply for several",
+    declare(
+        parser.add_argument(
+            "--pointcloud",
+            type=Path,
+            default=None,
+            metavar="OUT.ply",
+            help="also write a coloured point cloud (binary PLY, camera frame x right, y down, z forward; "
+            "metres with --camera-height): OUT.ply for one image, OUT_<frame>.ply for several",
+        ),
+        OUTPUT_FILE,
     )
     parser.add_argument(
         "--pointcloud-max-depth",

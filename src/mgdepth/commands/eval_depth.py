@@ -18,7 +18,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mgdepth.commands.paths import MAX_ARRAY_FILE_BYTES, MAX_MODEL_BYTES, declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_ANY, INPUT_FILE, INPUT_FOLDER, OUTPUT_FILE
 
 if TYPE_CHECKING:
     from mgdepth.evaluation.samples import DepthSample
@@ -26,8 +28,6 @@ if TYPE_CHECKING:
 NAME = "eval-depth"
 RESIZE_MODES = ("disparity", "depth", "sc-sfmlearner")
 HELP = "evaluate single-image depth (KITTI Eigen, Make3D, prepared folders) from a checkpoint or predictions"
-OUTPUTS = ("json", "save_predictions")  # checked against the inputs (mgdepth.cli)
-ROOT_INPUTS = ("data",)  # outputs may sit at its top level, never in its scene/drive folders
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,16 +41,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _add_source_arguments(parser: argparse.ArgumentParser) -> None:
     """The model or the saved predictions."""
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument(
-        "--checkpoint", type=Path, help="model checkpoint to predict with (mgdepth.api.load_model)"
+    declare(
+        src.add_argument(
+            "--checkpoint", type=Path, help="model checkpoint to predict with (mgdepth.api.load_model)"
+        ),
+        INPUT_ANY, max_bytes=MAX_MODEL_BYTES, fmt="safetensors",
     )
-    src.add_argument(
-        "--predictions",
-        type=Path,
-        metavar="FILE",
-        help="saved predictions to evaluate instead: mgdepth's .npz (--save-predictions), or an .npy of N "
-        "maps in the test set's order (monodepth2's disparities, SC-SfMLearner's predictions.npy) with "
-        "--predictions-hold",
+    declare(
+        src.add_argument(
+            "--predictions",
+            type=Path,
+            metavar="FILE",
+            help="saved predictions to evaluate instead: mgdepth's .npz (--save-predictions), or an .npy of "
+            "N maps in the test set's order (monodepth2's disparities, SC-SfMLearner's predictions.npy) with "
+            "--predictions-hold",
+        ),
+        INPUT_FILE, max_bytes=MAX_ARRAY_FILE_BYTES, fmt="npy-npz",
     )
     parser.add_argument(
         "--predictions-hold",
@@ -63,25 +69,34 @@ def _add_source_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
     """The test data and its ground truth."""
-    parser.add_argument(
-        "--data",
-        required=True,
-        type=Path,
-        help="kitti: KITTI raw root; make3d: folder with Test134; generic: a prepared-format folder",
+    declare(
+        parser.add_argument(
+            "--data",
+            required=True,
+            type=Path,
+            help="kitti: KITTI raw root; make3d: folder with Test134; generic: a prepared-format folder",
+        ),
+        INPUT_FOLDER, root=True,
     )
-    parser.add_argument(
-        "--split",
-        type=Path,
-        default=None,
-        help="kitti: test list ('<date>/<drive> <frame> l' a line, e.g. the Eigen test_files.txt); "
-        "generic: scene list (default DATA/test.txt, else DATA/val.txt)",
+    declare(
+        parser.add_argument(
+            "--split",
+            type=Path,
+            default=None,
+            help="kitti: test list ('<date>/<drive> <frame> l' a line, e.g. the Eigen test_files.txt); "
+            "generic: scene list (default DATA/test.txt, else DATA/val.txt)",
+        ),
+        INPUT_FILE, fmt="text",
     )
-    parser.add_argument(
-        "--gt-depth",
-        type=Path,
-        default=None,
-        metavar="FILE.npz",
-        help="kitti: ground truth in split order (default: projected from the velodyne scans)",
+    declare(
+        parser.add_argument(
+            "--gt-depth",
+            type=Path,
+            default=None,
+            metavar="FILE.npz",
+            help="kitti: ground truth in split order (default: projected from the velodyne scans)",
+        ),
+        INPUT_FILE, max_bytes=MAX_ARRAY_FILE_BYTES, fmt="zip",
     )
     parser.add_argument(
         "--velodyne-depth",
@@ -158,10 +173,16 @@ def _add_output_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-depth", type=float, default=None, help="depth cap in metres (default 80; 70 for make3d)"
     )
-    parser.add_argument(
-        "--json", type=Path, default=None, metavar="OUT.json", help="write the figures as JSON"
+    declare(
+        parser.add_argument(
+            "--json", type=Path, default=None, metavar="OUT.json", help="write the figures as JSON"
+        ),
+        OUTPUT_FILE,
     )
-    parser.add_argument("--save-predictions", type=Path, default=None, metavar="OUT.npz")
+    declare(
+        parser.add_argument("--save-predictions", type=Path, default=None, metavar="OUT.npz"),
+        OUTPUT_FILE,
+    )
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
 

@@ -6,16 +6,24 @@ import argparse
 import math
 from pathlib import Path
 
+from mgdepth.commands.paths import declare
+from mgdepth.safe_paths import INPUT_FILE, OUTPUT_FILE
+
 NAME = "eval-pose"
 HELP = "evaluate a predicted trajectory against ground truth (KITTI t_err/r_err, ATE, RPE)"
-OUTPUTS = ("json", "plot")  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--pred", required=True, type=Path, help="predicted trajectory (KITTI or TUM text file)"
+    declare(
+        parser.add_argument(
+            "--pred", required=True, type=Path, help="predicted trajectory (KITTI or TUM text file)"
+        ),
+        INPUT_FILE, fmt="text", parse="mgdepth.poses:read_trajectory",
     )
-    parser.add_argument("--gt", required=True, type=Path, help="ground-truth trajectory (same format)")
+    declare(
+        parser.add_argument("--gt", required=True, type=Path, help="ground-truth trajectory (same format)"),
+        INPUT_FILE, fmt="text", parse="mgdepth.poses:read_trajectory",
+    )
     parser.add_argument(
         "--align",
         choices=("none", "scale", "6dof", "7dof"),
@@ -29,15 +37,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="file format (default: from the column count)",
     )
-    parser.add_argument(
-        "--json", type=Path, default=None, metavar="OUT.json", help="write every figure as JSON"
+    declare(
+        parser.add_argument(
+            "--json", type=Path, default=None, metavar="OUT.json", help="write every figure as JSON"
+        ),
+        OUTPUT_FILE,
     )
-    parser.add_argument(
-        "--plot",
-        type=Path,
-        default=None,
-        metavar="OUT.png",
-        help="write the x-z top view here and the per-length drift beside it (OUT_per_length.png)",
+    declare(
+        parser.add_argument(
+            "--plot",
+            type=Path,
+            default=None,
+            metavar="OUT.png",
+            help="write the x-z top view here and the per-length drift beside it (OUT_per_length.png)",
+        ),
+        OUTPUT_FILE,
     )
 
 

@@ -6,11 +6,12 @@ import argparse
 from pathlib import Path
 
 from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped
+from mgdepth.commands.paths import declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import OUTPUT_FOLDER
 
 NAME = "export"
 HELP = "export the depth and pose networks of a checkpoint to ONNX or TorchScript (+ a JSON description)"
-FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
 
 TOLERANCE = 1e-4  # largest relative difference to PyTorch accepted by the check after export
 
@@ -18,8 +19,11 @@ TOLERANCE = 1e-4  # largest relative difference to PyTorch accepted by the check
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_checkpoint_argument(parser)
     parser.add_argument("--format", choices=("onnx", "torchscript"), required=True)
-    parser.add_argument(
-        "--out", type=Path, default=Path("exported"), help="output folder (default ./exported)"
+    declare(
+        parser.add_argument(
+            "--out", type=Path, default=Path("exported"), help="output folder (default ./exported)"
+        ),
+        OUTPUT_FOLDER,
     )
     parser.add_argument("--height", type=int, default=None, help="input height (default: the checkpoint's)")
     parser.add_argument("--width", type=int, default=None, help="input width (default: the checkpoint's)")

@@ -16,28 +16,35 @@ import numpy as np
 
 from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped, warn_if_shipped
 from mgdepth.commands.inputs import InputPlan, frames_of, known_frame_count, plan_inputs
+from mgdepth.commands.paths import MAX_MEDIA_BYTES, declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_ANY, OUTPUT_FOLDER
 
 NAME = "predict-depth"
 HELP = "predict depth maps (16-bit PNG / .npy / colour PNG) for images, folders of images or videos"
 # checked against the inputs (mgdepth.cli): --out and --pointcloud (whose OUT_<frame>.ply siblings share its
 # folder); the per-image outputs in run()
-OUTPUTS = ("out", "pointcloud")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "inputs",
-        nargs="+",
-        type=Path,
-        metavar="INPUT",
-        help="image files, folders of images, or videos (mp4/avi/mov/...; streamed)",
+    declare(
+        parser.add_argument(
+            "inputs",
+            nargs="+",
+            type=Path,
+            metavar="INPUT",
+            help="image files, folders of images, or videos (mp4/avi/mov/...; streamed)",
+        ),
+        INPUT_ANY, max_bytes=MAX_MEDIA_BYTES, fmt="media",
     )
     add_checkpoint_argument(parser)
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("depth_predictions"),
-        help="output folder (default ./depth_predictions)",
+    declare(
+        parser.add_argument(
+            "--out",
+            type=Path,
+            default=Path("depth_predictions"),
+            help="output folder (default ./depth_predictions)",
+        ),
+        OUTPUT_FOLDER,
     )
     parser.add_argument(
         "--format",

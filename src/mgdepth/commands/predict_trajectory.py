@@ -19,11 +19,12 @@ import numpy as np
 
 from mgdepth.commands import add_checkpoint_argument, checkpoint_or_shipped, warn_if_shipped
 from mgdepth.commands.inputs import FrameSequence, open_sequence, subsample
+from mgdepth.commands.paths import MAX_MEDIA_BYTES, declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_ANY, INPUT_FILE, OUTPUT_FILE
 
 NAME = "predict-trajectory"
 HELP = "predict the camera trajectory of a prepared scene, a folder of frames or a video (KITTI/TUM poses)"
-OUTPUTS = ("out", "plot")  # checked against the inputs before running (mgdepth.cli)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,19 +40,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_input_arguments(parser: argparse.ArgumentParser) -> None:
     """The input sequence, the checkpoint and the output file."""
-    parser.add_argument(
-        "input",
-        type=Path,
-        metavar="SEQUENCE|VIDEO",
-        help="prepared scene folder (frames and cam.txt), folder of frames, or video file",
+    declare(
+        parser.add_argument(
+            "input",
+            type=Path,
+            metavar="SEQUENCE|VIDEO",
+            help="prepared scene folder (frames and cam.txt), folder of frames, or video file",
+        ),
+        INPUT_ANY, max_bytes=MAX_MEDIA_BYTES, fmt="media",
     )
     add_checkpoint_argument(parser)
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="trajectory file (default ./<input name>_<format>.txt)",
+    declare(
+        parser.add_argument(
+            "--out",
+            type=Path,
+            default=None,
+            metavar="FILE",
+            help="trajectory file (default ./<input name>_<format>.txt)",
+        ),
+        OUTPUT_FILE,
     )
 
 
@@ -65,12 +72,15 @@ def _add_format_arguments(parser: argparse.ArgumentParser) -> None:
         "index first (13 columns: kitti-odom-eval and mgdepth eval-pose match skipped frames by it); "
         "tum: timestamp tx ty tz qx qy qz qw",
     )
-    parser.add_argument(
-        "--times",
-        type=Path,
-        default=None,
-        metavar="TIMES_TXT",
-        help="tum: KITTI times.txt, one stamp a line for every input frame (sequences/NN/times.txt)",
+    declare(
+        parser.add_argument(
+            "--times",
+            type=Path,
+            default=None,
+            metavar="TIMES_TXT",
+            help="tum: KITTI times.txt, one stamp a line for every input frame (sequences/NN/times.txt)",
+        ),
+        INPUT_FILE, fmt="text",
     )
     parser.add_argument(
         "--rate",
@@ -84,15 +94,23 @@ def _add_format_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_plot_arguments(parser: argparse.ArgumentParser) -> None:
     """Frame subsampling and the top view against the ground truth."""
-    parser.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="write an x-z top view")
+    declare(
+        parser.add_argument(
+            "--plot", type=Path, default=None, metavar="OUT.png", help="write an x-z top view"
+        ),
+        OUTPUT_FILE,
+    )
     parser.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th input frame")
-    parser.add_argument(
-        "--gt",
-        type=Path,
-        default=None,
-        metavar="GT_POSES",
-        help="ground truth for the plot (KITTI one pose per input frame, or TUM); default "
-        "the scene's poses.txt",
+    declare(
+        parser.add_argument(
+            "--gt",
+            type=Path,
+            default=None,
+            metavar="GT_POSES",
+            help="ground truth for the plot (KITTI one pose per input frame, or TUM); default "
+            "the scene's poses.txt",
+        ),
+        INPUT_FILE, fmt="text", parse="mgdepth.poses:read_trajectory",
     )
 
 
@@ -262,7 +280,7 @@ def _check_derived_outputs(args: argparse.Namespace, out: Path) -> None:
     from mgdepth.safe_paths import check_command_paths, refuse_overwriting
 
     if args.out is None:
-        check_command_paths(NAME, argparse.Namespace(**{**vars(args), "out": out}), OUTPUTS)
+        check_command_paths(NAME, argparse.Namespace(**{**vars(args), "out": out}), ("out", "plot"))
     if args.camera_height is not None:
         given = [p for p in (args.input, args.times, args.gt, args.calibration, args.colmap) if p is not None]
         refuse_overwriting(NAME, [out.with_name(out.stem + "_metric.json")], given)

@@ -15,26 +15,40 @@ import sys
 from pathlib import Path
 
 from mgdepth.commands import add_refine_steps_argument
+from mgdepth.commands.paths import MAX_MODEL_BYTES, declare
+from mgdepth.safe_paths import INPUT_ANY, INPUT_FOLDER, OUTPUT_FILE
 
 NAME = "report"
 HELP = "write a self-contained HTML report (metrics vs baselines, depth, masks, trajectory, losses) of a run"
-OUTPUTS = ("out",)  # checked against the inputs (mgdepth.cli); RUN_DIR is read via checkpoints/
-ROOT_INPUTS = ("data",)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder with checkpoints/")
-    parser.add_argument(
-        "--out", type=Path, default=None, help="report file (default RUN_DIR/report.html; metrics beside it)"
+    declare(
+        parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder with checkpoints/"),
+        INPUT_FOLDER,
     )
-    parser.add_argument(
-        "--checkpoint",
-        type=Path,
-        default=None,
-        help="checkpoint to evaluate (default: the run's best, else last)",
+    declare(
+        parser.add_argument(
+            "--out", type=Path, default=None,
+            help="report file (default RUN_DIR/report.html; metrics beside it)",
+        ),
+        OUTPUT_FILE,
     )
-    parser.add_argument(
-        "--data", type=Path, default=None, help="prepared folder to evaluate on (default: the run's own data)"
+    declare(
+        parser.add_argument(
+            "--checkpoint",
+            type=Path,
+            default=None,
+            help="checkpoint to evaluate (default: the run's best, else last)",
+        ),
+        INPUT_ANY, max_bytes=MAX_MODEL_BYTES, fmt="safetensors",
+    )
+    declare(
+        parser.add_argument(
+            "--data", type=Path, default=None,
+            help="prepared folder to evaluate on (default: the run's own data)",
+        ),
+        INPUT_FOLDER, root=True,
     )
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N (default auto)")
     add_refine_steps_argument(parser)

@@ -17,12 +17,12 @@ import shlex
 import sys
 from pathlib import Path
 
+from mgdepth.commands.paths import MAX_MODEL_BYTES, declare
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_ANY, INPUT_FILE, INPUT_FOLDER, MAX_CONFIG_BYTES, OUTPUT_FOLDER
 
 NAME = "train"
 HELP = "train DepthNet, PoseNet/MaskNet and the discriminator (Masked GAN) into a run folder"
-FOLDER_OUTPUTS = ("out",)  # checked against the inputs before running (mgdepth.cli)
-PATH_ARGS = ("data", "out", "resume", "init_from")  # parsed as strings
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,28 +32,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="config overrides, e.g. height=64 width=224 batch_size=8 (see --list-keys)",
     )
-    parser.add_argument(
-        "--config",
-        metavar="PRESET|FILE",
-        help="a preset name (see --list-presets) or a YAML/JSON file; default: the paper's model",
+    declare(
+        parser.add_argument(
+            "--config",
+            metavar="PRESET|FILE",
+            help="a preset name (see --list-presets) or a YAML/JSON file; default: the paper's model",
+        ),
+        INPUT_FILE, max_bytes=MAX_CONFIG_BYTES, fmt="text", skip="names",
     )
-    parser.add_argument(
-        "--data",
-        metavar="DIR",
-        help="prepared dataset (mgdepth prepare ...); default: render the built-in world into "
-        "RUN_DIR/world_data",
+    declare(
+        parser.add_argument(
+            "--data",
+            metavar="DIR",
+            help="prepared dataset (mgdepth prepare ...); default: render the built-in world into "
+            "RUN_DIR/world_data",
+        ),
+        INPUT_FOLDER,
     )
-    parser.add_argument("--out", metavar="RUN_DIR", help="new run folder (must not hold a run already)")
-    parser.add_argument(
-        "--resume",
-        metavar="RUN_DIR",
-        help="continue the run in RUN_DIR exactly where it stopped (overrides still apply)",
+    declare(
+        parser.add_argument("--out", metavar="RUN_DIR", help="new run folder (must not hold a run already)"),
+        OUTPUT_FOLDER,
     )
-    parser.add_argument(
-        "--init-from",
-        metavar="CKPT",
-        help="start from the weights of a checkpoint or run folder, with fresh optimisers "
-        "(e.g. Cityscapes pre-training, then KITTI fine-tuning)",
+    declare(
+        parser.add_argument(
+            "--resume",
+            metavar="RUN_DIR",
+            help="continue the run in RUN_DIR exactly where it stopped (overrides still apply)",
+        ),
+        INPUT_FOLDER,
+    )
+    declare(
+        parser.add_argument(
+            "--init-from",
+            metavar="CKPT",
+            help="start from the weights of a checkpoint or run folder, with fresh optimisers "
+            "(e.g. Cityscapes pre-training, then KITTI fine-tuning)",
+        ),
+        INPUT_ANY, max_bytes=MAX_MODEL_BYTES, fmt="safetensors",
     )
     parser.add_argument(
         "--init-modules",
@@ -149,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
     if args.list_keys:
         print(list_keys())
         return 0
+    from mgdepth.commands.paths import check_config_paths
     from mgdepth.config import resolve_config
 
     if args.resume and args.out:
@@ -175,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
                 "--out RUN_DIR is required for a new run (or --resume RUN_DIR to continue one)."
             )
         cfg = resolve_config(args.config, args.overrides)
+        check_config_paths(cfg)  # the ImageNet files a key names, through the same door as the options
         run_dir = Path(args.out)
     result = train_run(
         run_dir,

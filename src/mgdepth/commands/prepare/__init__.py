@@ -31,23 +31,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             p.set_defaults(_prepare=run_fn)
 
 
-# Preparers whose --out is one file; the others fill a folder.
-FILE_OUTPUT_KINDS = ("kitti-gt-depth",)
-
-
-def _check_paths(args: argparse.Namespace) -> None:
-    """Every path argument but --out is an input: --out may not be one, lie inside one or contain one
-    (a preparer that wrote into its input tree could replace or delete it)."""
-    from mgdepth.safe_paths import check_command_paths
-
-    file_out = args.kind in FILE_OUTPUT_KINDS
-    outputs, folders = (("out",), ()) if file_out else ((), ("out",))
-    # Dataset roots may hold a file output at their top level (prepare kitti-gt-depth --out RAW/gt.npz).
-    check_command_paths(
-        f"prepare {args.kind}", args, outputs=outputs, folder_outputs=folders, roots=("raw", "odom", "root")
-    )
-
-
 def run(args: argparse.Namespace) -> int:
-    _check_paths(args)
     return int(args._prepare(args) or 0)

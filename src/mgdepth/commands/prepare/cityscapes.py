@@ -6,17 +6,25 @@ import argparse
 import re
 from pathlib import Path
 
+from mgdepth.commands.paths import declare
 from mgdepth.commands.prepare.options import add_size_arguments, report
 from mgdepth.data.cityscapes import prepare_cityscapes
 from mgdepth.data.preparers import VAL_FRACTION, check_out_size
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_FOLDER, OUTPUT_FOLDER
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--root", required=True, type=Path, help="Cityscapes root (holds leftImg8bit_sequence/, camera/)"
+    declare(
+        parser.add_argument(
+            "--root", required=True, type=Path, help="Cityscapes root (holds leftImg8bit_sequence/, camera/)"
+        ),
+        INPUT_FOLDER, root=True,
     )
-    parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)")
+    declare(
+        parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)"),
+        OUTPUT_FOLDER,
+    )
     add_size_arguments(parser)
     parser.add_argument("--split", default="train", help="Cityscapes split folder to read (default train)")
     parser.add_argument(

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from mgdepth.commands.paths import declare
 from mgdepth.commands.prepare.options import add_size_arguments, report
 from mgdepth.data.kitti import (
     ODOM_DEFAULT_SEQUENCES,
@@ -25,6 +26,7 @@ from mgdepth.data.prepared_format import write_split_files
 from mgdepth.data.preparers import VAL_FRACTION, check_out_size, pick_val, write_jobs
 from mgdepth.data.velodyne import VELODYNE_DEPTH
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_FILE, INPUT_FOLDER, OUTPUT_FILE, OUTPUT_FOLDER
 
 
 def _cams(value: str) -> list[int]:
@@ -32,12 +34,28 @@ def _cams(value: str) -> list[int]:
 
 
 def add_raw_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--raw", required=True, type=Path, help="KITTI raw root (holds the <date> folders)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)")
+    declare(
+        parser.add_argument(
+            "--raw", required=True, type=Path, help="KITTI raw root (holds the <date> folders)"
+        ),
+        INPUT_FOLDER, root=True,
+    )
+    declare(
+        parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)"),
+        OUTPUT_FOLDER,
+    )
     add_size_arguments(parser)
-    parser.add_argument("--static-frames", type=Path, help="SfMLearner static_frames.txt: frames to remove")
-    parser.add_argument(
-        "--test-scenes", type=Path, help="SfMLearner test_scenes_eigen.txt: drives to exclude"
+    declare(
+        parser.add_argument(
+            "--static-frames", type=Path, help="SfMLearner static_frames.txt: frames to remove"
+        ),
+        INPUT_FILE, fmt="text",
+    )
+    declare(
+        parser.add_argument(
+            "--test-scenes", type=Path, help="SfMLearner test_scenes_eigen.txt: drives to exclude"
+        ),
+        INPUT_FILE, fmt="text",
     )
     parser.add_argument("--cam", choices=("02", "03", "both"), default="both", help="colour camera(s) to use")
     parser.add_argument("--with-depth", action="store_true", help="also write velodyne depth per frame")
@@ -76,11 +94,22 @@ def run_raw(args: argparse.Namespace) -> int:
 
 
 def add_odom_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--odom", required=True, type=Path, help="KITTI odometry root (holds sequences/)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)")
+    declare(
+        parser.add_argument(
+            "--odom", required=True, type=Path, help="KITTI odometry root (holds sequences/)"
+        ),
+        INPUT_FOLDER, root=True,
+    )
+    declare(
+        parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)"),
+        OUTPUT_FOLDER,
+    )
     add_size_arguments(parser)
-    parser.add_argument(
-        "--poses", type=Path, help="folder of ground-truth poses NN.txt (written as poses.txt)"
+    declare(
+        parser.add_argument(
+            "--poses", type=Path, help="folder of ground-truth poses NN.txt (written as poses.txt)"
+        ),
+        INPUT_FOLDER,
     )
     parser.add_argument(
         "--sequences",
@@ -121,11 +150,22 @@ def add_velodyne_depth_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def add_gt_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--raw", required=True, type=Path, help="KITTI raw root (holds the <date> folders)")
-    parser.add_argument(
-        "--split", required=True, type=Path, help="split list, e.g. splits/eigen/test_files.txt"
+    declare(
+        parser.add_argument(
+            "--raw", required=True, type=Path, help="KITTI raw root (holds the <date> folders)"
+        ),
+        INPUT_FOLDER, root=True,
     )
-    parser.add_argument("--out", required=True, type=Path, help="output .npz (e.g. gt_depths.npz)")
+    declare(
+        parser.add_argument(
+            "--split", required=True, type=Path, help="split list, e.g. splits/eigen/test_files.txt"
+        ),
+        INPUT_FILE, fmt="text",
+    )
+    declare(
+        parser.add_argument("--out", required=True, type=Path, help="output .npz (e.g. gt_depths.npz)"),
+        OUTPUT_FILE,
+    )
     add_velodyne_depth_argument(parser)
     parser.add_argument(
         "--layout",

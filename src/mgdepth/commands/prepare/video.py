@@ -10,6 +10,7 @@ import numpy as np
 
 from mgdepth.camera.undistort import undistorter_for
 from mgdepth.commands.camera_options import add_camera_arguments, camera_from_args, missing_camera_message
+from mgdepth.commands.paths import MAX_MEDIA_BYTES, declare
 from mgdepth.data.prepared_format import OWNER_MARKER, remove_unfinished_scene, scene_is_complete, write_scene
 from mgdepth.data.video import (
     SCENE_NAME,
@@ -22,6 +23,7 @@ from mgdepth.data.video import (
     prepared_frames,
 )
 from mgdepth.errors import MgdepthError
+from mgdepth.safe_paths import INPUT_ANY, OUTPUT_FOLDER
 
 
 def input_camera(args: argparse.Namespace, in_hw: tuple[int, int], first_path: Path | None = None):
@@ -39,8 +41,16 @@ def input_intrinsics(args: argparse.Namespace, in_hw: tuple[int, int]) -> np.nda
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", type=Path, help="video file (mp4/avi/mov/...) or a folder of frames")
-    parser.add_argument("--out", type=Path, required=True, help="prepared dataset folder (created if needed)")
+    declare(
+        parser.add_argument("input", type=Path, help="video file (mp4/avi/mov/...) or a folder of frames"),
+        INPUT_ANY, max_bytes=MAX_MEDIA_BYTES, fmt="media",
+    )
+    declare(
+        parser.add_argument(
+            "--out", type=Path, required=True, help="prepared dataset folder (created if needed)"
+        ),
+        OUTPUT_FOLDER,
+    )
     # Lens distortion of --calibration/--colmap is removed from every frame before it is written.
     add_camera_arguments(
         parser, "pinhole intrinsics FX FY CX CY in pixels at the INPUT resolution, or a cam.txt"

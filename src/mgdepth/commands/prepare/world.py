@@ -5,9 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mgdepth.commands.paths import declare
+from mgdepth.safe_paths import OUTPUT_FOLDER
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)")
+    declare(
+        parser.add_argument("--out", required=True, type=Path, help="output folder (prepared format)"),
+        OUTPUT_FOLDER,
+    )
     parser.add_argument("--height", type=int, default=128, help="image height (default 128)")
     parser.add_argument("--width", type=int, default=416, help="image width (default 416)")
     parser.add_argument("--train-scenes", type=int, default=8, help="training scenes (default 8)")
