@@ -499,13 +499,20 @@ def _existing_mode(label: str, path: Path, missing: str) -> int:
         raise _door_error(label, path, f"cannot be read: {_os_reason(err)}.") from None
 
 
-def check_input_file(label: str, path: PathLike, max_bytes: int = MAX_TEXT_BYTES) -> bytes:
+def _missing(expected: str) -> str:
+    return "does not exist; check the path" + (f" ({shown(expected, 200)})." if expected else ".")
+
+
+def check_input_file(
+    label: str, path: PathLike, max_bytes: int = MAX_TEXT_BYTES, expected: str = ""
+) -> bytes:
     """Refuse what ``path`` must not be as an input file (missing, a broken link, a folder, FIFO or
     device, unreadable, empty, over ``max_bytes``, a head of zero bytes) and return its first
-    :data:`HEAD_BYTES` bytes. Opened non-blocking and checked with ``fstat``: a FIFO never hangs it."""
+    :data:`HEAD_BYTES` bytes. Opened non-blocking and checked with ``fstat``: a FIFO never hangs it.
+    ``expected`` (the option's help) says what a missing path should have been."""
     path = Path(path)
     check_utf8_name(label, path)
-    _existing_mode(label, path, "does not exist; check the path.")
+    _existing_mode(label, path, _missing(expected))
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
     try:
         fd = os.open(path, flags)
@@ -533,11 +540,11 @@ def check_input_file(label: str, path: PathLike, max_bytes: int = MAX_TEXT_BYTES
     return head
 
 
-def check_input_folder(label: str, path: PathLike) -> None:
+def check_input_folder(label: str, path: PathLike, expected: str = "") -> None:
     """Refuse an input folder that is missing, a broken link, not a folder or unreadable."""
     path = Path(path)
     check_utf8_name(label, path)
-    mode = _existing_mode(label, path, "does not exist; check the path.")
+    mode = _existing_mode(label, path, _missing(expected))
     if not stat.S_ISDIR(mode):
         what = "a file" if stat.S_ISREG(mode) else _kind(mode)
         raise _door_error(label, path, f"is {what}, not a folder; give a folder.")
@@ -567,17 +574,17 @@ def check_output_path(label: str, path: PathLike, folder: bool) -> None:
                           "as regular files: choose another name (or remove it).")
 
 
-def _check_zip(label: str, path: Path) -> None:
+def _check_zip(label: str, path: Path, what: str = "is not a complete zip archive") -> None:
     import zipfile
 
     try:
         with zipfile.ZipFile(path) as archive:
             names = archive.namelist()
     except (zipfile.BadZipFile, OSError, ValueError) as err:
-        raise _door_error(label, path, f"is not a complete zip archive ({shown(str(err))}): truncated or "
-                          "damaged; give the complete file (download or write it again).") from None
+        raise _door_error(label, path, f"{what} ({shown(str(err))}): truncated or damaged; give the "
+                          "complete file (download or write it again).") from None
     if not names:
-        raise _door_error(label, path, "is a zip archive holding nothing; give the complete file.")
+        raise _door_error(label, path, f"{what}: a zip archive holding nothing; give the complete file.")
 
 
 def _check_npy(label: str, path: Path, size: int) -> None:
@@ -586,7 +593,9 @@ def _check_npy(label: str, path: Path, size: int) -> None:
     try:
         with open(path, "rb") as f:
             version = np.lib.format.read_magic(f)
-            shape, fortran, dtype = np.lib.format._read_array_header(f, version)  # noqa: SLF001
+            fmt = np.lib.format
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(f)
             offset = f.tell()
     except (ValueError, OSError, SyntaxError, TypeError) as err:
         raise _door_error(label, path, f"has no valid .npy header ({shown(str(err))}); give the complete "
@@ -600,7 +609,17 @@ def _check_npy(label: str, path: Path, size: int) -> None:
                           f"{expected}; give the complete file.")
 
 
+# Files of a checkpoint folder that stand for the folder (mgdepth.checkpoint.files.resolve_checkpoint).
+CHECKPOINT_MEMBER_FILES = ("training_state.pt", "manifest.json")
+
+
 def _check_safetensors(label: str, path: Path, head: bytes, size: int) -> None:
+    if path.name in CHECKPOINT_MEMBER_FILES:
+        return  # the checkpoint folder it sits in is read
+    if path.suffix != ".safetensors":
+        raise _door_error(label, path, "is not a checkpoint; give a run folder, a checkpoint folder or a "
+                          ".safetensors file (mgdepth never unpickles .pt/.pth files: mgdepth convert reads "
+                          "a peer's).")
     n = int.from_bytes(head[:8], "little") if len(head) >= 8 else -1
     reason = ""
     if not 2 <= n <= size - 8 or n > MAX_CONFIG_BYTES * 100:
@@ -637,14 +656,16 @@ def check_format(label: str, path: PathLike, fmt: str, head: bytes, max_bytes: i
             parse_yaml(text, f"{label} {display_path(path)}")
         elif fmt == "json":
             parse_json(text, f"{label} {display_path(path)}")
-    elif fmt == "zip" or (fmt in ("npy-npz", "torch") and head.startswith(b"PK")):
+    elif fmt == "torch" and head.startswith(b"PK"):
+        _check_zip(label, path, "cannot be read as a PyTorch checkpoint: not a complete zip archive")
+    elif fmt == "zip" or (fmt == "npy-npz" and head.startswith(b"PK")):
         _check_zip(label, path)
     elif fmt == "npy-npz":
         _check_npy(label, path, size)
     elif fmt == "safetensors":
         _check_safetensors(label, path, head, size)
     elif fmt == "torch" and not head.startswith(b"\x80"):
-        raise _door_error(label, path, "is neither a zip nor a pickle, so no PyTorch checkpoint; give the "
-                          ".pth/.ckpt file itself.")
+        raise _door_error(label, path, "cannot be read as a PyTorch checkpoint: it is neither torch's zip "
+                          "format nor a pickle; give the .pth/.ckpt file itself.")
     elif fmt not in ("", "torch"):
         raise ValueError(f"unknown file format {fmt!r}")

@@ -39,6 +39,7 @@ class PathSpec:
     parse: str = ""
     root: bool = False
     skip: str = ""
+    holds_inputs: bool = False  # an output folder that may hold the inputs (its files' names are checked)
 
     def __post_init__(self) -> None:
         if self.kind not in safe_paths.KINDS:
@@ -98,16 +99,17 @@ def _parse(label: str, path: Path, spec: PathSpec) -> None:
         raise MgdepthError(f"{label}: {safe_paths.os_error_message(err)}") from None
 
 
-def check_path(label: str, path: Path, spec: PathSpec) -> None:
-    """The guarded checks of one path of kind ``spec.kind``; every refusal names ``label`` and ``path``."""
+def check_path(label: str, path: Path, spec: PathSpec, expected: str = "") -> None:
+    """The guarded checks of one path of kind ``spec.kind``; every refusal names ``label`` and ``path``
+    (``expected``, the option's help, says what a missing one should have been)."""
     kind = spec.kind
     if kind in (safe_paths.OUTPUT_FILE, safe_paths.OUTPUT_FOLDER):
         safe_paths.check_output_path(label, path, folder=kind == safe_paths.OUTPUT_FOLDER)
         return
     if kind == safe_paths.INPUT_FOLDER or (kind == safe_paths.INPUT_ANY and path.is_dir()):
-        safe_paths.check_input_folder(label, path)
+        safe_paths.check_input_folder(label, path, expected)
         return
-    head = safe_paths.check_input_file(label, path, spec.max_bytes)
+    head = safe_paths.check_input_file(label, path, spec.max_bytes, expected)
     if spec.fmt == "media":  # an image (read whole: its header says nothing of truncation) or a video
         if path.suffix.lower() in IMAGE_SUFFIXES:
             _parse(label, path, PathSpec(spec.kind, parse="mgdepth.io:read_image"))
@@ -121,12 +123,19 @@ def declared(parser: argparse.ArgumentParser) -> list[tuple[argparse.Action, Pat
 
 
 def check_declared_paths(command: str, parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Every declared path given to the command, in the parser's order, then outputs against inputs."""
+    """Every declared input given to the command, in the parser's order; then outputs against inputs;
+    then what stands where an output goes (an output aliasing an input is named as such first)."""
     actions = declared(chosen_parser(parser, args))
+    outputs = (safe_paths.OUTPUT_FILE, safe_paths.OUTPUT_FOLDER)
     for action, spec in actions:
         for path in _values(spec, getattr(args, action.dest, None)):
-            check_path(option_label(action), path, spec)
+            if spec.kind not in outputs:
+                check_path(option_label(action), path, spec, str(action.help or ""))
     _refuse_aliasing(command, actions, args)
+    for action, spec in actions:
+        for path in _values(spec, getattr(args, action.dest, None)):
+            if spec.kind in outputs:
+                check_path(option_label(action), path, spec)
 
 
 def _refuse_aliasing(command: str, actions, args: argparse.Namespace) -> None:
@@ -138,7 +147,7 @@ def _refuse_aliasing(command: str, actions, args: argparse.Namespace) -> None:
         paths = _values(spec, getattr(args, action.dest, None))
         if spec.kind in (safe_paths.OUTPUT_FILE, safe_paths.OUTPUT_FOLDER):
             outputs.update(dict.fromkeys([label], paths[0]) if paths else {})
-            if spec.kind == safe_paths.OUTPUT_FOLDER:
+            if spec.kind == safe_paths.OUTPUT_FOLDER and not spec.holds_inputs:
                 folders.append(label)
             continue
         for i, path in enumerate(paths):
@@ -171,4 +180,4 @@ def check_config_paths(cfg: object) -> None:
     for key, spec in CONFIG_PATH_KEYS.items():
         value = getattr(cfg, key)
         if value:
-            check_path(f"config key {key}", Path(value), spec)
+            check_path(f"config key '{key}'", Path(value), spec)

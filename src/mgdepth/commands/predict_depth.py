@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             default=Path("depth_predictions"),
             help="output folder (default ./depth_predictions)",
         ),
-        OUTPUT_FOLDER,
+        OUTPUT_FOLDER, holds_inputs=True,
     )
     parser.add_argument(
         "--format",
