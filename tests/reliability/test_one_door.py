@@ -174,6 +174,7 @@ def valid(shared, tmp_path_factory) -> dict[str, Path]:
     (base / "in_dir" / "file.txt").write_text("x\n")
     (base / "text.txt").write_text("tr0\n")
     np.savez(base / "pred.npz", depth=np.ones((2, 4, 4), np.float32), names=np.array(["a", "b"]))
+    np.save(base / "pred.npy", np.ones((2, 40, 80), np.float32))
     torch.save({"state_dict": {"w": torch.zeros(64)}}, base / "peer.pth")
     from safetensors.torch import save_file
 
@@ -186,6 +187,7 @@ def valid(shared, tmp_path_factory) -> dict[str, Path]:
     return {
         "POSES": pose_file(base / "poses.txt"),
         "PRED_NPZ": base / "pred.npz",
+        "PRED_NPY": base / "pred.npy",
         "DATA": shared["data"],
         "IMAGES": images,
         "IMAGE": images / "im0.png",
@@ -212,7 +214,7 @@ def _truncation_source(spec) -> str | None:
     }
     if spec.parse in by_parser:
         return by_parser[spec.parse]
-    return {"npy-npz": "PRED_NPZ", "zip": "PRED_NPZ", "torch": "PEER"}.get(spec.fmt)
+    return {"npy-npz": "PRED_NPY", "zip": "PRED_NPZ", "torch": "PEER"}.get(spec.fmt)
 
 
 # --------------------------------------------------------------------------- the hostile cases
@@ -286,7 +288,7 @@ def _base_inputs(case: Case, argv: list[str]) -> tuple[list[Path], list[Path]]:
 def _hostile(case: Case, tmp: Path, valid: dict[str, Path], inputs: tuple[list[Path], list[Path]]):
     """Build the hostile path of ``case`` under ``tmp`` (None: this command has no input to alias)."""
     name = case.name
-    suffix = {"media": ".png", "safetensors": ".safetensors", "npy-npz": ".npz", "zip": ".npz",
+    suffix = {"media": ".png", "safetensors": ".safetensors", "npy-npz": ".npy", "zip": ".npz",
               "torch": ".pth"}.get(getattr(case.spec, "fmt", ""), ".txt")
     if case.kind in (INPUT_FOLDER, OUTPUT_FOLDER) or case.spec.skip == "names":
         suffix = ".yaml" if case.spec.skip == "names" else ""
@@ -329,7 +331,7 @@ def _hostile(case: Case, tmp: Path, valid: dict[str, Path], inputs: tuple[list[P
         if name == "output-inside-input":
             return (folders[0] / "sub" / "out.json") if folders else None
         if case.kind == OUTPUT_FOLDER:
-            return folders[0] if folders else None
+            return (folders or files or [None])[0]
         inside = [f for folder in folders for f in sorted(folder.rglob("*")) if f.is_file()]
         return (files or inside or [None])[0]  # a file read, or one inside a folder read
     return path
