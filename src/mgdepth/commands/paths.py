@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,8 +21,6 @@ MAX_MODEL_BYTES = 1 << 40  # a checkpoint's weights (mgdepth.checkpoint.files: 1
 MAX_ARRAY_FILE_BYTES = 16 << 30  # predictions and ground truth (mgdepth.io.MAX_ARRAY_BYTES)
 MAX_PEER_FILE_BYTES = 2 << 30  # a peer's .pth/.ckpt (mgdepth.peers.reader.MAX_PEER_BYTES)
 MAX_MEDIA_BYTES = 1 << 40  # images (their pixels are capped when read) and videos, which can be long
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")  # as mgdepth.commands.inputs
-NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 
 @dataclass(frozen=True)
@@ -57,7 +54,7 @@ def path_spec(action: argparse.Action) -> PathSpec | None:
 
 
 def option_label(action: argparse.Action) -> str:
-    """How messages name the option: its longest flag, or the positional's metavar."""
+    """How messages name the option: its longest flag, or a positional's name in capitals (INPUT)."""
     if action.option_strings:
         return max(action.option_strings, key=len)
     return action.dest.upper()
@@ -72,15 +69,23 @@ def chosen_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
         parser = subs[0].choices[getattr(args, subs[0].dest)]
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _values(spec: PathSpec, value: object) -> list[Path]:
     items = value if isinstance(value, list) else [value]
+    if spec.skip == "numbers" and (len(items) != 1 or _is_number(str(items[0]))):
+        return []  # FX FY CX CY, not the one cam.txt (mgdepth.camera.sources reads them the same way)
     paths = []
     for item in items:
         if item is None:
             continue
         text = str(item)
-        if spec.skip == "numbers" and NUMBER.fullmatch(text):
-            continue
         if spec.skip == "names" and "/" not in text and not Path(text).suffix and not os.path.lexists(text):
             continue
         paths.append(Path(item))
@@ -111,6 +116,8 @@ def check_path(label: str, path: Path, spec: PathSpec, expected: str = "") -> No
         return
     head = safe_paths.check_input_file(label, path, spec.max_bytes, expected)
     if spec.fmt == "media":  # an image (read whole: its header says nothing of truncation) or a video
+        from mgdepth.commands.inputs import IMAGE_SUFFIXES
+
         if path.suffix.lower() in IMAGE_SUFFIXES:
             _parse(label, path, PathSpec(spec.kind, parse="mgdepth.io:read_image"))
         return
@@ -139,6 +146,7 @@ def check_declared_paths(command: str, parser: argparse.ArgumentParser, args: ar
 
 
 def _refuse_aliasing(command: str, actions, args: argparse.Namespace) -> None:
+    """:func:`safe_paths.refuse_aliasing` with the declared outputs, folder outputs, inputs and roots."""
     inputs: dict[str, Path] = {}
     outputs: dict[str, Path] = {}
     folders, roots = [], []
@@ -146,7 +154,8 @@ def _refuse_aliasing(command: str, actions, args: argparse.Namespace) -> None:
         label = option_label(action)
         paths = _values(spec, getattr(args, action.dest, None))
         if spec.kind in (safe_paths.OUTPUT_FILE, safe_paths.OUTPUT_FOLDER):
-            outputs.update(dict.fromkeys([label], paths[0]) if paths else {})
+            if paths:
+                outputs[label] = paths[0]
             if spec.kind == safe_paths.OUTPUT_FOLDER and not spec.holds_inputs:
                 folders.append(label)
             continue
