@@ -161,7 +161,9 @@ def test_a_depth_file_alone_predicts_depth_and_says_why_there_are_no_poses(tmp_p
 
 
 def test_convert_refuses_options_of_another_peer(tmp_path, capsys):
-    assert main(["convert", "--from", "monodepth2", "--depth", "x.pth", "--out", str(tmp_path / "o")]) == 2
+    depth = tmp_path / "x.pth"  # a real file: the one door checks a named file before the options' rules
+    torch.save({"state_dict": {}}, depth)
+    assert main(["convert", "--from", "monodepth2", "--depth", str(depth), "--out", str(tmp_path / "o")]) == 2
     assert "--from monodepth2 takes --model-dir" in capsys.readouterr().err
 
 
@@ -245,6 +247,7 @@ def test_the_peers_layer_keys_are_checked_where_their_networks_exist():
 
 
 def test_convert_takes_height_and_width_together(tmp_path, capsys):
+    torch.save({"state_dict": {}}, tmp_path / "x.ckpt")  # a real file, past the one door
     argv = ["convert", "--from", "sc-depth", "--ckpt", str(tmp_path / "x.ckpt"), "--height", "256",
             "--out", str(tmp_path / "o")]  # fmt: skip
     assert main(argv) == 2

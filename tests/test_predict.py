@@ -221,6 +221,9 @@ def test_predict_trajectory_bad_input(run_dir, tmp_path, capsys):
     assert main(["predict-trajectory", str(short), "--checkpoint", str(run_dir), "--no-progress",
                  "--out", str(tmp_path / "s.txt")]) == 2
     assert "at least sequence_length=3" in capsys.readouterr().err
+    from mgdepth.poses import write_kitti_poses
+
+    write_kitti_poses(tmp_path / "gt.txt", random_trajectory(4, seed=5))  # a real file, past the one door
     assert main([*args, "--gt", str(tmp_path / "gt.txt")]) == 2
     assert "--gt is only used by --plot" in capsys.readouterr().err
 

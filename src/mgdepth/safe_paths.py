@@ -547,7 +547,7 @@ def check_input_folder(label: str, path: PathLike, expected: str = "") -> None:
     mode = _existing_mode(label, path, _missing(expected))
     if not stat.S_ISDIR(mode):
         what = "a file" if stat.S_ISREG(mode) else _kind(mode)
-        raise _door_error(label, path, f"is {what}, not a folder; give a folder.")
+        raise _door_error(label, path, f"is not a folder: it is {what}; give a folder.")
     try:
         with os.scandir(path) as entries:
             next(entries, None)
@@ -565,8 +565,8 @@ def check_output_path(label: str, path: PathLike, folder: bool) -> None:
     mode = _existing_mode(label, path, "does not exist; check the path.")
     if folder and not stat.S_ISDIR(mode):
         what = "a file" if stat.S_ISREG(mode) else _kind(mode)
-        raise _door_error(label, path, f"is {what}, not a folder; give a folder to write into (or remove "
-                          "what is there).")
+        raise _door_error(label, path, f"is not a folder: it is {what}; give a folder to write into (or "
+                          "remove what is there).")
     if not folder and stat.S_ISDIR(mode):
         raise _door_error(label, path, "is a folder; give the name of the file to write.")
     if not folder and not stat.S_ISREG(mode):
