@@ -152,6 +152,27 @@ def _grey_to_uint8(raw: np.ndarray, path: Path) -> np.ndarray:
     return np.clip(arr, 0, 255, out=arr).astype(np.uint8)
 
 
+def verify_image(path: str | os.PathLike) -> None:
+    """Check an image file without decoding its pixels: PIL reads its header (the pixel cap applies) and
+    ``verify`` walks its structure (a PNG's chunks and their CRCs up to IEND, so a cut PNG is refused);
+    a JPEG cut short is refused by :func:`read_image` when its pixels are decoded."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    try:
+        with Image.open(path) as img:
+            if img.width * img.height > MAX_IMAGE_PIXELS:
+                raise MgdepthError(
+                    f"image {path} is {img.width}x{img.height}, above the {MAX_IMAGE_PIXELS} pixel limit; "
+                    "resize it first."
+                )
+            img.verify()
+    except MgdepthError:
+        raise
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, Image.DecompressionBombError) as err:
+        raise MgdepthError(f"image {path} is corrupt or truncated ({err}); re-extract or delete it.") from err
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image as uint8 RGB (H,W,3). Greyscale, RGBA, palette and 16-bit images are converted;
     corrupt, truncated or huge files raise :class:`MgdepthError` naming the file."""

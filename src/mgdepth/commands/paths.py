@@ -115,11 +115,11 @@ def check_path(label: str, path: Path, spec: PathSpec, expected: str = "") -> No
         safe_paths.check_input_folder(label, path, expected)
         return
     head = safe_paths.check_input_file(label, path, spec.max_bytes, expected)
-    if spec.fmt == "media":  # an image (read whole: its header says nothing of truncation) or a video
+    if spec.fmt == "media":  # an image (its structure walked, not its pixels decoded) or a video
         from mgdepth.commands.inputs import IMAGE_SUFFIXES
 
         if path.suffix.lower() in IMAGE_SUFFIXES:
-            _parse(label, path, PathSpec(spec.kind, parse="mgdepth.io:read_image"))
+            _parse(label, path, PathSpec(spec.kind, parse="mgdepth.io:verify_image"))
         return
     safe_paths.check_format(label, path, spec.fmt, head, spec.max_bytes)
     _parse(label, path, spec)
