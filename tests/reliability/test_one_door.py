@@ -120,7 +120,8 @@ def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentP
     return out
 
 
-COMMANDS = _subparsers(build_parser())
+PARSER = build_parser()
+COMMANDS = _subparsers(PARSER)
 
 
 def _looks_like_a_path(action: argparse.Action) -> bool:
@@ -385,34 +386,90 @@ def _alarm(signum, frame):
     raise TimeoutError("the command blocked on a hostile path")
 
 
-@pytest.mark.parametrize("case", ALL_CASES, ids=[c.id for c in ALL_CASES])
-def test_a_hostile_path_is_refused_by_the_door(case, valid, tmp_path, capsys, one_thread):
+@pytest.fixture(scope="module")
+def cases_root(tmp_path_factory) -> Path:
+    """One folder for all cases, each in its own numbered subfolder (pytest's tmp_path numbers its
+    folders by listing their parent: 30 ms a case by the five hundredth)."""
+    return tmp_path_factory.mktemp("hostile")
+
+
+@pytest.fixture(scope="module")
+def one_parser():
+    """``mgdepth.cli.main`` parses with the parser built once here: building it takes 50 ms, as long as
+    the rest of a case; argparse keeps no state between parses."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr("mgdepth.cli.build_parser", lambda: PARSER)
+        yield
+
+
+def _skip_reason(case: Case) -> str:
     if case.name == "unreadable" and IS_ROOT:
-        pytest.skip("running as root: chmod 000 does not stop root from reading")
-    base_argv = _fill(BASES[case.command], valid, tmp_path)
-    inputs = _base_inputs(case, base_argv)
-    hostile = _hostile(case, tmp_path, valid, inputs)
+        return "running as root: chmod 000 does not stop root from reading"
+    return ""
+
+
+def _run_case(index: int, case: Case, valid: dict[str, Path], root: Path, capsys) -> str:
+    """Run one hostile case: "" when it passed, "skipped: <why>", else what went wrong."""
+    if reason := _skip_reason(case):
+        return f"skipped: {reason}"
+    tmp = root / f"case{index}"
+    tmp.mkdir()
+    inputs = _base_inputs(case, _fill(BASES[case.command], valid, tmp))
+    hostile = _hostile(case, tmp, valid, inputs)
     if hostile is None:
-        pytest.skip(f"{case.command} has no input of this kind to alias")
-    argv = _argv(case, valid, tmp_path, hostile)
+        return f"skipped: {case.command} has no input of this kind to alias"
+    argv = _argv(case, valid, tmp, hostile)
     protected = [*inputs[0], *inputs[1], hostile]
     before = _fingerprint(protected)
     previous = signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(CASE_SECONDS)
     try:
         code, out, err = run_cli(argv, capsys)
+    except TimeoutError as timeout:
+        return str(timeout)
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
         if case.name == "unreadable":
             hostile.chmod(0o755)
-    assert code == 2, f"exit {code}\nstdout:\n{out}\nstderr:\n{err}"
+    if code != 2 or "error:" not in err:
+        return f"exit {code}\nstdout:\n{out}\nstderr:\n{err}"
+    return _message_problem(case, argv, err, hostile) or (
+        "" if _fingerprint(protected) == before else "an input changed"
+    )
+
+
+def _message_problem(case: Case, argv: list[str], err: str, hostile: Path) -> str:
     message = error_message(argv[0], err)
-    assert "\n\n" not in message and "Traceback" not in err and "internal error" not in message, message
-    assert case.option in message, f"{case.option} not named in: {message}"
-    assert display_path(hostile) in message, f"{display_path(hostile)} not named in: {message}"
-    assert re.search(CAUSES[case.name], message), f"cause {CAUSES[case.name]!r} not in: {message}"
-    assert _fingerprint(protected) == before, "an input changed"
+    if "\n\n" in message or "Traceback" in err or "internal error" in message:
+        return f"not one clean paragraph: {err}"
+    for wanted, what in ((case.option, "the option"), (display_path(hostile), "the path")):
+        if wanted not in message:
+            return f"{what} {wanted!r} not named in: {message}"
+    if not re.search(CAUSES[case.name], message):
+        return f"the cause {CAUSES[case.name]!r} not in: {message}"
+    return ""
+
+
+# One test per declared option (or config key), running its whole hostile set: 67 test items instead of
+# 575 keeps pytest's per-item cost (fixtures, the suite's leftover-process scan) out of the budget.
+OPTIONS = list(dict.fromkeys((c.command, c.option) for c in ALL_CASES))
+
+
+def _option_id(command: str, option: str) -> str:
+    return f"{command.replace(' ', '-')}:{option.removeprefix('config key ').strip(chr(39))}"
+
+
+@pytest.mark.parametrize("option", OPTIONS, ids=[_option_id(*o) for o in OPTIONS])
+def test_a_hostile_path_is_refused_by_the_door(option, valid, cases_root, one_parser, capsys):
+    results = {
+        case.id: _run_case(index, case, valid, cases_root, capsys)
+        for index, case in enumerate(ALL_CASES)
+        if (case.command, case.option) == option
+    }
+    failed = {k: v for k, v in results.items() if v and not v.startswith("skipped: ")}
+    assert not failed, "\n\n".join(f"{k}: {v}" for k, v in failed.items())
+    assert len(results) - sum(v.startswith("skipped: ") for v in results.values()) > 0
 
 
 # --------------------------------------------------------------------------- the docs
@@ -426,11 +483,12 @@ def _counts() -> dict[str, int]:
 
 
 def test_the_docs_list_every_hostile_class_with_its_count():
-    """docs/reliability.md's one-door table: a row per hostile class, naming this test and its count
-    of cases (as generated from the parsers; the unreadable and alias skips are stated there)."""
+    """docs/reliability.md's one-door table: a row per hostile class, naming the class and its count of
+    cases (as generated from the parsers; the unreadable and alias skips are stated there)."""
     docs = DOCS.read_text(encoding="utf-8")
     for name, count in _counts().items():
-        row = f"`test_a_hostile_path_is_refused_by_the_door[*:{name}]`"
-        assert row in docs, f"no row for {name} in {DOCS}"
-        line = next(ln for ln in docs.splitlines() if row in ln)
+        lines = [ln for ln in docs.splitlines() if ln.startswith(f"| `{name}` |")]
+        assert len(lines) == 1, f"no (or more than one) row for {name} in {DOCS}"
+        line = lines[0]
+        assert "test_a_hostile_path_is_refused_by_the_door" in line, line
         assert f"| {count} |" in line, f"the {name} row does not give its {count} cases: {line}"
