@@ -169,7 +169,11 @@ def verify_image(path: str | os.PathLike) -> None:
             img.verify()
     except MgdepthError:
         raise
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, Image.DecompressionBombError) as err:
+    except Image.DecompressionBombError as err:
+        raise MgdepthError(
+            f"image {path} is too large to decode safely ({err}); resize it first or remove it."
+        ) from err
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as err:
         raise MgdepthError(f"image {path} is corrupt or truncated ({err}); re-extract or delete it.") from err
 
 
