@@ -10,7 +10,7 @@ import re
 import sys
 
 from mgdepth import __version__
-from mgdepth.errors import MgdepthError
+from mgdepth.errors import MgdepthError, Terminated, sigterm_raises
 
 # Imported lazily so that `mgdepth --help` and light commands do not pay for torch start-up twice.
 COMMAND_MODULES = [
@@ -109,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        _check_arguments(parser, args)
-        return int(args._run(args) or 0)
+        with sigterm_raises():
+            _check_arguments(parser, args)
+            return int(args._run(args) or 0)
     except MgdepthError as err:
         if args.debug:
             raise
@@ -123,9 +124,11 @@ def main(argv: list[str] | None = None) -> int:
 
         print(f"mgdepth {args.command}: error: {os_error_message(err)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"mgdepth {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated): what was written is whole
+        stopped = "terminated" if isinstance(err, Terminated) else "interrupted"
+        print(f"mgdepth {args.command}: {stopped}; files already written are complete, rerun to finish",
+              file=sys.stderr)
+        return 143 if isinstance(err, Terminated) else 130
     except Exception as err:  # noqa: BLE001 - last line of defence for users; --debug shows it
         if args.debug:
             raise

@@ -1,0 +1,358 @@
+"""Interruptions end to end (issue 36, class 7; docs/reliability.md, "Interruptions").
+
+Each command runs as a subprocess at a tiny size and gets SIGINT or SIGTERM (to its process group, as a
+terminal's Ctrl-C or a batch system's stop does) at a moment drawn from a seeded RNG; then the user's
+rerun (the same command, ``train --resume`` for a run that exists) runs to the end. Checked:
+
+* right after the signal, nothing looks complete that is not: every file under its final name is
+  byte-identical to the uninterrupted run's (the commands are deterministic at these sizes), a scene
+  marked complete is the whole scene, a split list names only complete scenes, no temporary is left
+  (SIGINT and SIGTERM are handled: only SIGKILL leaves a ``.NAME.XXXX.tmp``), and a training run's
+  ``checkpoints/last`` loads;
+* after the rerun the output equals the uninterrupted run's: byte for byte for ``prepare`` and
+  ``predict-trajectory``; for ``train`` the final weights, optimiser state and every step's losses
+  (its ``metrics.jsonl`` holds wall-clock times and ``command.txt`` the resume line, so those files
+  are not compared byte for byte).
+
+One moment per command per run (``MGDEPTH_INTERRUPT_SEED``, default 36); ``MGDEPTH_INTERRUPT_MOMENTS=10``
+sweeps more moments (``-s`` prints each moment).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mgdepth.data.prepared_format import IN_PROGRESS_MARKER, SPLIT_FILES, scene_is_complete
+from tests.fixtures_datasets import gradient_image, make_kitti_drive, write_png, write_synthetic_raw_calib
+
+REPO = Path(__file__).resolve().parents[2]
+SEED = int(os.environ.get("MGDEPTH_INTERRUPT_SEED", "36"))
+MOMENTS = int(os.environ.get("MGDEPTH_INTERRUPT_MOMENTS", "1"))
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+TIMEOUT_S = 300
+OUTCOMES = {0: "done", 130: "stopped", 143: "stopped", -2: "outside-main", -15: "outside-main"}
+# A fresh interpreter's start before the command does anything (torch's import; the sandbox's figure):
+# added to the in-process reference's wall time to spread the moments over the subprocess's life.
+START_S = {"prepare-world": 0.6, "prepare-kitti-raw": 0.6, "prepare-video": 0.6, "predict-trajectory": 4.0,
+           "train": 4.0}
+
+
+@dataclass
+class Case:
+    """One command: how to build its inputs and how its output is checked."""
+
+    name: str
+    build: Callable[[Path], tuple[list[str], Path]]  # tmp -> (argv after 'mgdepth', output path)
+    rerun: Callable[[list[str], Path], list[str]] | None = None  # (argv, output) -> the user's rerun
+    check_partial: Callable[[Path, Path], None] | None = None  # (killed output, reference output)
+    check_final: Callable[[Path, Path], None] | None = None  # (rerun output, reference output)
+
+
+# --------------------------------------------------------------------------- running
+
+
+def _env() -> dict[str, str]:
+    src = str(REPO / "src")
+    path = os.environ.get("PYTHONPATH", "")
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": f"{src}{os.pathsep}{path}" if path else src}
+
+
+def _start(argv: list[str], cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "mgdepth.cli", *argv], cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True, start_new_session=True,  # its own group: the signal reaches all
+    )  # fmt: skip
+
+
+def _run(argv: list[str]) -> float:
+    """Run in this process to the end (exit 0 required): the reference and the rerun need no fresh
+    interpreter, only the interrupted run does. Its wall time."""
+    from mgdepth.cli import main
+
+    started = time.monotonic()
+    code = main(list(argv))
+    assert code == 0, f"mgdepth {' '.join(argv)} exited {code}"
+    return time.monotonic() - started
+
+
+def _interrupt(argv: list[str], cwd: Path, sig: int, delay: float) -> tuple[int, str]:
+    """Start, send ``sig`` to the process group after ``delay`` s (unless it has ended), wait."""
+    proc = _start(argv, cwd)
+    try:
+        proc.wait(timeout=delay)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, sig)
+    try:
+        _, err = proc.communicate(timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail(f"mgdepth {argv[0]} did not stop within {TIMEOUT_S} s of {signal.Signals(sig).name}")
+    return proc.returncode, err
+
+
+def _moment(case: str, index: int) -> tuple[int, float]:
+    """(signal, fraction of the uninterrupted run's wall time) of moment ``index``, from the seed."""
+    rng = np.random.default_rng([SEED, zlib.crc32(case.encode()), index])
+    return SIGNALS[int(rng.integers(2))], float(rng.uniform(0.05, 1.05))
+
+
+# --------------------------------------------------------------------------- comparing outputs
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` (or ``root`` itself), by path relative to it."""
+    if root.is_file():
+        return {root.name: root.read_bytes()}
+    if not root.exists():
+        return {}
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _temporaries(files: dict[str, bytes]) -> list[str]:
+    return [name for name in files if Path(name).name.startswith(".") and name.endswith(".tmp")]
+
+
+def _same_files(out: Path, ref: Path) -> None:
+    got, want = _files(out), _files(ref)
+    assert sorted(got) == sorted(want), (sorted(set(got) - set(want)), sorted(set(want) - set(got)))
+    different = [name for name in want if got[name] != want[name]]
+    assert not different, f"differs from the uninterrupted run: {different}"
+
+
+def _partial_prepared(out: Path, ref: Path) -> None:
+    """What an interrupted preparer leaves: nothing but its own unfinished-scene marker differs from
+    the reference, a complete scene is whole, a split list names only complete scenes."""
+    got, want = _files(out), _files(ref)
+    assert not _temporaries(got), _temporaries(got)
+    extra = [n for n in got if n not in want and Path(n).name != IN_PROGRESS_MARKER]
+    assert not extra, f"files the uninterrupted run does not have: {extra}"
+    wrong = [n for n in got if n in want and got[n] != want[n]]
+    assert not wrong, f"files under their final name that differ from the uninterrupted run's: {wrong}"
+    for scene in (p for p in out.iterdir() if p.is_dir()) if out.is_dir() else ():
+        if scene_is_complete(scene):
+            _same_files(scene, ref / scene.name)
+    listed = [n for n in SPLIT_FILES if (out / n).exists()]
+    if "train.txt" in listed:  # what a reader needs: the dataset is then whole
+        assert listed == [n for n in SPLIT_FILES if (ref / n).exists()], listed
+        for split in listed:
+            for name in (out / split).read_text().split():
+                assert scene_is_complete(out / name), f"{split} names the unfinished scene {name}"
+
+
+def _partial_outputs(out: Path, ref: Path) -> None:
+    """Each output file in the folder ``out`` is either absent or whole; nothing else is there."""
+    got, want = _files(out), _files(ref)
+    assert set(got) <= set(want), f"not written by the uninterrupted run: {sorted(set(got) - set(want))}"
+    wrong = [n for n in got if got[n] != want[n]]
+    assert not wrong, f"output files that are not the uninterrupted run's: {wrong}"
+
+
+# --------------------------------------------------------------------------- the commands
+
+
+def _world(tmp: Path) -> tuple[list[str], Path]:
+    out = tmp / "world"
+    argv = ["prepare", "world", "--out", str(out), "--height", "8", "--width", "32", "--train-scenes", "1",
+            "--val-scenes", "0", "--test-scenes", "1", "--frames-per-scene", "3",
+            "--no-progress"]  # fmt: skip
+    return argv, out
+
+
+def _kitti(tmp: Path) -> tuple[list[str], Path]:
+    root = tmp / "raw"
+    write_synthetic_raw_calib(root / "2011_09_28", (24, 72))
+    for drive in ("0001", "0002", "0005"):
+        make_kitti_drive(root, f"2011_09_28_drive_{drive}_sync", 5, (24, 72), cams=(2, 3))
+    out = tmp / "kitti"
+    argv = ["prepare", "kitti-raw", "--raw", str(root), "--out", str(out), "--height", "16", "--width", "48"]
+    return argv, out
+
+
+def _frames(folder: Path, n: int, hw: tuple[int, int]) -> Path:
+    for i in range(n):
+        write_png(folder / f"{i:03d}.png", gradient_image(hw, seed=3 * i))
+    return folder
+
+
+def _video(tmp: Path) -> tuple[list[str], Path]:
+    import imageio.v2 as imageio
+
+    tmp.mkdir(parents=True, exist_ok=True)
+    video = tmp / "drive.mp4"
+    with imageio.get_writer(video, fps=10, codec="libx264", quality=9, macro_block_size=16) as writer:
+        for i in range(24):
+            writer.append_data(gradient_image((48, 64), seed=5 * i))
+    out = tmp / "video"
+    argv = ["prepare", "video", str(video), "--out", str(out), "--height", "24", "--width", "32",
+            "--hfov", "60", "--no-progress"]  # fmt: skip
+    return argv, out
+
+
+def _trajectory(tmp: Path) -> tuple[list[str], Path]:
+    from tests.helpers import save_tiny_run
+
+    run = save_tiny_run(tmp / "model")
+    frames = _frames(tmp / "frames", 8, (32, 96))
+    out = tmp / "traj" / "frames_tum.txt"
+    argv = ["predict-trajectory", str(frames), "--checkpoint", str(run), "--out", str(out), "--format", "tum",
+            "--rate", "10", "--plot", str(out.with_suffix(".png")), "--device", "cpu",
+            "--no-progress"]  # fmt: skip
+    return argv, out.parent
+
+
+TRAIN_STEPS = 4
+
+
+def _train(tmp: Path) -> tuple[list[str], Path]:
+    from tests.helpers import write_tiny_dataset
+    from tests.reliability.common import TINY_TRAIN
+
+    data = write_tiny_dataset(tmp / "data", train_scenes=2, frames=6, val_scenes=1)
+    out = tmp / "run"
+    argv = ["train", "--config", "cpu-small", "--data", str(data), "--out", str(out), *TINY_TRAIN,
+            f"max_steps={TRAIN_STEPS}", "--no-progress"]  # fmt: skip
+    return argv, out
+
+
+def _train_rerun(argv: list[str], out: Path) -> list[str]:
+    """What the signal's message says: ``--resume`` an existing run; a run never started is started."""
+    return ["train", "--resume", str(out), "--no-progress"] if out.exists() else argv
+
+
+def _train_state(run: Path) -> tuple[dict, dict, list]:
+    from mgdepth import checkpoint as ckpt
+    from mgdepth.checkpoint.load import read_safetensors  # noqa: F401 - import check
+
+    last = run / ckpt.CHECKPOINTS_DIR / ckpt.LAST
+    return ckpt.read_manifest(last), ckpt.load_training_state(last), _train_losses(run)
+
+
+def _train_losses(run: Path) -> list:
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    return [(x["step"], x["losses"]) for x in lines if x["split"] == "train"]
+
+
+def _weights(run: Path) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(str(run / "checkpoints" / "last" / "model.safetensors"))
+
+
+def _partial_train(out: Path, ref: Path) -> None:
+    """A stopped run is resumable: `last`, when there is one, loads, and the log ends on whole lines."""
+    from mgdepth import checkpoint as ckpt
+
+    if not out.exists():
+        return
+    files = _files(out)
+    assert not _temporaries(files) and not any(".tmp-" in n for n in files), sorted(files)
+    last = out / ckpt.CHECKPOINTS_DIR / ckpt.LAST
+    if last.exists():
+        ckpt.load_networks(last)
+        step = int(ckpt.load_training_state(last)["progress"]["step"])
+        assert step == ckpt.read_manifest(last)["step"]
+    metrics = out / "metrics.jsonl"
+    if metrics.exists():
+        text = metrics.read_text()
+        assert not text or text.endswith("\n"), "metrics.jsonl ends in a half-written line"
+
+
+def _final_train(out: Path, ref: Path) -> None:
+    import torch
+
+    a, b = _weights(out), _weights(ref)
+    assert a.keys() == b.keys()
+    different = [k for k in a if not torch.equal(a[k], b[k])]
+    assert not different, f"weights differ from the uninterrupted run's: {different[:5]}"
+    assert _train_losses(out) == _train_losses(ref)
+    assert (out / "checkpoints" / "last" / "training_state.pt").read_bytes() == (
+        ref / "checkpoints" / "last" / "training_state.pt"
+    ).read_bytes() or _same_optimiser(out, ref)
+
+
+def _same_optimiser(out: Path, ref: Path) -> bool:
+    import torch
+
+    from mgdepth import checkpoint as ckpt
+
+    a = ckpt.load_training_state(out / "checkpoints" / "last")["optimizers"]
+    b = ckpt.load_training_state(ref / "checkpoints" / "last")["optimizers"]
+
+    def flat(x, prefix=""):
+        if isinstance(x, dict):
+            return {k2: v2 for k, v in x.items() for k2, v2 in flat(v, f"{prefix}/{k}").items()}
+        if isinstance(x, list | tuple):
+            return {k2: v2 for i, v in enumerate(x) for k2, v2 in flat(v, f"{prefix}/{i}").items()}
+        return {prefix: x}
+
+    fa, fb = flat(a), flat(b)
+    assert fa.keys() == fb.keys()
+    for key in fa:
+        same = torch.equal(fa[key], fb[key]) if isinstance(fa[key], torch.Tensor) else fa[key] == fb[key]
+        assert same, f"optimiser state {key} differs"
+    return True
+
+
+CASES = [
+    Case("prepare-world", _world, check_partial=_partial_prepared, check_final=_same_files),
+    Case("prepare-kitti-raw", _kitti, check_partial=_partial_prepared, check_final=_same_files),
+    Case("prepare-video", _video, check_partial=_partial_prepared, check_final=_same_files),
+    Case("predict-trajectory", _trajectory, check_partial=_partial_outputs, check_final=_same_files),
+    Case("train", _train, rerun=_train_rerun, check_partial=_partial_train, check_final=_final_train),
+]
+
+
+def _swap_out(argv: list[str], old: Path, new: Path) -> list[str]:
+    """``argv`` with every path under ``old`` moved under ``new`` (the reference runs elsewhere)."""
+    return [str(new / Path(a).relative_to(old)) if Path(a).is_relative_to(old) else a for a in argv]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_interrupted_then_rerun_equals_an_uninterrupted_run(case: Case, tmp_path: Path, one_thread):
+    argv, out = case.build(tmp_path / "in")
+    ref_argv = _swap_out(argv, out, tmp_path / "ref" / out.name)
+    ref = tmp_path / "ref" / out.name
+    wall = _run(ref_argv) + START_S[case.name]
+    outcomes = []
+    for index in range(MOMENTS):
+        _reset(out)
+        sig, fraction = _moment(case.name, index)
+        code, err = _interrupt(argv, tmp_path, sig, fraction * wall)
+        # -sig: the signal came before mgdepth.cli.main started (importing) or after it returned
+        assert code in (0, EXIT_CODES[sig], -sig), f"{signal.Signals(sig).name}: exit {code}: {err}"
+        assert "Traceback" not in err and "internal error" not in err, err
+        if case.check_partial:
+            case.check_partial(out, ref)
+        rerun = case.rerun(argv, out) if case.rerun else argv
+        _run(rerun)
+        case.check_final(out, ref)
+        outcomes.append(f"{signal.Signals(sig).name}@{fraction * wall:.2f}s:{OUTCOMES.get(code, code)}")
+    print(f"{case.name}: {len(outcomes)} moments passed (reference {wall:.1f} s): {', '.join(outcomes)}")
+
+
+def _reset(out: Path) -> None:
+    import shutil
+
+    if out.is_dir():
+        shutil.rmtree(out)
+    elif out.exists():
+        out.unlink()
+
+
+def test_moments_come_from_the_seed():
+    assert _moment("train", 0) == _moment("train", 0)
+    assert len({_moment(c.name, i) for c in CASES for i in range(3)}) == 3 * len(CASES)
