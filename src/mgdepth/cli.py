@@ -102,16 +102,28 @@ def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser()
-    args = parse_command_line(parser, argv)
-    _configure_logging(bool(getattr(args, "debug", False)))
-    if not getattr(args, "_run", None):
-        parser.print_help()
-        return 2
-    try:
+    try:  # from the first line: Ctrl-C while the modules load is no traceback either
         with sigterm_raises():
-            _check_arguments(parser, args)
-            return int(args._run(args) or 0)
+            parser = build_parser()
+            args = parse_command_line(parser, argv)
+            _configure_logging(bool(getattr(args, "debug", False)))
+            if not getattr(args, "_run", None):
+                parser.print_help()
+                return 2
+            return _run_command(parser, args)
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated): what was written is whole
+        command = next((a for a in argv if not a.startswith("-")), "")
+        stopped = "terminated" if isinstance(err, Terminated) else "interrupted"
+        print(f"mgdepth {command}: {stopped}; files already written are complete, rerun to finish",
+              file=sys.stderr)
+        return 143 if isinstance(err, Terminated) else 130
+
+
+def _run_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """The command's exit status; errors the user can fix are one paragraph and status 2."""
+    try:
+        _check_arguments(parser, args)
+        return int(args._run(args) or 0)
     except MgdepthError as err:
         if args.debug:
             raise
@@ -124,11 +136,6 @@ def main(argv: list[str] | None = None) -> int:
 
         print(f"mgdepth {args.command}: error: {os_error_message(err)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated): what was written is whole
-        stopped = "terminated" if isinstance(err, Terminated) else "interrupted"
-        print(f"mgdepth {args.command}: {stopped}; files already written are complete, rerun to finish",
-              file=sys.stderr)
-        return 143 if isinstance(err, Terminated) else 130
     except Exception as err:  # noqa: BLE001 - last line of defence for users; --debug shows it
         if args.debug:
             raise

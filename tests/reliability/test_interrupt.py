@@ -356,3 +356,98 @@ def _reset(out: Path) -> None:
 def test_moments_come_from_the_seed():
     assert _moment("train", 0) == _moment("train", 0)
     assert len({_moment(c.name, i) for c in CASES for i in range(3)}) == 3 * len(CASES)
+
+
+# --------------------------------------------------------------------------- every step of the writers
+
+# The file-system calls through which the prepared-format writer changes what a reader sees: renames
+# onto final names (every atomic write) and deletions (shutil.rmtree and Path.unlink call os.unlink and
+# os.rmdir). Stopping before the k-th of them, for every k, is every moment a signal can land between two
+# visible changes.
+STEPS = ("replace", "unlink", "rmdir")
+
+
+class _StopAt:
+    """Raise KeyboardInterrupt (what SIGINT and, through mgdepth.cli, SIGTERM raise) instead of the
+    ``k``-th step; counts the steps when ``k`` is None."""
+
+    def __init__(self, monkeypatch, k: int | None):
+        self.k, self.count = k, 0
+        for name in STEPS:
+            real = getattr(os, name)
+            monkeypatch.setattr(os, name, self._wrap(real))
+        monkeypatch.setattr(os, "fsync", lambda fd: None)  # a power cut's concern, not a signal's: faster
+
+    def _wrap(self, real):
+        def step(*args, **kwargs):
+            if self.k is not None and self.count == self.k:
+                self.k = None  # one signal: the cleanup it triggers runs unhindered
+                raise KeyboardInterrupt
+            self.count += 1
+            return real(*args, **kwargs)
+
+        return step
+
+
+def _scene_frames(n: int = 2):
+    from mgdepth.data.prepared_format import Frame
+
+    for i in range(n):
+        yield Frame(image=gradient_image((8, 16), seed=i), depth=np.full((8, 16), 5.0 + i, np.float32),
+                    pose=np.eye(4), classes=np.full((8, 16), i, np.uint8))  # fmt: skip
+
+
+def _write(out: Path, name: str = "s", overwrite: bool = False) -> None:
+    from mgdepth.data.prepared_format import write_scene
+
+    K = np.array([[8.0, 0, 8], [0, 8, 4], [0, 0, 1]])
+    write_scene(out, name, _scene_frames(), K, overwrite=overwrite)
+
+
+def _stopped_at_every_step(tmp: Path, monkeypatch, prepare: Callable[[Path], None],
+                           act: Callable[[Path], None]) -> int:  # fmt: skip
+    """Run ``act`` on a folder made by ``prepare``, stopped before each of its steps in turn; after each
+    stop no scene may look complete unless it equals the whole scene, a rerun of ``act`` must work and
+    give the uninterrupted result. Returns the number of moments."""
+    ref = tmp / "ref"
+    prepare(ref)
+    act(ref)
+    with monkeypatch.context() as m:
+        counter = _StopAt(m, None)
+        prepare(tmp / "count")
+        counter.count = 0
+        act(tmp / "count")
+    for k in range(counter.count):
+        out = tmp / f"stop{k}"
+        prepare(out)
+        with monkeypatch.context() as m:
+            _StopAt(m, k)
+            with pytest.raises(KeyboardInterrupt):
+                act(out)
+        _partial_prepared(out, ref)
+        act(out)
+        _same_files(out, ref)
+    return counter.count
+
+
+def test_writing_a_scene_stopped_at_every_step(tmp_path, monkeypatch):
+    moments = _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, _write)
+    assert moments >= 10  # 2 frames, their depth and classes, cam.txt, poses.txt, the markers
+
+
+def test_redoing_a_complete_scene_stopped_at_every_step(tmp_path, monkeypatch):
+    """``--overwrite`` (prepare video) removes the complete scene first: a stop there must not leave a
+    folder still marked complete with frames gone, nor one that no longer looks like the preparer's."""
+    moments = _stopped_at_every_step(tmp_path, monkeypatch, _write, lambda out: _write(out, overwrite=True))
+    assert moments >= 20
+
+
+def test_split_lists_stopped_at_every_step(tmp_path, monkeypatch):
+    from mgdepth.data.prepared_format import write_split_files
+
+    def act(out: Path) -> None:
+        _write(out, "a")
+        _write(out, "b")
+        write_split_files(out, {"train": ["a"], "val": ["b"], "test": ["b"]})
+
+    assert _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, act) >= 23

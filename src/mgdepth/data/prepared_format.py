@@ -139,7 +139,11 @@ def write_scene(
 
 def remove_unfinished_scene(scene_dir: str | Path) -> None:
     """Delete ``scene_dir`` if a preparer made it (it holds :data:`OWNER_MARKER` or a complete marker
-    being redone) or it is empty; any other folder is refused, never deleted."""
+    being redone) or it is empty; any other folder is refused, never deleted.
+
+    The deletion can be interrupted at any file and still leaves nothing that looks complete or foreign:
+    :data:`IN_PROGRESS_MARKER` is written and :data:`COMPLETE_MARKER` removed first, and the markers that
+    make the folder the preparer's go last."""
     scene_dir = Path(scene_dir)
     if not scene_dir.exists() and not scene_dir.is_symlink():
         return
@@ -155,12 +159,27 @@ def remove_unfinished_scene(scene_dir: str | Path) -> None:
             f"{COMPLETE_MARKER} in it); it is never deleted to make room. Move it, give another --scene "
             "name, or choose another --out."
         )
-    shutil.rmtree(scene_dir)
+    if ours:
+        atomic_write_text(scene_dir / IN_PROGRESS_MARKER, "mgdepth is removing this unfinished scene\n")
+        (scene_dir / COMPLETE_MARKER).unlink(missing_ok=True)
+    markers = (IN_PROGRESS_MARKER, OWNER_MARKER)
+    for path in sorted(scene_dir.iterdir()):
+        if path.name in markers:
+            continue
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+    for marker in markers:
+        (scene_dir / marker).unlink(missing_ok=True)
+    scene_dir.rmdir()
 
 
 def write_split_files(out_dir: str | Path, splits: dict[str, list[str]]) -> None:
-    """Write ``train.txt``/``val.txt``/``test.txt`` listing scene names."""
-    for name, scenes in splits.items():
+    """Write ``train.txt``/``val.txt``/``test.txt`` listing scene names; ``train.txt`` last, so a
+    dataset whose train.txt exists (what readers require) has all its lists, even after a kill."""
+    for name in splits:
         if f"{name}.txt" not in SPLIT_FILES:
             raise MgdepthError(f"unknown split {name!r}; use train, val or test")
-        atomic_write_text(Path(out_dir) / f"{name}.txt", "".join(f"{s}\n" for s in scenes))
+    for name in sorted(splits, key=lambda n: n == "train"):  # stable: the others keep their order
+        atomic_write_text(Path(out_dir) / f"{name}.txt", "".join(f"{s}\n" for s in splits[name]))
