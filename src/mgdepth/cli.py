@@ -10,7 +10,7 @@ import re
 import sys
 
 from mgdepth import __version__
-from mgdepth.errors import MgdepthError, Terminated, sigterm_raises
+from mgdepth.errors import MgdepthError, StopSignals
 
 # Imported lazily so that `mgdepth --help` and light commands do not pay for torch start-up twice.
 COMMAND_MODULES = [
@@ -102,49 +102,68 @@ def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    try:  # from the first line: Ctrl-C while the modules load is no traceback either
-        with sigterm_raises():
+    stops = StopSignals()
+    try:  # from the first line: Ctrl-C or SIGTERM while the modules load is no traceback either
+        with stops:
             parser = build_parser()
             args = parse_command_line(parser, argv)
             _configure_logging(bool(getattr(args, "debug", False)))
             if not getattr(args, "_run", None):
                 parser.print_help()
                 return 2
-            return _run_command(parser, args)
-    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated): what was written is whole
-        command = next((a for a in argv if not a.startswith("-")), "")
-        stopped = "terminated" if isinstance(err, Terminated) else "interrupted"
-        print(f"mgdepth {command}: {stopped}; files already written are complete, rerun to finish",
-              file=sys.stderr)
-        return 143 if isinstance(err, Terminated) else 130
+            return _run_command(parser, args, stops)
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (Terminated)
+        return _interrupted(argv, stops.received)
+    except Exception:  # e.g. numpy's ImportError when a signal broke its import
+        if stops.received is None:
+            raise
+        return _interrupted(argv, stops.received)
 
 
-def _run_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    """The command's exit status; errors the user can fix are one paragraph and status 2."""
+def _interrupted(argv: list[str], signum: int | None) -> int:
+    """The message and exit status of a stop by signal (130 SIGINT, 143 SIGTERM, as shells report)."""
+    import signal
+
+    command = next((a for a in argv if not a.startswith("-")), "")
+    terminated = signum == signal.SIGTERM
+    print(f"mgdepth {command}: {'terminated' if terminated else 'interrupted'}; files already written are "
+          "complete, rerun the command to finish", file=sys.stderr)  # fmt: skip
+    return 143 if terminated else 130
+
+
+def _run_command(parser: argparse.ArgumentParser, args: argparse.Namespace, stops: StopSignals) -> int:
+    """The command's exit status; errors the user can fix are one paragraph and status 2. An error
+    that a stop signal caused (a child process it ended) is reported as the stop."""
     try:
         _check_arguments(parser, args)
         return int(args._run(args) or 0)
-    except MgdepthError as err:
-        if args.debug:
-            raise
+    except KeyboardInterrupt:
+        raise
+    except Exception:
+        if stops.received is not None:
+            raise KeyboardInterrupt from None
+        return _error_status(args)
+
+
+def _error_status(args: argparse.Namespace) -> int:
+    """Print the exception being handled as the user should see it; its exit status."""
+    err = sys.exc_info()[1]
+    if args.debug:
+        raise err
+    if isinstance(err, MgdepthError):
         print(f"mgdepth {args.command}: error: {user_message(err)}", file=sys.stderr)
         return 2
-    except OSError as err:  # the file system said no (read-only, immutable, full, a file in the way)
-        if args.debug:
-            raise
+    if isinstance(err, OSError):  # the file system said no (read-only, immutable, full, a file in the way)
         from mgdepth.safe_paths import os_error_message
 
         print(f"mgdepth {args.command}: error: {os_error_message(err)}", file=sys.stderr)
         return 2
-    except Exception as err:  # noqa: BLE001 - last line of defence for users; --debug shows it
-        if args.debug:
-            raise
-        print(
-            f"mgdepth {args.command}: internal error: {type(err).__name__}: {err}\n"
-            "Rerun with --debug for the traceback and report it.",
-            file=sys.stderr,
-        )
-        return 1
+    print(  # the last line of defence for users; --debug shows the traceback
+        f"mgdepth {args.command}: internal error: {type(err).__name__}: {err}\n"
+        "Rerun with --debug for the traceback and report it.",
+        file=sys.stderr,
+    )
+    return 1
 
 
 if __name__ == "__main__":

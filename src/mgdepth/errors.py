@@ -1,4 +1,7 @@
-"""The project's one error type for problems a user can fix (bad file, bad value, bad path)."""
+"""The project's one error type for problems a user can fix (bad file, bad value, bad path), and how
+a stop signal reaches the code as an exception (so every ``finally`` and atomic write cleans up)."""
+
+from __future__ import annotations
 
 
 class MgdepthError(Exception):
@@ -14,24 +17,37 @@ class Terminated(KeyboardInterrupt):
     final name. Python's default for SIGTERM ends the process where it stands."""
 
 
-def _raise_terminated(signum, frame) -> None:
-    raise Terminated
+class StopSignals:
+    """Within the block (main thread only), SIGINT raises KeyboardInterrupt and SIGTERM
+    :class:`Terminated`, and ``received`` keeps the signal's number: whatever exception the signal
+    caused on its way (an import it broke, a child process it stopped, a pipe that ended) is then
+    reported as the interruption it is. A signal the process was started ignoring (``nohup``, a
+    background job) stays ignored. The training loop installs its own handlers inside (finish the
+    step, save ``last``); the previous handlers are put back on leaving."""
 
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict = {}
 
-class sigterm_raises:  # noqa: N801 - used as a context manager, like contextlib's
-    """Within the block (main thread only), SIGTERM raises :class:`Terminated`; the previous handler
-    is put back on leaving. The training loop installs its own handler inside (finish the step, save)."""
+    def _handle(self, signum: int, frame) -> None:
+        import signal
 
-    def __enter__(self) -> None:
+        self.received = signum
+        raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+    def __enter__(self) -> StopSignals:
         import signal
         import threading
 
-        self._previous = None
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGTERM, _raise_terminated)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self._previous[sig] = signal.signal(sig, self._handle)
+        return self
 
     def __exit__(self, *exc) -> None:
         import signal
 
-        if self._previous is not None:
-            signal.signal(signal.SIGTERM, self._previous)
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()

@@ -67,6 +67,23 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "camera_roll": (-60.0, 60.0, "degrees"),
     # a cap beyond every depth is harmless (1e9: "no cap"); 0 or a denormal would drop every point
     "depth_cap": (1e-6, 1e12, "depth units (metres when metric)"),
+    # Time stamps are seconds: a Unix time in milliseconds (1.7e12) or nanoseconds (1.7e18, as ROS bags
+    # and EuRoC write them) is refused, as every rate and the 20 ms association tolerance assume seconds.
+    "timestamp": (-1e11, 1e11, "seconds"),
+    # One camera's frames: strictly increasing (two frames are never taken at the same instant; equal
+    # stamps give a TUM trajectory whose poses no time tells apart). 1e-7 s is a 10 MHz camera, 1e6 s
+    # eleven days between two frames of one drive.
+    "frame_interval": (1e-7, 1e6, "seconds between consecutive frames"),
+    # Ground-truth poses: never decreasing, but equal neighbours are real (TUM RGB-D's fr2_desk ground
+    # truth rounds two motion-capture stamps to the same 0.1 ms).
+    "pose_interval": (0.0, 1e6, "seconds between consecutive poses"),
+    # --rate and a video's frame rate: the frame interval's range inverted
+    "frame_rate": (1e-6, 1e7, "frames per second"),
+}
+# What each interval range means for the order of the stamps, for the messages.
+INTERVAL_RULES = {
+    "frame_interval": "strictly increasing, one stamp a frame in frame order",
+    "pose_interval": "never decreasing: sort the file by time",
 }
 
 # Undistortion with a calibration's own K: at least this share of the undistorted frame must come from
@@ -118,3 +135,38 @@ def check_distortion(model: str, coeffs, where: str) -> None:
         keys = ("radtan_radial", "radtan_radial", "radtan_tangential", "radtan_tangential", "radtan_radial")
     for name, key, value in zip(names, keys, values, strict=False):
         check_range(key, value, f"{where}: {model} {name}")
+
+
+def check_timestamps(stamps, where: str, positions: list[str] | None = None,
+                     interval: str = "frame_interval") -> None:  # fmt: skip
+    """Each stamp (seconds, in file order) within ``RANGES['timestamp']`` and each step to the next
+    within ``RANGES[interval]`` (``frame_interval``: strictly increasing; ``pose_interval``: never
+    decreasing). Errors name ``where`` (the file or the derivation), the stamp's position
+    (``positions[i]``, default ``line i+1``) and the values."""
+    import numpy as np
+
+    t = np.asarray(stamps, dtype=np.float64).reshape(-1)
+
+    def at(i: int) -> str:
+        return positions[i] if positions is not None else f"line {i + 1}"
+
+    low, high, unit = RANGES["timestamp"]
+    outside = np.flatnonzero(~((t >= low) & (t <= high)))  # NaN is outside too
+    if outside.size:
+        i = int(outside[0])
+        raise MgdepthError(
+            f"{where} {at(i)}: timestamp {float(t[i])!r} is outside [{low:g}, {high:g}] {unit}; "
+            "time stamps must be seconds (a Unix time in milliseconds or nanoseconds? divide it)."
+        )
+    low, high, unit = RANGES[interval]
+    steps = np.diff(t)
+    wrong = np.flatnonzero(~((steps >= low) & (steps <= high)))
+    if wrong.size:
+        i = int(wrong[0]) + 1
+        before, now = float(t[i - 1]), float(t[i])
+        how = "repeats" if now == before else "is before" if now < before else f"is {now - before:g} s after"
+        raise MgdepthError(
+            f"{where} {at(i)}: timestamp {now!r} {how} the previous one ({before!r}); the step must lie in "
+            f"[{low:g}, {high:g}] {unit} ({INTERVAL_RULES[interval]}). Use the sequence's own stamps, in "
+            "seconds."
+        )

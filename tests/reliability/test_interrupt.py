@@ -451,3 +451,67 @@ def test_split_lists_stopped_at_every_step(tmp_path, monkeypatch):
         write_split_files(out, {"train": ["a"], "val": ["b"], "test": ["b"]})
 
     assert _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, act) >= 23
+
+
+# --------------------------------------------------------------------------- the CLI's handling of a stop
+
+
+def _signal_self(sig: int) -> None:
+    """Deliver ``sig`` to this process now (the handler runs before the next bytecode)."""
+    os.kill(os.getpid(), sig)
+    time.sleep(5)  # not reached: the handler raises
+    pytest.fail(f"{signal.Signals(sig).name} was not delivered")
+
+
+@pytest.mark.parametrize("sig", SIGNALS, ids=["SIGINT", "SIGTERM"])
+def test_a_signal_that_breaks_an_import_is_reported_as_the_stop(sig, monkeypatch, capsys):
+    """numpy turns a KeyboardInterrupt inside its C import into an ImportError ("Importing the numpy
+    C-extensions failed ... a bad install"), which mgdepth printed with a traceback: the stop is named."""
+    import mgdepth.cli as cli
+
+    def broken_import(*args):
+        try:
+            _signal_self(sig)
+        except KeyboardInterrupt as err:
+            raise ImportError("PyCapsule_Import could not import module 'datetime'") from err
+
+    monkeypatch.setattr(cli, "build_parser", broken_import)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    assert cli.main(["info"]) == EXIT_CODES[sig]
+    err = capsys.readouterr().err
+    assert "mgdepth info: " + ("terminated" if sig == signal.SIGTERM else "interrupted") in err
+    assert "Traceback" not in err and "ImportError" not in err
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+
+
+@pytest.mark.parametrize("sig", SIGNALS, ids=["SIGINT", "SIGTERM"])
+def test_an_error_a_signal_caused_is_reported_as_the_stop(sig, monkeypatch, capsys):
+    """A stop that ends a child process first (ffmpeg gets the group's signal too) surfaces as the
+    command's own error ("the video ended early"): exit 130/143, not a misleading exit 2."""
+    from mgdepth.commands import info
+    from mgdepth.errors import MgdepthError
+
+    def run(args):
+        try:
+            _signal_self(sig)
+        except KeyboardInterrupt:
+            raise MgdepthError("ffmpeg stopped before the video's end") from None
+
+    from mgdepth.cli import main
+
+    monkeypatch.setattr(info, "run", run)
+    assert main(["info"]) == EXIT_CODES[sig]
+    assert "ffmpeg" not in capsys.readouterr().err
+
+
+def test_a_signal_ignored_at_start_stays_ignored(monkeypatch):
+    """``nohup`` and background jobs start with SIGINT ignored: mgdepth does not take that back."""
+    from mgdepth.errors import StopSignals
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with StopSignals():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     from mgdepth.poses import read_trajectory
 
     gt = read_trajectory(args.gt, args.format)
-    pred = read_trajectory(args.pred, args.format)
+    pred = read_trajectory(args.pred, args.format, interval="frame_interval")  # one pose a frame
     _check_same_format(gt, pred, args)
     result = evaluate_trajectory(gt, pred, align_mode=args.align)
     if result["n_frames"] >= 3:  # between matched frames: a gap in the prediction spans its frames

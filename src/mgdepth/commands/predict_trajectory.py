@@ -142,18 +142,28 @@ def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def frame_stamps(
-    indices: np.ndarray, n_input: int, times: np.ndarray | None, rate: float | None, times_path: Path | None
+    indices: np.ndarray, n_input: int, times: np.ndarray | None, rate: float | None, times_path: Path | None,
+    rate_source: str = "--rate",
 ) -> np.ndarray:
     """Seconds of the kept input frames: ``times[index]`` from a times.txt (which must have one stamp
-    per input frame), else index / rate, else the index."""
+    per input frame), else index / rate, else the index; checked against mgdepth.limits' ranges (a
+    frame rate, strictly increasing stamps) after the derivation. ``rate_source`` names the rate."""
+    from mgdepth.limits import check_range, check_timestamps
+
     if times is not None:
         if len(times) != n_input:
             raise MgdepthError(
                 f"--times {times_path} has {len(times)} stamps but the input has {n_input} frames; use the "
                 "times.txt of the same sequence."
             )
-        return times[indices]
-    return indices / rate if rate else indices.astype(np.float64)
+        stamps, source = times[indices], f"--times {times_path}"
+    elif rate:
+        check_range("frame_rate", rate, rate_source)
+        stamps, source = indices / rate, f"{rate_source} {rate:g}"
+    else:
+        stamps, source = indices.astype(np.float64), "the frame indices"
+    check_timestamps(stamps, f"time stamps from {source}:", [f"input frame {i}" for i in indices])
+    return stamps
 
 
 def ground_truth_for_plot(
@@ -243,8 +253,10 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise MgdepthError("--times and --rate set TUM timestamps; add --format tum.")
     if args.times is not None and args.rate is not None:
         raise MgdepthError("give --times or --rate, not both: the stamps come from one of them.")
-    if args.rate is not None and not (np.isfinite(args.rate) and args.rate > 0):
-        raise MgdepthError(f"--rate must be a positive number of frames per second, got {args.rate}")
+    if args.rate is not None:
+        from mgdepth.limits import check_range
+
+        check_range("frame_rate", args.rate, "--rate")
     trajectory_metric.check_arguments(args)
 
 
@@ -263,7 +275,8 @@ def run(args: argparse.Namespace) -> int:
     _check_derived_outputs(args, out)
     poses, metric, camera, kept, n_input = predict_poses(args, model, seq)
     indices = np.asarray(kept, dtype=np.int64)
-    stamps = frame_stamps(indices, n_input, times, args.rate or seq.fps, args.times)
+    rate_source = "--rate" if args.rate else f"the frame rate of {args.input}"
+    stamps = frame_stamps(indices, n_input, times, args.rate or seq.fps, args.times, rate_source)
     write_poses(args, out, poses, indices, stamps, n_input, "in network units" if metric is None else "m")
     if metric is not None:
         print_metric(args, out, metric, camera)

@@ -11,8 +11,9 @@ A prepared scene's ``poses.txt`` (:func:`read_poses`) is a 12-column KITTI file 
 written by :func:`write_kitti_poses`'s formatter.
 
 Readers refuse anything that would silently change a metric: wrong column counts, NaN/Inf, rotations
-that are not orthonormal (beyond a tolerance), non-increasing frame indices, decreasing timestamps,
-empty files.
+that are not orthonormal (beyond a tolerance), non-increasing frame indices, empty files, and time
+stamps outside mgdepth.limits.RANGES (seconds; a frame's strictly increasing, a ground-truth pose's
+never decreasing).
 Writers print every float with Python's shortest round-trip representation, so
 read -> write -> read returns bit-identical KITTI poses.
 """
@@ -27,6 +28,7 @@ import numpy as np
 
 from mgdepth.errors import MgdepthError
 from mgdepth.io import atomic_write_text
+from mgdepth.limits import check_timestamps
 from mgdepth.poses.se3 import matrix_to_quaternion, quaternion_to_matrix
 from mgdepth.safe_paths import read_regular_text
 
@@ -275,23 +277,19 @@ def _check_pose_array(poses: np.ndarray) -> np.ndarray:
 
 
 def read_tum_trajectory(
-    path: str | os.PathLike, quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
+    path: str | os.PathLike, quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE,
+    interval: str = "pose_interval",
 ) -> Trajectory:
     """Read a TUM file ``t tx ty tz qx qy qz qw``; quaternions must be unit within the tolerance
-    (then normalised) and timestamps non-decreasing."""
+    (then normalised) and timestamps seconds whose steps lie in ``RANGES[interval]`` (mgdepth.limits:
+    ``pose_interval``, never decreasing, for ground truth; ``frame_interval``, strictly increasing, for
+    one pose a frame)."""
     path = Path(path)
     rows = _read_rows(path, "TUM trajectory")
     values = _to_array(path, rows, (8,), "TUM trajectory")
     numbers = [n for n, _ in rows]
     stamps = values[:, 0]
-    steps = np.diff(stamps)
-    # Equal neighbours are legal: TUM ground truth rounds 300 Hz motion capture to 0.1 ms.
-    if np.any(steps < 0):
-        row = int(np.argmax(steps < 0)) + 1
-        raise MgdepthError(
-            f"TUM trajectory file {path} line {numbers[row]}: timestamp {float(stamps[row])!r} is before the "
-            f"previous one ({float(stamps[row - 1])!r}); sort the file by time."
-        )
+    check_timestamps(stamps, f"TUM trajectory file {path}", [f"line {n}" for n in numbers], interval)
     q = values[:, 4:8]
     norm_err = np.abs(np.linalg.norm(q, axis=1) - 1.0)
     worst = int(np.argmax(norm_err))
@@ -309,21 +307,12 @@ def read_tum_trajectory(
 
 
 def read_kitti_times(path: str | os.PathLike) -> np.ndarray:
-    """A KITTI ``times.txt``: one timestamp (seconds) a frame, strictly increasing -> (N,) float64.
-    Two frames of one camera are never taken at the same instant; equal stamps would give a TUM
-    trajectory whose poses no timestamp tells apart."""
+    """A KITTI ``times.txt``: one timestamp (seconds) a frame, strictly increasing -> (N,) float64
+    (``RANGES['frame_interval']`` of mgdepth.limits)."""
     path = Path(path)
     rows = _read_rows(path, "KITTI times")
     stamps = _to_array(path, rows, (1,), "KITTI times")[:, 0]
-    bad = np.flatnonzero(np.diff(stamps) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        how = "repeats" if stamps[i] == stamps[i - 1] else "is before"
-        raise MgdepthError(
-            f"KITTI times file {path} line {rows[i][0]}: stamp {float(stamps[i])!r} {how} the previous one "
-            f"({float(stamps[i - 1])!r}); expected one stamp a frame, strictly increasing, in frame order "
-            "(use the sequence's own times.txt)."
-        )
+    check_timestamps(stamps, f"KITTI times file {path}", [f"line {n}" for n, _ in rows], "frame_interval")
     return stamps
 
 
@@ -337,14 +326,19 @@ def format_tum_trajectory(poses: np.ndarray, timestamps: np.ndarray) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_tum_trajectory(path: str | os.PathLike, poses: np.ndarray, timestamps: np.ndarray) -> None:
-    """Write poses and timestamps (seconds) as a TUM file, atomically."""
+def write_tum_trajectory(
+    path: str | os.PathLike, poses: np.ndarray, timestamps: np.ndarray, interval: str = "frame_interval"
+) -> None:
+    """Write poses and timestamps (seconds) as a TUM file, atomically; the stamps are checked as a
+    reader would (``RANGES[interval]``), so no file is written that mgdepth would refuse to read."""
     poses = _check_pose_array(poses)
     timestamps = np.asarray(timestamps, dtype=np.float64)
     if timestamps.shape != (poses.shape[0],):
         raise MgdepthError(
             f"{timestamps.shape} timestamps for {poses.shape[0]} poses; writing {path} refused."
         )
+    positions = [f"pose {i + 1}" for i in range(len(timestamps))]
+    check_timestamps(timestamps, f"TUM trajectory {path} (not written):", positions, interval)
     check_rotations(poses[:, :3, :3], path, list(range(1, poses.shape[0] + 1)))
     atomic_write_text(path, format_tum_trajectory(poses, timestamps))
 
@@ -366,11 +360,14 @@ def detect_format(path: str | os.PathLike) -> str:
     )
 
 
-def read_trajectory(path: str | os.PathLike, fmt: str | None = None) -> Trajectory:
-    """Read a KITTI or TUM file; ``fmt`` None detects the format from the column count."""
+def read_trajectory(
+    path: str | os.PathLike, fmt: str | None = None, interval: str = "pose_interval"
+) -> Trajectory:
+    """Read a KITTI or TUM file; ``fmt`` None detects the format from the column count; ``interval``
+    is the range of a TUM file's time steps (:func:`read_tum_trajectory`)."""
     fmt = fmt or detect_format(path)
     if fmt == "kitti":
         return read_kitti_poses(path)
     if fmt == "tum":
-        return read_tum_trajectory(path)
+        return read_tum_trajectory(path, interval=interval)
     raise MgdepthError(f"unknown trajectory format {fmt!r}; use kitti or tum")
