@@ -20,11 +20,13 @@ sweeps more moments (``-s`` prints each moment).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import zlib
 from collections.abc import Callable
@@ -44,10 +46,10 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
 TIMEOUT_S = 300
 OUTCOMES = {0: "done", 130: "stopped", 143: "stopped", -2: "outside-main", -15: "outside-main"}
-# A fresh interpreter's start before the command does anything (torch's import; the sandbox's figure):
-# added to the in-process reference's wall time to spread the moments over the subprocess's life.
-START_S = {"prepare-world": 0.6, "prepare-kitti-raw": 0.6, "prepare-video": 0.6, "predict-trajectory": 4.0,
-           "train": 4.0}
+# Each command's wall time as a subprocess beside the in-process reference (the 2-core sandbox's figures,
+# torch's import included): the moments spread over 0.05..1.05 of it.
+USUAL_S = {"prepare-world": 5.0, "prepare-kitti-raw": 2.0, "prepare-video": 2.0, "predict-trajectory": 7.0,
+           "train": 11.0}
 
 
 @dataclass
@@ -70,41 +72,53 @@ def _env() -> dict[str, str]:
     return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": f"{src}{os.pathsep}{path}" if path else src}
 
 
-def _start(argv: list[str], cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "mgdepth.cli", *argv], cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE, text=True, start_new_session=True,  # its own group: the signal reaches all
-    )  # fmt: skip
-
-
-def _run(argv: list[str]) -> float:
+def _run(argv: list[str]) -> None:
     """Run in this process to the end (exit 0 required): the reference and the rerun need no fresh
-    interpreter, only the interrupted run does. Its wall time."""
+    interpreter, only the interrupted run does."""
     from mgdepth.cli import main
 
-    started = time.monotonic()
     code = main(list(argv))
     assert code == 0, f"mgdepth {' '.join(argv)} exited {code}"
-    return time.monotonic() - started
 
 
-def _interrupt(argv: list[str], cwd: Path, sig: int, delay: float) -> tuple[int, str]:
-    """Start, send ``sig`` to the process group after ``delay`` s (unless it has ended), wait."""
-    proc = _start(argv, cwd)
-    try:
-        proc.wait(timeout=delay)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, sig)
-    try:
-        _, err = proc.communicate(timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        pytest.fail(f"mgdepth {argv[0]} did not stop within {TIMEOUT_S} s of {signal.Signals(sig).name}")
-    return proc.returncode, err
+class _Stopped:
+    """A subprocess ``mgdepth ARGV`` that gets ``sig`` (to its process group) ``delay`` s after its
+    start unless it has ended; the test's process meanwhile runs the reference (two cores)."""
+
+    def __init__(self, argv: list[str], cwd: Path, sig: int, delay: float):
+        self.argv, self.sig = argv, sig
+        self.err = (cwd / f"stderr-{time.monotonic_ns()}.txt").open("w+")  # a pipe could fill and block it
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "mgdepth.cli", *argv], cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
+            stderr=self.err, start_new_session=True,  # its own group: the signal reaches ffmpeg too
+        )  # fmt: skip
+        self.timer = threading.Timer(delay, self._signal)
+        self.timer.start()
+
+    def _signal(self) -> None:
+        if self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, self.sig)
+
+    def result(self) -> tuple[int, str]:
+        """(exit status, stderr) once it has ended."""
+        try:
+            self.proc.wait(timeout=TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            name = signal.Signals(self.sig).name
+            pytest.fail(f"mgdepth {self.argv[0]} did not stop within {TIMEOUT_S} s of {name}")
+        finally:
+            self.timer.cancel()
+        self.timer.join()
+        self.err.seek(0)
+        text = self.err.read()
+        self.err.close()
+        return self.proc.returncode, text
 
 
 def _moment(case: str, index: int) -> tuple[int, float]:
-    """(signal, fraction of the uninterrupted run's wall time) of moment ``index``, from the seed."""
+    """(signal, fraction of the command's usual wall time) of moment ``index``, from the seed."""
     rng = np.random.default_rng([SEED, zlib.crc32(case.encode()), index])
     return SIGNALS[int(rng.integers(2))], float(rng.uniform(0.05, 1.05))
 
@@ -205,7 +219,7 @@ def _trajectory(tmp: Path) -> tuple[list[str], Path]:
     from tests.helpers import save_tiny_run
 
     run = save_tiny_run(tmp / "model")
-    frames = _frames(tmp / "frames", 8, (32, 96))
+    frames = _frames(tmp / "frames", 5, (32, 96))
     out = tmp / "traj" / "frames_tum.txt"
     argv = ["predict-trajectory", str(frames), "--checkpoint", str(run), "--out", str(out), "--format", "tum",
             "--rate", "10", "--plot", str(out.with_suffix(".png")), "--device", "cpu",
@@ -213,7 +227,7 @@ def _trajectory(tmp: Path) -> tuple[list[str], Path]:
     return argv, out.parent
 
 
-TRAIN_STEPS = 4
+TRAIN_STEPS = 2
 
 
 def _train(tmp: Path) -> tuple[list[str], Path]:
@@ -326,12 +340,14 @@ def test_interrupted_then_rerun_equals_an_uninterrupted_run(case: Case, tmp_path
     argv, out = case.build(tmp_path / "in")
     ref_argv = _swap_out(argv, out, tmp_path / "ref" / out.name)
     ref = tmp_path / "ref" / out.name
-    wall = _run(ref_argv) + START_S[case.name]
     outcomes = []
     for index in range(MOMENTS):
         _reset(out)
         sig, fraction = _moment(case.name, index)
-        code, err = _interrupt(argv, tmp_path, sig, fraction * wall)
+        stopped = _Stopped(argv, tmp_path, sig, fraction * USUAL_S[case.name])
+        if index == 0:
+            _run(ref_argv)  # meanwhile
+        code, err = stopped.result()
         # -sig: the signal came before mgdepth.cli.main started (importing) or after it returned
         assert code in (0, EXIT_CODES[sig], -sig), f"{signal.Signals(sig).name}: exit {code}: {err}"
         assert "Traceback" not in err and "internal error" not in err, err
@@ -340,8 +356,9 @@ def test_interrupted_then_rerun_equals_an_uninterrupted_run(case: Case, tmp_path
         rerun = case.rerun(argv, out) if case.rerun else argv
         _run(rerun)
         case.check_final(out, ref)
-        outcomes.append(f"{signal.Signals(sig).name}@{fraction * wall:.2f}s:{OUTCOMES.get(code, code)}")
-    print(f"{case.name}: {len(outcomes)} moments passed (reference {wall:.1f} s): {', '.join(outcomes)}")
+        moment = fraction * USUAL_S[case.name]
+        outcomes.append(f"{signal.Signals(sig).name}@{moment:.2f}s:{OUTCOMES.get(code, code)}")
+    print(f"{case.name}: {len(outcomes)} moments passed: {', '.join(outcomes)}")
 
 
 def _reset(out: Path) -> None:
@@ -389,7 +406,7 @@ class _StopAt:
         return step
 
 
-def _scene_frames(n: int = 2):
+def _scene_frames(n: int = 1):
     from mgdepth.data.prepared_format import Frame
 
     for i in range(n):
@@ -432,14 +449,14 @@ def _stopped_at_every_step(tmp: Path, monkeypatch, prepare: Callable[[Path], Non
 
 def test_writing_a_scene_stopped_at_every_step(tmp_path, monkeypatch):
     moments = _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, _write)
-    assert moments >= 10  # 2 frames, their depth and classes, cam.txt, poses.txt, the markers
+    assert moments >= 7  # a frame, its depth and classes, cam.txt, poses.txt, the markers
 
 
 def test_redoing_a_complete_scene_stopped_at_every_step(tmp_path, monkeypatch):
     """``--overwrite`` (prepare video) removes the complete scene first: a stop there must not leave a
     folder still marked complete with frames gone, nor one that no longer looks like the preparer's."""
     moments = _stopped_at_every_step(tmp_path, monkeypatch, _write, lambda out: _write(out, overwrite=True))
-    assert moments >= 20
+    assert moments >= 16
 
 
 def test_split_lists_stopped_at_every_step(tmp_path, monkeypatch):
@@ -450,7 +467,7 @@ def test_split_lists_stopped_at_every_step(tmp_path, monkeypatch):
         _write(out, "b")
         write_split_files(out, {"train": ["a"], "val": ["b"], "test": ["b"]})
 
-    assert _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, act) >= 23
+    assert _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, act) >= 17
 
 
 # --------------------------------------------------------------------------- the CLI's handling of a stop

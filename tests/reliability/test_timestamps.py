@@ -80,7 +80,7 @@ def _eval_pose(tmp: Path, gt_stamps: list[float], pred_stamps: list[float]) -> t
 
 
 @row("eval-pose", "a TUM --pred with a repeated stamp (two poses for one instant)",
-     "exit 2, names --pred's file, line 3, 'repeats' (was: matched to one ground-truth pose at random)",
+     "exit 2, names --pred's file, line 3, 'repeats' (was: one of the two poses silently dropped by the association)",
      klass="silent")  # fmt: skip
 def row_tum_prediction_repeated_stamp(tmp, shared):
     argv, gt, pred = _eval_pose(tmp, [0.1 * k for k in range(6)], [0.0, 0.1, 0.1, 0.3, 0.4, 0.5])
