@@ -15,7 +15,7 @@ rerun (the same command, ``train --resume`` for a run that exists) runs to the e
   are not compared byte for byte).
 
 One moment per command per run (``MGDEPTH_INTERRUPT_SEED``, default 36); ``MGDEPTH_INTERRUPT_MOMENTS=10``
-sweeps more moments (``-s`` prints each moment).
+sweeps more moments (``-s`` prints each moment: signal, time, outcome, files the stop left).
 """
 
 from __future__ import annotations
@@ -351,13 +351,14 @@ def test_interrupted_then_rerun_equals_an_uninterrupted_run(case: Case, tmp_path
         # -sig: the signal came before mgdepth.cli.main started (importing) or after it returned
         assert code in (0, EXIT_CODES[sig], -sig), f"{signal.Signals(sig).name}: exit {code}: {err}"
         assert "Traceback" not in err and "internal error" not in err, err
+        left = len(_files(out))  # what the stop left under final or temporary names
         if case.check_partial:
             case.check_partial(out, ref)
         rerun = case.rerun(argv, out) if case.rerun else argv
         _run(rerun)
         case.check_final(out, ref)
         moment = fraction * USUAL_S[case.name]
-        outcomes.append(f"{signal.Signals(sig).name}@{moment:.2f}s:{OUTCOMES.get(code, code)}")
+        outcomes.append(f"{signal.Signals(sig).name}@{moment:.2f}s:{OUTCOMES.get(code, code)}:{left}")
     print(f"{case.name}: {len(outcomes)} moments passed: {', '.join(outcomes)}")
 
 
@@ -449,6 +450,7 @@ def _stopped_at_every_step(tmp: Path, monkeypatch, prepare: Callable[[Path], Non
 
 def test_writing_a_scene_stopped_at_every_step(tmp_path, monkeypatch):
     moments = _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, _write)
+    print(f"write_scene: stopped at each of its {moments} steps")
     assert moments >= 7  # a frame, its depth and classes, cam.txt, poses.txt, the markers
 
 
@@ -456,6 +458,7 @@ def test_redoing_a_complete_scene_stopped_at_every_step(tmp_path, monkeypatch):
     """``--overwrite`` (prepare video) removes the complete scene first: a stop there must not leave a
     folder still marked complete with frames gone, nor one that no longer looks like the preparer's."""
     moments = _stopped_at_every_step(tmp_path, monkeypatch, _write, lambda out: _write(out, overwrite=True))
+    print(f"redoing a complete scene: stopped at each of its {moments} steps")
     assert moments >= 16
 
 
@@ -467,7 +470,9 @@ def test_split_lists_stopped_at_every_step(tmp_path, monkeypatch):
         _write(out, "b")
         write_split_files(out, {"train": ["a"], "val": ["b"], "test": ["b"]})
 
-    assert _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, act) >= 17
+    moments = _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, act)
+    print(f"two scenes and their split lists: stopped at each of their {moments} steps")
+    assert moments >= 17
 
 
 # --------------------------------------------------------------------------- the CLI's handling of a stop

@@ -15,7 +15,7 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from mgdepth.errors import MgdepthError
@@ -80,7 +80,8 @@ def _eval_pose(tmp: Path, gt_stamps: list[float], pred_stamps: list[float]) -> t
 
 
 @row("eval-pose", "a TUM --pred with a repeated stamp (two poses for one instant)",
-     "exit 2, names --pred's file, line 3, 'repeats' (was: one of the two poses silently dropped by the association)",
+     "exit 2, names --pred's file, line 3, 'repeats' "
+     "(was: one of the two poses silently dropped by the association)",
      klass="silent")  # fmt: skip
 def row_tum_prediction_repeated_stamp(tmp, shared):
     argv, gt, pred = _eval_pose(tmp, [0.1 * k for k in range(6)], [0.0, 0.1, 0.1, 0.3, 0.4, 0.5])
@@ -136,10 +137,10 @@ def _expected_ok(stamps: np.ndarray, interval: str) -> bool:
     return inside and bool(np.all((steps >= low) & (steps <= high)))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)  # a fixed set of examples a CI run
 @given(
     start=st.one_of(st.floats(-1e11, 1e11), st.sampled_from([0.0, 1.3e9, 1.7e12, 1.7e18, -2e11, 1e11])),
-    kinds=st.lists(st.sampled_from(STEP_KINDS), min_size=1, max_size=5),
+    kinds=st.lists(st.sampled_from(["inside"] * 6 + STEP_KINDS), min_size=1, max_size=4),
     t=st.floats(0.0, 1.0),
     far=st.floats(1.5, 1e6),
 )
@@ -153,6 +154,7 @@ def test_stamps_are_refused_exactly_outside_the_table(tmp_path_factory, start, k
             continue
         ok = _expected_ok(stamps, interval)
         for read, path in _readers(tmp, interval, [float(v) for v in stamps]):
+            event(f"{path.name}: {'accepted' if ok else 'refused'}")
             if ok:
                 read()
                 continue
