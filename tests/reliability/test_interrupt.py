@@ -61,6 +61,11 @@ class Case:
     rerun: Callable[[list[str], Path], list[str]] | None = None  # (argv, output) -> the user's rerun
     check_partial: Callable[[Path, Path], None] | None = None  # (killed output, reference output)
     check_final: Callable[[Path, Path], None] | None = None  # (rerun output, reference output)
+    # For every other moment (the first included): the clock starts when this file under the output
+    # appears (train's first logged step), so the signal lands in the steps or the save rather than in
+    # torch's import; usual seconds of the rest of the run.
+    clock: str | None = None
+    clock_s: float = 0.0
 
 
 # --------------------------------------------------------------------------- running
@@ -83,20 +88,24 @@ def _run(argv: list[str]) -> None:
 
 class _Stopped:
     """A subprocess ``mgdepth ARGV`` that gets ``sig`` (to its process group) ``delay`` s after its
-    start unless it has ended; the test's process meanwhile runs the reference (two cores)."""
+    start, or after ``clock`` appears, unless it has ended; the test's process meanwhile runs the
+    reference (two cores)."""
 
-    def __init__(self, argv: list[str], cwd: Path, sig: int, delay: float):
-        self.argv, self.sig = argv, sig
+    def __init__(self, argv: list[str], cwd: Path, sig: int, delay: float, clock: Path | None = None):
+        self.argv, self.sig, self.delay, self.clock = argv, sig, delay, clock
+        self.ended = threading.Event()
         self.err = (cwd / f"stderr-{time.monotonic_ns()}.txt").open("w+")  # a pipe could fill and block it
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mgdepth.cli", *argv], cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
             stderr=self.err, start_new_session=True,  # its own group: the signal reaches ffmpeg too
         )  # fmt: skip
-        self.timer = threading.Timer(delay, self._signal)
-        self.timer.start()
+        self.thread = threading.Thread(target=self._signal_later, daemon=True)
+        self.thread.start()
 
-    def _signal(self) -> None:
-        if self.proc.returncode is None:
+    def _signal_later(self) -> None:
+        while self.clock is not None and not self.clock.exists() and not self.ended.is_set():
+            time.sleep(0.005)
+        if not self.ended.wait(self.delay):
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, self.sig)
 
@@ -109,8 +118,8 @@ class _Stopped:
             name = signal.Signals(self.sig).name
             pytest.fail(f"mgdepth {self.argv[0]} did not stop within {TIMEOUT_S} s of {name}")
         finally:
-            self.timer.cancel()
-        self.timer.join()
+            self.ended.set()
+        self.thread.join()
         self.err.seek(0)
         text = self.err.read()
         self.err.close()
@@ -118,7 +127,7 @@ class _Stopped:
 
 
 def _moment(case: str, index: int) -> tuple[int, float]:
-    """(signal, fraction of the command's usual wall time) of moment ``index``, from the seed."""
+    """(signal, fraction of the usual wall time) of moment ``index``, from the seed."""
     rng = np.random.default_rng([SEED, zlib.crc32(case.encode()), index])
     return SIGNALS[int(rng.integers(2))], float(rng.uniform(0.05, 1.05))
 
@@ -325,7 +334,8 @@ CASES = [
     Case("prepare-kitti-raw", _kitti, check_partial=_partial_prepared, check_final=_same_files),
     Case("prepare-video", _video, check_partial=_partial_prepared, check_final=_same_files),
     Case("predict-trajectory", _trajectory, check_partial=_partial_outputs, check_final=_same_files),
-    Case("train", _train, rerun=_train_rerun, check_partial=_partial_train, check_final=_final_train),
+    Case("train", _train, rerun=_train_rerun, check_partial=_partial_train, check_final=_final_train,
+         clock="metrics.jsonl", clock_s=4.0),  # two steps and the save of last
 ]
 
 
@@ -344,7 +354,9 @@ def test_interrupted_then_rerun_equals_an_uninterrupted_run(case: Case, tmp_path
     for index in range(MOMENTS):
         _reset(out)
         sig, fraction = _moment(case.name, index)
-        stopped = _Stopped(argv, tmp_path, sig, fraction * USUAL_S[case.name])
+        clocked = case.clock is not None and index % 2 == 0  # the default run's one moment: in the work
+        usual = case.clock_s if clocked else USUAL_S[case.name]
+        stopped = _Stopped(argv, tmp_path, sig, fraction * usual, out / case.clock if clocked else None)
         if index == 0:
             _run(ref_argv)  # meanwhile
         code, err = stopped.result()
@@ -357,8 +369,8 @@ def test_interrupted_then_rerun_equals_an_uninterrupted_run(case: Case, tmp_path
         rerun = case.rerun(argv, out) if case.rerun else argv
         _run(rerun)
         case.check_final(out, ref)
-        moment = fraction * USUAL_S[case.name]
-        outcomes.append(f"{signal.Signals(sig).name}@{moment:.2f}s:{OUTCOMES.get(code, code)}:{left}")
+        moment = f"{fraction * usual:.2f}s" + (f" after {case.clock}" if clocked else "")
+        outcomes.append(f"{signal.Signals(sig).name}@{moment}:{OUTCOMES.get(code, code)}:{left}")
     print(f"{case.name}: {len(outcomes)} moments passed: {', '.join(outcomes)}")
 
 
