@@ -61,7 +61,8 @@ class Case:
     rerun: Callable[[list[str], Path], list[str]] | None = None  # (argv, output) -> the user's rerun
     check_partial: Callable[[Path, Path], None] | None = None  # (killed output, reference output)
     check_final: Callable[[Path, Path], None] | None = None  # (rerun output, reference output)
-    # For every other moment (the first included): the clock starts when this file under the output
+    # For every other moment of a sweep (the second, fourth, ...; the default run's one moment counts
+    # from the start, which costs a third of the time): the clock starts when this file under the output
     # appears (train's first logged step), so the signal lands in the steps or the save rather than in
     # torch's import; usual seconds of the rest of the run.
     clock: str | None = None
@@ -354,7 +355,7 @@ def test_interrupted_then_rerun_equals_an_uninterrupted_run(case: Case, tmp_path
     for index in range(MOMENTS):
         _reset(out)
         sig, fraction = _moment(case.name, index)
-        clocked = case.clock is not None and index % 2 == 0  # the default run's one moment: in the work
+        clocked = case.clock is not None and index % 2 == 1  # sweeps: every other moment in the work
         usual = case.clock_s if clocked else USUAL_S[case.name]
         stopped = _Stopped(argv, tmp_path, sig, fraction * usual, out / case.clock if clocked else None)
         if index == 0:
