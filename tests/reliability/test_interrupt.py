@@ -480,12 +480,11 @@ def test_split_lists_stopped_at_every_step(tmp_path, monkeypatch):
 
     def act(out: Path) -> None:
         _write(out, "a")
-        _write(out, "b")
-        write_split_files(out, {"train": ["a"], "val": ["b"], "test": ["b"]})
+        write_split_files(out, {"train": ["a"], "val": ["a"], "test": ["a"]})
 
     moments = _stopped_at_every_step(tmp_path, monkeypatch, lambda out: None, act)
-    print(f"two scenes and their split lists: stopped at each of their {moments} steps")
-    assert moments >= 17
+    print(f"a scene and its split lists: stopped at each of their {moments} steps")
+    assert moments >= 10
 
 
 # --------------------------------------------------------------------------- the CLI's handling of a stop

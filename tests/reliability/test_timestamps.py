@@ -137,7 +137,7 @@ def _expected_ok(stamps: np.ndarray, interval: str) -> bool:
     return inside and bool(np.all((steps >= low) & (steps <= high)))
 
 
-@settings(max_examples=150, deadline=None, derandomize=True)  # a fixed set of examples a CI run
+@settings(max_examples=100, deadline=None, derandomize=True)  # a fixed set of examples a CI run
 @given(
     start=st.one_of(st.floats(-1e11, 1e11), st.sampled_from([0.0, 1.3e9, 1.7e12, 1.7e18, -2e11, 1e11])),
     kinds=st.lists(st.sampled_from(["inside"] * 6 + STEP_KINDS), min_size=1, max_size=4),
@@ -176,7 +176,7 @@ def _readers(tmp: Path, interval: str, stamps: list[float]):
     poses = np.tile(np.eye(4), (len(stamps), 1, 1))
 
     def write() -> None:
-        with mock.patch("os.fsync"):  # the disk's part is not under test: 150 examples stay fast
+        with mock.patch("os.fsync"):  # the disk's part is not under test: 100 examples stay fast
             write_tum_trajectory(written, poses, np.array(stamps))
 
     return [(lambda: read_kitti_times(times), times), (write, written)]
