@@ -73,6 +73,7 @@ def _trajectory(length_factor, image_length_factor) -> MetricTrajectory:
         poses=np.tile(np.eye(4), (3, 1, 1)), relative=np.tile(np.eye(4), (2, 1, 1)), scale=4.0,
         translation="sequence", length_factor=length_factor, step_factors=np.array([1.1, np.nan]),
         camera_height=1.65, image_length_factor=image_length_factor, frame_scales=[4.0, 4.0],
+        applied_length_factor=length_factor,
     )
 
 

@@ -15,6 +15,7 @@ parallax``: one metric trajectory with the image-wide search, reduced to its :cl
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -25,7 +26,11 @@ from mgdepth.camera.intrinsics import resize_checked
 from mgdepth.errors import MgdepthError
 from mgdepth.geometry import disparity_to_depth
 from mgdepth.inference.frames import KeptFrames, check_pose_options, checked_intrinsics
-from mgdepth.inference.pose_refine import sequence_length_factor, translation_length_factors
+from mgdepth.inference.pose_refine import (
+    sequence_length_factor,
+    translation_length_factors,
+    translation_length_search,
+)
 from mgdepth.metric.parallax import ParallaxScale
 from mgdepth.metric.road_plane import (
     DEFAULT_INLIER_THRESHOLD,
@@ -38,12 +43,18 @@ from mgdepth.metric.road_plane import (
 )
 from mgdepth.metric.trajectory import (
     PARALLAX_REFINE_STEPS,
+    LengthDecision,
+    LengthTrust,
     MetricTrajectory,
     check_translation_mode,
+    fallback_factor,
+    judge_length_search,
     metric_relative_poses,
 )
 from mgdepth.poses import rigid_inverse
 from mgdepth.poses.trajectory import chain_relative_poses
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -108,6 +119,45 @@ def fit_road_scales(
     return estimates, road
 
 
+@dataclass
+class StepSearches:
+    """Every step's searches and what the trust check reads of them (N-1,), NaN where not searched:
+    the factor against the road and against every in-view pixel, the road search's contrast
+    (:class:`mgdepth.inference.pose_refine.LengthSearch`), the target's road fraction and the road's
+    texture (mean absolute grey-level step between neighbouring road pixels, 0-1 units)."""
+
+    on_road: np.ndarray
+    on_image: np.ndarray
+    contrast: np.ndarray
+    road_fraction: np.ndarray
+    road_texture: np.ndarray
+
+    @classmethod
+    def empty(cls, steps: int) -> StepSearches:
+        return cls(*(np.full(steps, np.nan) for _ in range(5)))
+
+
+def road_texture(images: torch.Tensor, road: torch.Tensor) -> np.ndarray:
+    """(B,) mean absolute grey-level difference between horizontally and vertically neighbouring road
+    pixels of ``images`` (B,3,h,w) in [0, 1], ``road`` (B,h,w) bool; NaN without a road pair."""
+    grey = images.float().mean(1)
+    sums, counts = torch.zeros(len(grey)), torch.zeros(len(grey))
+    for dim in (1, 2):
+        n = grey.shape[dim] - 1
+        step = (grey.narrow(dim, 1, n) - grey.narrow(dim, 0, n)).abs()
+        both = (road.narrow(dim, 1, n) & road.narrow(dim, 0, n)).float()
+        sums += (step * both).flatten(1).sum(1).cpu()
+        counts += both.flatten(1).sum(1).cpu()
+    return torch.where(counts > 0, sums / counts.clamp(min=1), torch.nan).double().numpy()
+
+
+def _step_batch(model, kept: KeptFrames, index: range, targets: list[int], relative: np.ndarray):
+    """(steps, their sources (B,3,h,w), T_target->source (B,4,4)) of the steps into ``index[targets]``."""
+    steps = [index[k] - 1 for k in targets]
+    T = torch.as_tensor(rigid_inverse(relative[steps]), dtype=torch.float32, device=model.device)
+    return steps, kept.batch(steps), T
+
+
 def search_lengths(
     model,
     kept: KeptFrames,
@@ -117,37 +167,69 @@ def search_lengths(
     road: np.ndarray,
     relative: np.ndarray,
     K: torch.Tensor,
+    searches: StepSearches,
     parallax: bool = False,
-) -> tuple[list[int], np.ndarray, np.ndarray | None]:
-    """(steps, their length factors against the road, against every in-view pixel or None without
-    ``parallax``) of the steps into the frames ``index`` that have road pixels. Step i-1 -> i has
-    frame i as its target (its depth and road) and frame i-1 as the source."""
+) -> None:
+    """Search the steps into the frames ``index`` that have road pixels, into ``searches``: against
+    the road, and with ``parallax`` against every in-view pixel. Step i-1 -> i has frame i as its
+    target (its depth and road) and frame i-1 as the source."""
     targets = [k for k, i in enumerate(index) if i >= 1 and road[k].any()]
     if not targets:
-        return [], np.zeros(0), None
-    steps = [index[k] - 1 for k in targets]
-    sources = kept.batch(steps)
-    T = torch.as_tensor(rigid_inverse(relative[steps]), dtype=torch.float32, device=model.device)
+        return
+    steps, sources, T = _step_batch(model, kept, index, targets, relative)
     weights = torch.as_tensor(road[targets][:, None], dtype=torch.float32, device=model.device)
-    alpha3 = model.config.alpha3
-    on_road = translation_length_factors(
-        images[targets], sources, depth[targets], T, K, weights, alpha3
-    ).numpy()
-    if not parallax:
-        return steps, on_road, None
-    on_image = translation_length_factors(
-        images[targets], sources, depth[targets], T, K, torch.ones_like(weights), alpha3
-    ).numpy()
-    return steps, on_road, on_image
+    found = translation_length_search(
+        images[targets], sources, depth[targets], T, K, weights, model.config.alpha3
+    )
+    searches.on_road[steps] = found.factors.numpy()
+    searches.contrast[steps] = found.contrast.numpy()
+    searches.road_fraction[steps] = road[targets].mean(axis=(1, 2))
+    searches.road_texture[steps] = road_texture(images[targets].cpu(), torch.as_tensor(road[targets]))
+    if parallax:
+        searches.on_image[steps] = translation_length_factors(
+            images[targets], sources, depth[targets], T, K, torch.ones_like(weights), model.config.alpha3
+        ).numpy()
+
+
+def search_image_lengths(
+    model, kept: KeptFrames, relative: np.ndarray, K: torch.Tensor, searches: StepSearches, batch_size: int
+) -> None:
+    """The image-wide search (every in-view pixel) of the steps the road search was run on, into
+    ``searches.on_image``: the depth-scale fallback's lengths, a second pass over the kept frames."""
+    searched = np.isfinite(searches.contrast)
+    chunk, n = 2 * batch_size, len(kept.images)
+    for start in range(1, n, chunk):
+        index = range(start, min(start + chunk, n))
+        targets = [k for k, i in enumerate(index) if searched[i - 1]]
+        if not targets:
+            continue
+        images, depth = frame_depths(model, kept, index)
+        steps, sources, T = _step_batch(model, kept, index, targets, relative)
+        ones = torch.ones_like(depth[targets])
+        searches.on_image[steps] = translation_length_factors(
+            images[targets], sources, depth[targets], T, K, ones, model.config.alpha3
+        ).numpy()
+
+
+def decide_lengths(searches: StepSearches, translation: str, trust: LengthTrust) -> LengthDecision:
+    """Whether the road search sets the translations' length, or the depth scale alone (and why)."""
+    if translation == "posenet":
+        return LengthDecision("depth-scale", "--metric-translation posenet: no length search")
+    decision = judge_length_search(searches.on_road, searches.contrast, searches.road_fraction, trust)
+    if not decision.trusted:
+        log.warning("metric trajectory: the road's length search is not trusted (%s); the translations "
+                    "take the depth scale alone", decision.reason)
+    return decision
 
 
 def assemble(
     relative: np.ndarray,
     fits: RoadFits,
-    step_factors: np.ndarray,
-    image_factors: np.ndarray,
+    searches: StepSearches,
     translation: str,
     camera_height: float,
+    decision: LengthDecision,
+    trust: LengthTrust,
 ) -> MetricTrajectory:
     """The :class:`MetricTrajectory`: the fits' scale, the path-length-weighted length factors and the
     metric relative poses chained; raises :class:`MgdepthError` when no frame had a road plane."""
@@ -161,9 +243,15 @@ def assemble(
     length_factor = image_factor = None
     if translation != "posenet":
         lengths = np.linalg.norm(relative[:, :3, 3], axis=1)
-        length_factor = sequence_length_factor(step_factors, lengths)
-        image_factor = sequence_length_factor(image_factors, lengths)
-    metric = metric_relative_poses(relative, scale, step_factors, length_factor, translation)
+        length_factor = sequence_length_factor(searches.on_road, lengths)
+        image_factor = sequence_length_factor(searches.on_image, lengths)
+    step_factors = searches.on_road
+    if decision.trusted:
+        applied, whose = length_factor, None
+        metric = metric_relative_poses(relative, scale, step_factors, length_factor, translation)
+    else:  # one factor for the sequence: the image-wide search's, or PoseNet's lengths (None: 1)
+        applied, whose = fallback_factor(decision, trust, image_factor)
+        metric = metric_relative_poses(relative, scale, step_factors, applied, "sequence")
     return MetricTrajectory(
         poses=chain_relative_poses(metric),
         relative=metric,
@@ -176,6 +264,14 @@ def assemble(
         frame_scales=list(fits.sequence.scales),
         frames_refused=fits.sequence.refused,
         refused_reasons=fits.reasons,
+        step_contrast=searches.contrast,
+        step_road_fraction=searches.road_fraction,
+        step_road_texture=searches.road_texture,
+        scale_source=decision.source,
+        scale_source_reason=decision.reason,
+        depth_scale_lengths=whose,
+        applied_length_factor=applied,
+        length_trust={**decision.figures, **trust.record()},
     )
 
 
@@ -194,8 +290,10 @@ def metric_trajectory(
     scale_every: int,
     parallax: bool,
     fit_options: dict,
+    trust: LengthTrust | None = None,
 ) -> MetricTrajectory:
     """The stages above over ``frames`` (see ``predict_metric_trajectory`` for the arguments)."""
+    trust = LengthTrust() if trust is None else trust
     camera_height = check_camera_height(camera_height)
     check_translation_mode(translation)
     if isinstance(scale_every, bool) or not isinstance(scale_every, int) or scale_every < 1:
@@ -206,8 +304,7 @@ def metric_trajectory(
     K_net = resize_checked(K, kept.frame_hw, (model.height, model.width), "the intrinsics")
     K_t = torch.as_tensor(K_net, dtype=torch.float32, device=model.device)
     fits = RoadFits()
-    step_factors = np.full(len(relative), np.nan)
-    image_factors = np.full(len(relative), np.nan)  # the same search over every in-view pixel
+    searches = StepSearches.empty(len(relative))
     chunk, n = 2 * batch_size, len(kept.images)
     search = translation != "posenet"
     for start in range(0, n, chunk):
@@ -219,15 +316,12 @@ def metric_trajectory(
         )
         for i, est in estimates.items():
             fits.add(i, est)
-        if not search:
-            continue
-        steps, on_road, on_image = search_lengths(
-            model, kept, index, images, depth, road, relative, K_t, parallax
-        )
-        step_factors[steps] = on_road
-        if on_image is not None:
-            image_factors[steps] = on_image
-    return assemble(relative, fits, step_factors, image_factors, translation, camera_height)
+        if search:
+            search_lengths(model, kept, index, images, depth, road, relative, K_t, searches, parallax)
+    decision = decide_lengths(searches, translation, trust)
+    if not decision.trusted and trust.fallback == "image" and search and not parallax:
+        search_image_lengths(model, kept, relative, K_t, searches, batch_size)
+    return assemble(relative, fits, searches, translation, camera_height, decision, trust)
 
 
 def parallax_scale(

@@ -48,7 +48,7 @@ from mgdepth.inference.pose_refine import refine_relative_poses
 from mgdepth.inference.resize import resize_image
 from mgdepth.losses import boolean_mask, mask_processing
 from mgdepth.metric.road_plane import NoGroundPlaneError, check_camera_height, estimate_scale
-from mgdepth.metric.trajectory import MetricTrajectory
+from mgdepth.metric.trajectory import LengthTrust, MetricTrajectory
 from mgdepth.networks.fuse import finest_only, prepare_for_inference
 from mgdepth.perf import resolve_device
 from mgdepth.poses import rigid_inverse
@@ -416,6 +416,7 @@ class DepthPoseModel:
         refine_steps: int = 0,
         scale_every: int = 1,
         parallax: bool = False,
+        length_trust: LengthTrust | None = None,
         **fit_options,
     ) -> MetricTrajectory:
         """A trajectory in metres from the camera's height above the road (:mod:`mgdepth.metric.trajectory`).
@@ -426,12 +427,15 @@ class DepthPoseModel:
         or "posenet") says how the translations' length is set against the road, searched on the steps
         into those frames. ``parallax=True`` also
         searches every step over all in-view pixels (twice the search's time) for
-        ``image_length_factor`` and ``parallax_depth_scale``. ``intrinsics``: 3x3 at the frames' own
+        ``image_length_factor`` and ``parallax_depth_scale``. ``length_trust``
+        (:class:`mgdepth.metric.trajectory.LengthTrust`, default its defaults): when the road search is
+        trusted, per sequence, and the depth-scale fallback where it is not (``scale_source``,
+        ``scale_source_reason`` of the result). ``intrinsics``: 3x3 at the frames' own
         size. Keeps every frame at the network size (h*w*3 bytes each) until the end; raises
         :class:`MgdepthError` when no frame has a road plane."""
         return metric_trajectory(
             self, frames, intrinsics, camera_height, translation, batch_size, combine, refine_steps,
-            scale_every, parallax, fit_options,
+            scale_every, parallax, fit_options, length_trust,
         )
 
     # ------------------------------------------------------------------ masks

@@ -15,6 +15,7 @@ Only the pose moves; depth and images are constants, so the scale stays the netw
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -110,7 +111,23 @@ def _search(targets, sources, depth, T, K, weights, alpha3, factors):
     return torch.stack(errors, 1), torch.stack(counts, 1).min(1).values
 
 
-def translation_length_factors(
+@dataclass(frozen=True)
+class LengthSearch:
+    """What :func:`translation_length_search` found for N pairs: ``factors`` (N,) float64, NaN where
+    there is no clear minimum, and ``contrast`` (N,) float64, how deep the minimum is on the coarse
+    0.5x-2x curve: ``(mean(error) - min(error)) / min(error)`` -- near 0 where the weighted pixels
+    have no texture along the parallax (the length changes nothing), NaN without pixels."""
+
+    factors: torch.Tensor
+    contrast: torch.Tensor
+
+
+def translation_length_factors(*args, **kwargs) -> torch.Tensor:
+    """The ``factors`` of :func:`translation_length_search` (same arguments)."""
+    return translation_length_search(*args, **kwargs).factors
+
+
+def translation_length_search(
     targets: torch.Tensor,
     sources: torch.Tensor,
     target_depth: torch.Tensor,
@@ -119,8 +136,8 @@ def translation_length_factors(
     weights: torch.Tensor,
     alpha3: float = 0.85,
     min_pixels: int = 50,
-) -> torch.Tensor:
-    """(N,) float64 factor f of each translation: ``T`` with its translation times f minimises the
+) -> LengthSearch:
+    """The (N,) float64 factor f of each translation: ``T`` with its translation times f minimises the
     mean of Eq. (4) over the ``weights`` pixels (e.g. the road) between the target and the source
     warped with ``target_depth`` (Eq. (3)); rotation and depth are held. NaN where no factor in
     0.5x-2x is a clear minimum (the error curve is flat or keeps falling at an end: a pair at rest,
@@ -140,13 +157,16 @@ def translation_length_factors(
         if x.shape[0] != n or x.dim() != 4:
             raise MgdepthError(f"{name} must be (N,C,h,w) with N={n} pairs, got {tuple(x.shape)}")
     if n == 0:
-        return torch.zeros(0, dtype=torch.float64)
+        return LengthSearch(torch.zeros(0, dtype=torch.float64), torch.zeros(0, dtype=torch.float64))
     with torch.inference_mode(), torch.autocast(device_type=targets.device.type, enabled=False):
         targets, sources, depth = targets.float(), sources.float(), target_depth.float()
         weights, T = weights.float(), T.float()
         K = K.float().expand(n, 3, 3)
         coarse = COARSE_FACTORS.to(targets.device).expand(n, -1)
-        e, _ = _search(targets, sources, depth, T, K, weights, alpha3, coarse)
+        e, coarse_counts = _search(targets, sources, depth, T, K, weights, alpha3, coarse)
+        lowest = e.min(1).values
+        contrast = (e.mean(1) - lowest) / lowest.clamp(min=1e-12)
+        contrast = torch.where(coarse_counts > 0, contrast, torch.nan).cpu()
         k = e.argmin(1).clamp(1, coarse.shape[1] - 2)
         step = math.log(float(COARSE_FACTORS[1] / COARSE_FACTORS[0]))
         offsets = torch.linspace(-step, step, FINE_STEPS, dtype=torch.float64, device=targets.device)
@@ -163,7 +183,7 @@ def translation_length_factors(
         # A clear minimum: inside the fine grid (itself centred inside the coarse one, so a coarse
         # minimum at an end of 0.5x-2x lands on a fine end too), the error rising on both sides.
         clear = (j == inner) & (curvature > 0) & (counts >= min_pixels)
-        return torch.where(clear, factor, torch.nan).cpu()
+        return LengthSearch(torch.where(clear, factor, torch.nan).cpu(), contrast)
 
 
 def sequence_length_factor(factors: np.ndarray, lengths: np.ndarray) -> float | None:
