@@ -446,6 +446,7 @@ def test_predict_trajectory_camera_height_scales_the_translations(world, tmp_pat
     assert info["units"] == "metres" and info["frames_with_plane"] + info["frames_refused"] == 5
     assert info["scale"] == pytest.approx(np.median(info["frame_scales"]))
     assert info["translation"] == "posenet" and info["length_factor"] is None
+    assert info["scale_source"] == "depth-scale" and info["depth_scale_lengths"] == "posenet"
     a, b = read_kitti_poses(plain).poses, read_kitti_poses(metric).poses
     np.testing.assert_allclose(b[:, :3, :3], a[:, :3, :3], atol=1e-6)
     np.testing.assert_allclose(b[:, :3, 3], a[:, :3, 3] * info["scale"], rtol=1e-4, atol=1e-6)
@@ -454,7 +455,14 @@ def test_predict_trajectory_camera_height_scales_the_translations(world, tmp_pat
                  *common]) == 0
     info = json.loads((tmp_path / "searched_metric.json").read_text())
     assert info["translation"] == "sequence" and len(info["step_factors"]) == 4
+    # The textured road passes the trust check; the log line and the JSON name the source and why.
+    assert "scale source length-search" in capsys.readouterr().out
+    assert info["scale_source"] == "length-search" and info["length_trust"]["fallback"] == "image"
+    assert info["length_trust"]["contrast"] > info["length_trust"]["min_contrast"]
     factor = info["length_factor"] if info["length_factor"] is not None else 1.0
     c = read_kitti_poses(searched).poses
     np.testing.assert_allclose(c[:, :3, :3], a[:, :3, :3], atol=1e-6)
     np.testing.assert_allclose(c[:, :3, 3], a[:, :3, 3] * info["scale"] * factor, rtol=1e-4, atol=1e-6)
+    bad = ["predict-trajectory", str(scene), "--out", str(tmp_path / "bad.txt"), "--camera-height", "1.65"]
+    assert main([*bad, "--min-search-contrast", "-1", *common]) == 2
+    assert "--min-search-contrast: min_contrast must be a number >= 0, got -1" in capsys.readouterr().err

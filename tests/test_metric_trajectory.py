@@ -9,7 +9,7 @@ import torch
 from mgdepth.errors import MgdepthError
 from mgdepth.inference.pose_refine import sequence_length_factor, translation_length_factors
 from mgdepth.metric.road_plane import fit_ground_plane, road_pixels
-from mgdepth.metric.trajectory import metric_relative_poses
+from mgdepth.metric.trajectory import LengthTrust, judge_length_search, metric_relative_poses
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +117,9 @@ def test_api_metric_trajectory_applies_its_factors(drive):
     plain = model.predict_relative_poses(images)
     seq = model.predict_metric_trajectory(images, K, 1.65, camera_pitch_deg=0.0)
     assert seq.scale == pytest.approx(np.median(seq.frame_scales)) and len(seq.frame_scales) == 3
+    # The textured default drive keeps the road search: its minimum is deep (contrast ~0.55-0.6).
+    assert seq.scale_source == "length-search" and seq.applied_length_factor == seq.length_factor
+    assert seq.length_trust["contrast"] > 0.45 and seq.summary()["scale_source"] == "length-search"
     assert seq.step_factors.shape == (2,) and seq.poses.shape == (3, 4, 4)
     assert seq.length_factor is not None and 0.8 < seq.length_factor < 1.3
     factor = seq.length_factor if seq.length_factor is not None else 1.0
@@ -142,3 +145,68 @@ def test_api_metric_trajectory_applies_its_factors(drive):
     assert every2.step_factors[1] == pytest.approx(seq.step_factors[1], rel=1e-9, nan_ok=True)
     with pytest.raises(MgdepthError, match="scale_every"):
         model.predict_metric_trajectory(images, K, 1.65, scale_every=0)
+
+
+def _flat_road(world) -> None:
+    """The world's asphalt, every mip level, replaced by its mean colour: a road without texture (the
+    lane paint stays)."""
+    atlas, tex = world.atlas, world.ids.asphalt
+    for level in range(int(atlas.levels[tex])):
+        key = tex * atlas.max_levels + level
+        start, side = int(atlas.level_offset[key]), int(atlas.level_size[key])
+        rgb = atlas.texels[start : start + side * side, :3]
+        rgb[:] = rgb.mean(axis=0, keepdims=True)
+
+
+def test_a_road_without_texture_falls_back_to_the_depth_scale_and_says_so(caplog):
+    """The drive of the fixture with a flat asphalt: the road search's minimum is shallow (contrast
+    ~0.25 against ~0.55 textured, docs/metric.md), so the sequence takes the depth scale, its length
+    searched against the whole image, and the result, its summary and the log say why."""
+    from mgdepth.api import load_model
+    from mgdepth.assets import shipped_checkpoint
+    from mgdepth.data.world import render_sequence
+
+    seq = render_sequence(seed=31, num_frames=5, height=64, width=224)
+    _flat_road(seq.world)
+    images = [seq.render(i).image for i in range(5)]
+    model = load_model(shipped_checkpoint(), device="cpu")
+    with caplog.at_level("WARNING", logger="mgdepth"):
+        flat = model.predict_metric_trajectory(images, seq.intrinsics, 1.65, camera_pitch_deg=0.0)
+    assert flat.scale_source == "depth-scale" and flat.depth_scale_lengths == "image"
+    assert "low road texture" in flat.scale_source_reason and flat.length_trust["contrast"] < 0.45
+    assert "not trusted (low road texture" in caplog.text
+    summary = flat.summary()
+    assert summary["scale_source"] == "depth-scale" and "contrast" in summary["scale_source_reason"]
+    assert flat.image_length_factor is not None and flat.applied_length_factor == flat.image_length_factor
+    plain = model.predict_relative_poses(images)
+    expected = plain[:, :3, 3] * flat.scale * flat.image_length_factor
+    np.testing.assert_allclose(flat.relative[:, :3, 3], expected, rtol=1e-6)
+    assert flat.parallax_depth_scale == pytest.approx(flat.scale)  # no trusted road length: the road's
+
+
+def test_the_trust_rules_and_their_reasons():
+    factors = np.array([1.0, 1.1, np.nan, 0.9, np.nan])
+    contrast = np.array([0.6, 0.7, 0.5, 0.65, np.nan])  # the last step was not searched
+    road = np.array([0.2, 0.2, 0.1, 0.2, np.nan])
+    ok = judge_length_search(factors, contrast, road, LengthTrust())
+    assert ok.trusted and ok.figures == {
+        "steps_searched": 4, "searched_fraction": 0.75, "road_fraction": pytest.approx(0.2),
+        "contrast": pytest.approx(0.625),
+    }
+    few_road = judge_length_search(factors, contrast, road / 10, LengthTrust())
+    assert few_road.source == "depth-scale"
+    assert few_road.reason.startswith("few road pixels (road_fraction 0.02")
+    shallow = judge_length_search(factors, contrast, road, LengthTrust(min_contrast=0.7))
+    assert shallow.reason.startswith("low road texture") and "0.625 < 0.7" in shallow.reason
+    unclear = judge_length_search(factors, contrast, road, LengthTrust(min_searched_fraction=0.8))
+    assert unclear.reason.startswith("few steps with a clear minimum (searched_fraction 0.75 < 0.8)")
+    none = judge_length_search(np.full(3, np.nan), np.full(3, np.nan), np.full(3, np.nan), LengthTrust())
+    assert not none.trusted and none.reason == "no step had road pixels to search against"
+    assert judge_length_search(factors, contrast, road / 10, LengthTrust(fallback="none")).trusted
+    bad_values = (
+        ({"fallback": "road"}, "length fallback 'road'"), ({"min_contrast": -1.0}, "min_contrast"),
+        ({"min_road_fraction": 2.0}, "at most 1"), ({"min_searched_fraction": np.nan}, "min_searched"),
+    )
+    for bad, match in bad_values:
+        with pytest.raises(MgdepthError, match=match):
+            LengthTrust(**bad)

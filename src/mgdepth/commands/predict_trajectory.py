@@ -331,7 +331,7 @@ def predict_poses(args: argparse.Namespace, model, seq: FrameSequence):
             metric = model.predict_metric_trajectory(
                 used, K, args.camera_height, translation=args.metric_translation, batch_size=args.batch_size,
                 combine=args.combine, refine_steps=args.refine_steps, scale_every=args.scale_every,
-                **plane_fit_options(args),
+                length_trust=tm.length_trust(args), **plane_fit_options(args),
             )
             poses = metric.poses
         else:
@@ -370,16 +370,7 @@ def print_metric(args: argparse.Namespace, out: Path, metric, camera) -> None:
     fit_options = plane_fit_options(args)
     info = tm.write_scale_info(out, metric, fit_options, camera)
     summary = metric.summary()
-    if metric.translation == "posenet":
-        lengths = "PoseNet's translation lengths"
-    elif metric.length_factor is None:
-        lengths = "no step's length could be searched against the road: PoseNet's lengths kept"
-    else:
-        lengths = (
-            f"translation lengths x {metric.length_factor:.4g} against the road "
-            f"({summary['steps_with_factor']} of {summary['steps']} steps searched"
-            f"{', each its own' if metric.translation == 'frame' else ''})"
-        )
+    lengths = tm.describe_lengths(metric)
     print(
         f"metric trajectory from camera height {metric.camera_height:g} m "
         f"({describe_plane_fit(fit_options)}): scale {metric.scale:.4g} (median of "

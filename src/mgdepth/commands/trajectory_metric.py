@@ -3,7 +3,8 @@ lens undistortion of every frame, and a metric trajectory from ``--camera-height
 
 The metric trajectory is :meth:`mgdepth.api.DepthPoseModel.predict_metric_trajectory`: the sequence's
 robust road-plane scale of the DepthNet's depth, with each translation's length searched against the
-road pixels (``--metric-translation``, :mod:`mgdepth.metric.trajectory`).
+road pixels (``--metric-translation``, :mod:`mgdepth.metric.trajectory`), or, where that search fails
+its trust check (``--length-fallback``, ``--min-*``), the depth scale alone.
 """
 
 from __future__ import annotations
@@ -40,10 +41,58 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --camera-height: fit the road plane on every N-th frame used, and search the "
         "translation length of the step into it (default 1)",
     )
+    _add_trust_arguments(parser)
     add_camera_arguments(
         parser,
         "FX FY CX CY (pixels at the input frames' size) or a cam.txt (3x3, or a 3x4 projection), for "
         "--refine-steps and --camera-height (default: the prepared scene's cam.txt)",
+    )
+
+
+def _add_trust_arguments(parser: argparse.ArgumentParser) -> None:
+    """When the road's length search is trusted, and what replaces it (mgdepth.metric.trajectory)."""
+    from mgdepth.metric.trajectory import LENGTH_FALLBACKS, LengthTrust
+
+    default = LengthTrust()
+    parser.add_argument(
+        "--length-fallback",
+        choices=LENGTH_FALLBACKS,
+        default=default.fallback,
+        help="with --camera-height: where a sequence's road length search fails the trust check below, "
+        "the translations take the depth scale alone, their length searched against every in-view pixel "
+        "(image, default) or PoseNet's own (posenet); none: always keep the road search",
+    )
+    parser.add_argument(
+        "--min-road-fraction", type=float, default=default.min_road_fraction, metavar="F",
+        help=f"trust check: median road pixels / image pixels of the searched frames (default "
+        f"{default.min_road_fraction:g})",
+    )
+    parser.add_argument(
+        "--min-search-contrast", type=float, default=default.min_contrast, metavar="C",
+        help="trust check: median depth of the road search's minimum, (mean - min) / min of its error "
+        f"over 0.5-2x, low on a road without texture (default {default.min_contrast:g})",
+    )
+    parser.add_argument(
+        "--min-searched-steps", type=float, default=default.min_searched_fraction, metavar="F",
+        help="trust check: fraction of the searched steps with a clear minimum (default "
+        f"{default.min_searched_fraction:g})",
+    )
+
+
+def length_trust(args: argparse.Namespace):
+    """The :class:`mgdepth.metric.trajectory.LengthTrust` of the options (checked)."""
+    from mgdepth.metric.trajectory import LengthTrust
+
+    options = {"min_road_fraction": "--min-road-fraction", "min_contrast": "--min-search-contrast",
+               "min_searched_fraction": "--min-searched-steps"}
+    for key, option in options.items():
+        try:
+            LengthTrust(**{key: getattr(args, option[2:].replace("-", "_"))})
+        except MgdepthError as error:
+            raise MgdepthError(f"{option}: {error}") from None
+    return LengthTrust(
+        min_road_fraction=args.min_road_fraction, min_contrast=args.min_search_contrast,
+        min_searched_fraction=args.min_searched_steps, fallback=args.length_fallback,
     )
 
 
@@ -57,6 +106,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     from mgdepth.commands.camera_options import plane_fit_options
 
     plane_fit_options(args)  # checked before any work
+    length_trust(args)
     pinhole_only = args.intrinsics is not None or args.hfov is not None
     if pinhole_only and not args.refine_steps and args.camera_height is None:
         option = "--intrinsics" if args.intrinsics is not None else "--hfov"
@@ -114,3 +164,28 @@ def write_scale_info(out: Path, result, fit_options: dict, camera) -> Path:
         },
     )
     return path
+
+
+def describe_lengths(metric) -> str:
+    """The printed part that says which scale the translations took, and why."""
+    if metric.translation == "posenet":
+        return "PoseNet's translation lengths (--metric-translation posenet)"
+    summary = metric.summary()
+    searched = f"{summary['steps_with_factor']} of {summary['steps']} steps"
+    if metric.scale_source == "length-search":
+        if metric.length_factor is None:
+            return "no step's length could be searched against the road: PoseNet's lengths kept"
+        each = ", each its own" if metric.translation == "frame" else ""
+        return (
+            f"scale source length-search: translation lengths x {metric.length_factor:.4g} against the road "
+            f"({searched} with a clear minimum{each}; {metric.scale_source_reason})"
+        )
+    if metric.depth_scale_lengths == "image":
+        lengths = f"translation lengths x {metric.applied_length_factor:.4g} searched against the whole image"
+    else:
+        lengths = "PoseNet's translation lengths"
+    gave = "no length" if metric.length_factor is None else f"x {metric.length_factor:.4g}"
+    return (
+        f"scale source depth-scale: {lengths}, because the road's length search is not trusted "
+        f"({metric.scale_source_reason}; it gave {gave} from {searched})"
+    )
