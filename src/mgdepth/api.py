@@ -10,6 +10,7 @@ docs/inference.md describes every method; the metric ones take the camera height
 from mgdepth.inference.model import (
     COMBINE_MODES,
     DepthPoseModel,
+    LengthTrust,
     MaskPrediction,
     MetricDepth,
     MetricTrajectory,
@@ -19,6 +20,6 @@ from mgdepth.inference.model import (
 )  # fmt: skip
 
 __all__ = [
-    "COMBINE_MODES", "DepthPoseModel", "MaskPrediction", "MetricDepth", "MetricTrajectory",
+    "COMBINE_MODES", "DepthPoseModel", "LengthTrust", "MaskPrediction", "MetricDepth", "MetricTrajectory",
     "chain_relative_poses", "combine_snippet_transforms", "load_model",
 ]  # fmt: skip

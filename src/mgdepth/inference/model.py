@@ -59,6 +59,7 @@ __all__ = [
     "DepthPoseModel",
     "MaskPrediction",
     "MetricDepth",
+    "LengthTrust",
     "MetricTrajectory",
     "chain_relative_poses",
     "combine_snippet_transforms",
