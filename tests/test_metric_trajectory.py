@@ -8,6 +8,7 @@ import torch
 
 from mgdepth.errors import MgdepthError
 from mgdepth.inference.pose_refine import sequence_length_factor, translation_length_factors
+from mgdepth.metric.parallax import UNTRUSTED_REASON, ParallaxScale
 from mgdepth.metric.road_plane import fit_ground_plane, road_pixels
 from mgdepth.metric.trajectory import LengthTrust, judge_length_search, metric_relative_poses
 
@@ -182,6 +183,8 @@ def test_a_road_without_texture_falls_back_to_the_depth_scale_and_says_so(caplog
     expected = plain[:, :3, 3] * flat.scale * flat.image_length_factor
     np.testing.assert_allclose(flat.relative[:, :3, 3], expected, rtol=1e-6)
     assert flat.parallax_depth_scale == pytest.approx(flat.scale)  # no trusted road length: the road's
+    parallax = ParallaxScale.of_trajectory(flat, refine_steps=0)  # predict-depth keeps the road scale
+    assert parallax.scale is None and parallax.reason.startswith(UNTRUSTED_REASON + " (low road texture")
 
 
 def test_the_trust_rules_and_their_reasons():

@@ -215,7 +215,9 @@ def decide_lengths(searches: StepSearches, translation: str, trust: LengthTrust)
     """Whether the road search sets the translations' length, or the depth scale alone (and why)."""
     if translation == "posenet":
         return LengthDecision("depth-scale", "--metric-translation posenet: no length search")
-    decision = judge_length_search(searches.on_road, searches.contrast, searches.road_fraction, trust)
+    decision = judge_length_search(
+        searches.on_road, searches.contrast, searches.road_fraction, trust, searches.road_texture
+    )
     if not decision.trusted:
         log.warning("metric trajectory: the road's length search is not trusted (%s); the translations "
                     "take the depth scale alone", decision.reason)

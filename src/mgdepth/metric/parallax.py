@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 # A sequence whose steps gave no length (a camera at rest, every road pixel refused) keeps the road's scale.
 NO_LENGTH_REASON = "no step's length could be searched (a camera at rest?): road scale kept"
+UNTRUSTED_REASON = "the road's length search is not trusted"
 FIGURES = ("length_factor", "image_length_factor", "steps_with_factor", "steps")
 
 
@@ -45,9 +46,13 @@ class ParallaxScale:
         """From a :class:`mgdepth.metric.trajectory.MetricTrajectory` searched with ``parallax=True``."""
         summary = trajectory.summary()
         scale = trajectory.parallax_depth_scale
+        reason = NO_LENGTH_REASON if scale is None else None
+        if trajectory.scale_source != "length-search":  # no metric length to measure the image against
+            scale = None
+            reason = f"{UNTRUSTED_REASON} ({trajectory.scale_source_reason}): road scale kept"
         return cls(
             scale=scale,
-            reason=NO_LENGTH_REASON if scale is None else None,
+            reason=reason,
             road_plane_scale=trajectory.scale,
             refine_steps=refine_steps,
             figures={name: summary[name] for name in FIGURES},
@@ -69,4 +74,4 @@ class ParallaxScale:
         return entry
 
 
-__all__ = ["NO_LENGTH_REASON", "ParallaxScale", "parallax_depth_scale"]
+__all__ = ["NO_LENGTH_REASON", "UNTRUSTED_REASON", "ParallaxScale", "parallax_depth_scale"]

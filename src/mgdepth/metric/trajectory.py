@@ -92,21 +92,27 @@ def _median(values: np.ndarray) -> float | None:
     return float(np.median(finite)) if finite.size else None
 
 
-def length_search_figures(step_factors, contrast, road_fraction) -> dict:
-    """The medians and fraction the check reads, over the steps searched into (finite contrast)."""
+def length_search_figures(step_factors, contrast, road_fraction, road_texture=None) -> dict:
+    """The medians and fraction the check reads, over the steps searched into (finite contrast), and,
+    given, the road texture's median (reported only: the contrast is the texture that matters)."""
     searched = np.isfinite(np.asarray(contrast, dtype=np.float64))
     found = np.isfinite(np.asarray(step_factors, dtype=np.float64)) & searched
-    return {
+    figures = {
         "steps_searched": int(searched.sum()),
         "searched_fraction": float(found.sum() / searched.sum()) if searched.any() else None,
         "road_fraction": _median(np.asarray(road_fraction, dtype=np.float64)[searched]),
         "contrast": _median(np.asarray(contrast, dtype=np.float64)[searched]),
     }
+    if road_texture is not None:
+        figures["road_texture"] = _median(np.asarray(road_texture, dtype=np.float64)[searched])
+    return figures
 
 
-def judge_length_search(step_factors, contrast, road_fraction, trust: LengthTrust) -> LengthDecision:
+def judge_length_search(
+    step_factors, contrast, road_fraction, trust: LengthTrust, road_texture=None
+) -> LengthDecision:
     """Trust the road's length search of one sequence, or say why not (the first failed rule)."""
-    figures = length_search_figures(step_factors, contrast, road_fraction)
+    figures = length_search_figures(step_factors, contrast, road_fraction, road_texture)
     if trust.fallback == "none":
         return LengthDecision("length-search", "the trust check is off (length fallback none)", figures)
     if not figures["steps_searched"]:
