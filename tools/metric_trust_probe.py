@@ -35,9 +35,17 @@ def scale_asphalt(world, contrast: float) -> None:
 
 
 def drive(seed: int, frames: int, variant: str, size: tuple[int, int]):
-    """(sequence, camera height) of one drive of ``variant``."""
+    """(sequence, camera height, its mounting (pitch, roll) in degrees) of one drive of ``variant``: one
+    of VARIANTS, or ``world:NAME`` for a held-out world variant (mgdepth.data.world.style.VARIANTS)
+    with the scene's drawn style."""
     from mgdepth.data.world import CAMERA_HEIGHT, render_sequence
 
+    if variant.startswith("world:"):
+        from mgdepth.data.world.style import draw_style, variant_ranges
+
+        style = draw_style(variant_ranges(variant.split(":", 1)[1]), seed)
+        seq = render_sequence(seed, frames, *size, style=style)
+        return seq, style.camera_height, (style.mount_pitch_deg, style.mount_roll_deg)
     seq = render_sequence(seed, frames, *size)
     height = CAMERA_HEIGHT
     if variant == "flat":
@@ -47,7 +55,7 @@ def drive(seed: int, frames: int, variant: str, size: tuple[int, int]):
     elif variant.startswith("height-"):
         height = float(variant.split("-", 1)[1])
         seq.world.poses[:, 1, 3] *= height / CAMERA_HEIGHT  # the road is y = 0, the camera at y = -h
-    return seq, height
+    return seq, height, (0.0, 0.0)
 
 
 def path_length(poses: np.ndarray) -> float:
@@ -62,20 +70,25 @@ def scored(gt: np.ndarray, pred: np.ndarray) -> dict:
     return {"path_m": path_length(pred), "t_err_none": none, "t_err_sim3": sim3, "ratio": none / sim3}
 
 
-def one_drive(model, seed: int, frames: int, variant: str, size, pitch: float | None) -> dict:
+def one_drive(model, seed: int, frames: int, variant: str, size, mounting: str, compare: bool) -> dict:
     from mgdepth.poses.trajectory import chain_relative_poses
 
-    seq, height = drive(seed, frames, variant, size)
+    seq, height, (mount_pitch, mount_roll) = drive(seed, frames, variant, size)
     rendered = [seq.render(i) for i in range(frames)]
     gt = np.stack([r.pose for r in rendered])
-    fit = {} if pitch is None else {"camera_pitch_deg": pitch}
+    fit = {
+        "free": {}, "level": {"camera_pitch_deg": 0.0},
+        "known": {"camera_pitch_deg": mount_pitch, "camera_roll_deg": mount_roll},
+    }[mounting]
     metric = model.predict_metric_trajectory(
-        [r.image for r in rendered], seq.intrinsics, height, parallax=True, **fit
+        [r.image for r in rendered], seq.intrinsics, height, parallax=compare, **fit
     )
     posenet = metric.relative.copy()  # PoseNet's translations times the road-plane scale alone
     posenet[:, :3, 3] /= metric.applied_length_factor or 1.0
     paths = {"chosen": metric.poses, "depth_scale": chain_relative_poses(posenet)}
     for name, factor in (("search", metric.length_factor), ("image_search", metric.image_length_factor)):
+        if factor is None:
+            continue
         scaled = posenet.copy()
         scaled[:, :3, 3] *= factor or 1.0
         paths[name] = chain_relative_poses(scaled)
@@ -83,7 +96,8 @@ def one_drive(model, seed: int, frames: int, variant: str, size, pitch: float | 
     f = metric.step_factors[found]
     q1, q3 = np.percentile(f, [25, 75]) if found.any() else (np.nan, np.nan)
     return {
-        "seed": seed, "variant": variant, "camera_height": height, "truth_m": path_length(gt),
+        "seed": seed, "variant": variant, "camera_height": height, "mounting": fit,
+        "truth_m": path_length(gt),
         "scale": metric.scale, "length_factor": metric.length_factor,
         "searched_fraction": float(found.mean()),
         "factor_spread": float((q3 - q1) / np.median(f)) if found.any() else None,
@@ -103,13 +117,15 @@ def describe(drive: int, row: dict) -> str:
     paths = " | ".join(
         f"{name} {row[name]['path_m']:6.1f} m {row[name]['t_err_none']:5.2f}/{row[name]['t_err_sim3']:5.2f}"
         for name in ("chosen", "search", "image_search", "depth_scale")
+        if name in row
     )
+    trust = row["summary"]["length_trust"]
     return (
-        f"drive {drive} {row['variant']:13s} truth {row['truth_m']:6.1f} m | {paths} | {row['scale_source']}"
-        f" ({row['scale_source_reason']}) f {row['length_factor'] or 0:.3f} searched "
-        f"{row['searched_fraction']:.2f} spread {row['factor_spread'] or 0:.3f} contrast "
-        f"{row['contrast_median']:.3f} texture {row['road_texture_median']:.4f} road "
-        f"{row['road_fraction_median']:.2f}"
+        f"drive {drive} {row['variant']:13s} H {row['camera_height']:.2f} truth {row['truth_m']:6.1f} m | "
+        f"{paths} | {row['scale_source']} ({row['scale_source_reason']}) f {row['length_factor'] or 0:.3f} "
+        f"checked: searched {trust['searched_fraction'] or 0:.2f} contrast {trust['contrast'] or 0:.3f} "
+        f"road {trust['road_fraction'] or 0:.2f} texture {trust.get('road_texture') or 0:.4f} | "
+        f"spread {row['factor_spread'] or 0:.3f}"
     )
 
 
@@ -118,8 +134,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", default=None, help="default: the shipped model")
     parser.add_argument("--drives", type=int, default=2, help="held-out test drives (world seed 9000)")
     parser.add_argument("--frames", type=int, default=120)
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
-    parser.add_argument("--camera-pitch", type=float, default=0.0, help="the known mounting (world: 0)")
+    parser.add_argument(
+        "--variants", nargs="+", default=list(VARIANTS),
+        help=f"{', '.join(VARIANTS)}, or world:NAME (a held-out world variant, its drawn camera height)",
+    )
+    parser.add_argument(
+        "--mounting", choices=("known", "level", "free"), default="known",
+        help="the plane fit: the drive's true mounting pitch and roll (default), level (0), or free",
+    )
+    parser.add_argument(
+        "--no-compare", action="store_true",
+        help="skip the image-wide search where the road search is trusted (half the search time)",
+    )
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     from mgdepth.api import load_model
@@ -132,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         for variant in args.variants:
             start = time.monotonic()
             seed = scene_seed(9000, "test", i)
-            row = one_drive(model, seed, args.frames, variant, (64, 224), args.camera_pitch)
+            row = one_drive(model, seed, args.frames, variant, (64, 224), args.mounting, not args.no_compare)
             row["seconds"] = time.monotonic() - start
             rows.append(row)
             print(describe(i, row), flush=True)
