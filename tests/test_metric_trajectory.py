@@ -199,6 +199,10 @@ def test_the_trust_rules_and_their_reasons():
     few_road = judge_length_search(factors, contrast, road / 10, LengthTrust())
     assert few_road.source == "depth-scale"
     assert few_road.reason.startswith("few road pixels (road_fraction 0.02")
+    mostly_no_plane = np.array([0.0, 0.0, 0.0, 0.2, 0.0])  # 0: a fitted frame without a road plane
+    assert judge_length_search(factors, contrast, mostly_no_plane, LengthTrust()).reason.startswith(
+        "few road pixels (road_fraction 0 < 0.05)"
+    )
     shallow = judge_length_search(factors, contrast, road, LengthTrust(min_contrast=0.7))
     assert shallow.reason.startswith("low road texture") and "0.625 < 0.7" in shallow.reason
     unclear = judge_length_search(factors, contrast, road, LengthTrust(min_searched_fraction=0.8))

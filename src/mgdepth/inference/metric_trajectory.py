@@ -123,8 +123,9 @@ def fit_road_scales(
 class StepSearches:
     """Every step's searches and what the trust check reads of them (N-1,), NaN where not searched:
     the factor against the road and against every in-view pixel, the road search's contrast
-    (:class:`mgdepth.inference.pose_refine.LengthSearch`), the target's road fraction and the road's
-    texture (mean absolute grey-level step between neighbouring road pixels, 0-1 units)."""
+    (:class:`mgdepth.inference.pose_refine.LengthSearch`), the target's road fraction (0 where a fitted
+    target had no road plane) and the road's texture (mean absolute grey-level step between
+    neighbouring road pixels, 0-1 units)."""
 
     on_road: np.ndarray
     on_image: np.ndarray
@@ -183,7 +184,6 @@ def search_lengths(
     )
     searches.on_road[steps] = found.factors.numpy()
     searches.contrast[steps] = found.contrast.numpy()
-    searches.road_fraction[steps] = road[targets].mean(axis=(1, 2))
     searches.road_texture[steps] = road_texture(images[targets].cpu(), torch.as_tensor(road[targets]))
     if parallax:
         searches.on_image[steps] = translation_length_factors(
@@ -252,7 +252,7 @@ def assemble(
         applied, whose = length_factor, None
         metric = metric_relative_poses(relative, scale, step_factors, length_factor, translation)
     else:  # one factor for the sequence: the image-wide search's, or PoseNet's lengths (None: 1)
-        applied, whose = fallback_factor(decision, trust, image_factor)
+        applied, whose = fallback_factor(trust, image_factor)
         metric = metric_relative_poses(relative, scale, step_factors, applied, "sequence")
     return MetricTrajectory(
         poses=chain_relative_poses(metric),
@@ -318,6 +318,8 @@ def metric_trajectory(
         )
         for i, est in estimates.items():
             fits.add(i, est)
+            if search and i >= 1:  # 0 where the frame had no road plane: the check counts it
+                searches.road_fraction[i - 1] = road[index.index(i)].mean()
         if search:
             search_lengths(model, kept, index, images, depth, road, relative, K_t, searches, parallax)
     decision = decide_lengths(searches, translation, trust)

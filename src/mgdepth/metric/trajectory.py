@@ -93,14 +93,16 @@ def _median(values: np.ndarray) -> float | None:
 
 
 def length_search_figures(step_factors, contrast, road_fraction, road_texture=None) -> dict:
-    """The medians and fraction the check reads, over the steps searched into (finite contrast), and,
-    given, the road texture's median (reported only: the contrast is the texture that matters)."""
+    """The medians and fraction the check reads: the road fraction over the steps into fitted frames
+    (0 where a frame had no road plane, NaN where it was not fitted), the rest over the steps searched
+    into (finite contrast); given, the road texture's median (reported only: the contrast is the
+    texture that matters)."""
     searched = np.isfinite(np.asarray(contrast, dtype=np.float64))
     found = np.isfinite(np.asarray(step_factors, dtype=np.float64)) & searched
     figures = {
         "steps_searched": int(searched.sum()),
         "searched_fraction": float(found.sum() / searched.sum()) if searched.any() else None,
-        "road_fraction": _median(np.asarray(road_fraction, dtype=np.float64)[searched]),
+        "road_fraction": _median(np.asarray(road_fraction, dtype=np.float64)),
         "contrast": _median(np.asarray(contrast, dtype=np.float64)[searched]),
     }
     if road_texture is not None:
@@ -192,7 +194,7 @@ class MetricTrajectory:
         }
 
 
-def fallback_factor(decision: LengthDecision, trust: LengthTrust, image_factor: float | None):
+def fallback_factor(trust: LengthTrust, image_factor: float | None):
     """(the sequence factor, whose lengths) of a sequence whose road search was not trusted: the
     image-wide search's where asked for and found, else PoseNet's own (factor None: 1)."""
     if trust.fallback == "image" and image_factor is not None:
