@@ -151,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     from mgdepth.api import load_model
     from mgdepth.assets import shipped_checkpoint
     from mgdepth.data.world import scene_seed
+    from mgdepth.errors import MgdepthError
 
     model = load_model(args.checkpoint or shipped_checkpoint(), device="cpu")
     rows = []
@@ -158,7 +159,14 @@ def main(argv: list[str] | None = None) -> int:
         for variant in args.variants:
             start = time.monotonic()
             seed = scene_seed(9000, "test", i)
-            row = one_drive(model, seed, args.frames, variant, (64, 224), args.mounting, not args.no_compare)
+            try:
+                row = one_drive(
+                    model, seed, args.frames, variant, (64, 224), args.mounting, not args.no_compare
+                )
+            except MgdepthError as error:  # e.g. no frame gave a road plane: recorded, the rest go on
+                rows.append({"seed": seed, "variant": variant, "error": str(error)})
+                print(f"drive {i} {variant}: {error}", flush=True)
+                continue
             row["seconds"] = time.monotonic() - start
             rows.append(row)
             print(describe(i, row), flush=True)
