@@ -116,11 +116,15 @@ def _metric_caption(ev: Evaluation) -> str:
     if m is None:
         return ""
     factor = "none found" if m["length_factor"] is None else f"{m['length_factor']:.3f}"
+    lengths = f"a length factor searched against the road ({factor})"
+    if m.get("scale_source") == "depth-scale":  # the road search failed its trust check
+        applied = m.get("applied_length_factor")
+        whose = "PoseNet's lengths" if applied is None else f"an image-wide length factor ({applied:.3f})"
+        lengths = f"{whose}: the road's length search was not trusted ({m['scale_source_reason']})"
     return (
         " In metres: depth scaled so the camera sits at its known height above the fitted road plane, "
-        f"translations times that scale ({m['depth_scale']:.4g}) and a length factor searched against the "
-        f"road ({factor}); t_err, r_err and ATE with no alignment, only both started at the first frame (a "
-        f"least-squares scale would still be "
+        f"translations times that scale ({m['depth_scale']:.4g}) and {lengths}; t_err, r_err and ATE "
+        "with no alignment, only both started at the first frame (a least-squares scale would still be "
         f"{m['length_ratio']:.3f}; docs/metric.md)."
     )
 

@@ -277,7 +277,7 @@ def _trajectory_metrics(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[str, flo
     return metrics, sim3["aligned_poses"]
 
 
-def _metric_trajectory_metrics(model, scene, gt: np.ndarray, style: dict | None) -> dict[str, float]:
+def _metric_trajectory_metrics(model, scene, gt: np.ndarray, style: dict | None) -> dict:
     """The default world's camera is mounted level, CAMERA_HEIGHT above the road: PoseNet's trajectory
     in metres from that alone (``predict-trajectory --camera-height``, docs/metric.md), scored with no
     alignment at all; ``length_ratio`` is the least-squares scale that would still align it. A styled
@@ -302,6 +302,9 @@ def _metric_trajectory_metrics(model, scene, gt: np.ndarray, style: dict | None)
         "depth_scale": metric.scale,
         "length_factor": metric.length_factor,
         "length_ratio": scaled["alignment"]["scale"],
+        "scale_source": metric.scale_source,  # the road's length search, or the depth scale alone
+        "scale_source_reason": metric.scale_source_reason,
+        "applied_length_factor": metric.applied_length_factor,
     }
 
 
