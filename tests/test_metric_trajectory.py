@@ -175,6 +175,7 @@ def test_a_road_without_texture_falls_back_to_the_depth_scale_and_says_so(caplog
         flat = model.predict_metric_trajectory(images, seq.intrinsics, 1.65, camera_pitch_deg=0.0)
     assert flat.scale_source == "depth-scale" and flat.depth_scale_lengths == "image"
     assert "low road texture" in flat.scale_source_reason and flat.length_trust["contrast"] < 0.45
+    assert flat.length_trust["road_texture"] < 0.028
     assert "not trusted (low road texture" in caplog.text
     summary = flat.summary()
     assert summary["scale_source"] == "depth-scale" and "contrast" in summary["scale_source_reason"]
@@ -205,6 +206,12 @@ def test_the_trust_rules_and_their_reasons():
     )
     shallow = judge_length_search(factors, contrast, road, LengthTrust(min_contrast=0.7))
     assert shallow.reason.startswith("low road texture") and "0.625 < 0.7" in shallow.reason
+    flat, textured = np.full(5, 0.02), np.full(5, 0.04)  # the road's grey-level steps
+    flat_road = judge_length_search(factors, contrast, road, LengthTrust(min_contrast=0.7), flat)
+    assert flat_road.reason.endswith("road_texture 0.02 < 0.028)")
+    assert flat_road.figures["road_texture"] == 0.02
+    # A shallow minimum over a textured road is little parallax (a slow start), not a flat road: kept.
+    assert judge_length_search(factors, contrast, road, LengthTrust(min_contrast=0.7), textured).trusted
     unclear = judge_length_search(factors, contrast, road, LengthTrust(min_searched_fraction=0.8))
     assert unclear.reason.startswith("few steps with a clear minimum (searched_fraction 0.75 < 0.8)")
     none = judge_length_search(np.full(3, np.nan), np.full(3, np.nan), np.full(3, np.nan), LengthTrust())

@@ -73,6 +73,12 @@ def _add_trust_arguments(parser: argparse.ArgumentParser) -> None:
         f"over 0.5-2x, low on a road without texture (default {default.min_contrast:g})",
     )
     parser.add_argument(
+        "--min-road-texture", type=float, default=default.min_road_texture, metavar="T",
+        help="trust check: with a contrast under --min-search-contrast, the median grey-level step (0-1) "
+        "between neighbouring road pixels under which the road counts as untextured (a shallow minimum "
+        f"over a textured road is little parallax, not a flat road; default {default.min_road_texture:g})",
+    )
+    parser.add_argument(
         "--min-searched-steps", type=float, default=default.min_searched_fraction, metavar="F",
         help="trust check: fraction of the searched steps with a clear minimum (default "
         f"{default.min_searched_fraction:g})",
@@ -84,7 +90,7 @@ def length_trust(args: argparse.Namespace):
     from mgdepth.metric.trajectory import LengthTrust
 
     options = {"min_road_fraction": "--min-road-fraction", "min_contrast": "--min-search-contrast",
-               "min_searched_fraction": "--min-searched-steps"}
+               "min_road_texture": "--min-road-texture", "min_searched_fraction": "--min-searched-steps"}
     for key, option in options.items():
         try:
             LengthTrust(**{key: getattr(args, option[2:].replace("-", "_"))})
@@ -92,7 +98,8 @@ def length_trust(args: argparse.Namespace):
             raise MgdepthError(f"{option}: {error}") from None
     return LengthTrust(
         min_road_fraction=args.min_road_fraction, min_contrast=args.min_search_contrast,
-        min_searched_fraction=args.min_searched_steps, fallback=args.length_fallback,
+        min_road_texture=args.min_road_texture, min_searched_fraction=args.min_searched_steps,
+        fallback=args.length_fallback,
     )
 
 

@@ -48,7 +48,8 @@ class LengthTrust:
     lengths times the depth scale) or "none" (always keep the road search, the check off)."""
 
     min_road_fraction: float = 0.05  # road pixels / image pixels of the searched targets
-    min_contrast: float = 0.45  # the road search's contrast (LengthSearch.contrast)
+    min_contrast: float = 0.45  # the road search's contrast (LengthSearch.contrast) ...
+    min_road_texture: float = 0.028  # ... and the road's grey-level steps: low texture needs both low
     min_searched_fraction: float = 0.5  # steps with a clear minimum / steps searched into
     fallback: str = "image"
 
@@ -57,7 +58,7 @@ class LengthTrust:
             raise MgdepthError(
                 f"length fallback {self.fallback!r} is unknown; choose one of {', '.join(LENGTH_FALLBACKS)}"
             )
-        for name in ("min_road_fraction", "min_contrast", "min_searched_fraction"):
+        for name in ("min_road_fraction", "min_contrast", "min_road_texture", "min_searched_fraction"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise MgdepthError(f"{name} must be a number >= 0, got {value!r}")
@@ -68,6 +69,7 @@ class LengthTrust:
         return {
             "min_road_fraction": self.min_road_fraction,
             "min_contrast": self.min_contrast,
+            "min_road_texture": self.min_road_texture,
             "min_searched_fraction": self.min_searched_fraction,
             "fallback": self.fallback,
         }
@@ -119,15 +121,30 @@ def judge_length_search(
         return LengthDecision("length-search", "the trust check is off (length fallback none)", figures)
     if not figures["steps_searched"]:
         return LengthDecision("depth-scale", "no step had road pixels to search against", figures)
-    rules = (
-        ("road_fraction", trust.min_road_fraction, "few road pixels"),
-        ("contrast", trust.min_contrast, "low road texture: the search's minimum is shallow"),
-        ("searched_fraction", trust.min_searched_fraction, "few steps with a clear minimum"),
-    )
-    for name, least, what in rules:
-        if figures[name] < least:
-            reason = f"{what} ({name} {figures[name]:.3g} < {least:g})"
-            return LengthDecision("depth-scale", reason, figures)
+    road = figures["road_fraction"]
+    if road < trust.min_road_fraction:
+        reason = f"few road pixels (road_fraction {road:.3g} < {trust.min_road_fraction:g})"
+        return LengthDecision("depth-scale", reason, figures)
+    # A shallow minimum alone also comes from little parallax (a slow start): the road's own texture
+    # must be low too, where it was measured.
+    texture = figures.get("road_texture")
+    if figures["contrast"] < trust.min_contrast and (texture is None or texture < trust.min_road_texture):
+        reason = (
+            f"low road texture: the search's minimum is shallow (contrast {figures['contrast']:.3g} < "
+            f"{trust.min_contrast:g})"
+        )
+        if texture is not None:
+            reason += (
+                f" and the road's grey-level steps small (road_texture {texture:.3g} < "
+                f"{trust.min_road_texture:g})"
+            )
+        return LengthDecision("depth-scale", reason, figures)
+    if figures["searched_fraction"] < trust.min_searched_fraction:
+        reason = (
+            f"few steps with a clear minimum (searched_fraction {figures['searched_fraction']:.3g} < "
+            f"{trust.min_searched_fraction:g})"
+        )
+        return LengthDecision("depth-scale", reason, figures)
     return LengthDecision("length-search", "the road search passed the trust check", figures)
 
 
