@@ -224,3 +224,26 @@ def test_the_trust_rules_and_their_reasons():
     for bad, match in bad_values:
         with pytest.raises(MgdepthError, match=match):
             LengthTrust(**bad)
+
+
+def test_the_printed_line_names_the_scale_source_and_why():
+    from mgdepth.commands.trajectory_metric import describe_lengths
+    from mgdepth.metric.trajectory import MetricTrajectory
+
+    def trajectory(**fields):
+        base = dict(poses=np.tile(np.eye(4), (3, 1, 1)), relative=np.tile(np.eye(4), (2, 1, 1)), scale=4.0,
+                    translation="sequence", length_factor=0.9, step_factors=np.array([0.9, np.nan]),
+                    camera_height=1.65)
+        return MetricTrajectory(**{**base, **fields})
+
+    kept = describe_lengths(trajectory(scale_source_reason="the road search passed the trust check"))
+    assert kept.startswith("scale source length-search: translation lengths x 0.9 against the road (1 of 2")
+    reason = "low road texture: the search's minimum is shallow (contrast 0.2 < 0.45)"
+    image = describe_lengths(trajectory(scale_source="depth-scale", scale_source_reason=reason,
+                                        depth_scale_lengths="image", applied_length_factor=1.05))
+    assert image.startswith("scale source depth-scale: translation lengths x 1.05 searched against the whole")
+    assert f"not trusted ({reason}; it gave x 0.9 from 1 of 2 steps)" in image
+    posenet = describe_lengths(trajectory(scale_source="depth-scale", scale_source_reason=reason,
+                                          depth_scale_lengths="posenet", length_factor=None))
+    assert posenet.startswith("scale source depth-scale: PoseNet's translation lengths")
+    assert "gave no length" in posenet
