@@ -82,6 +82,8 @@ def score(checkpoint: Path, data) -> dict:
         "metric_path_length": metric.get("path_length"),
         "path_length_true": metric.get("path_length_true"),
         "camera_height": metric.get("camera_height"),
+        "scale_source": metric.get("scale_source"),
+        "scale_source_reason": metric.get("scale_source_reason"),
         "length_ratio": metric.get("length_ratio"),
         "notes": ev.notes,
         "seconds": round(time.monotonic() - start, 1),
@@ -145,7 +147,7 @@ def print_table(results: dict) -> None:
         cells = [f"{_f(r[k]['abs_rel'])} / {_f(r[k]['objects'])}" if k in r else "" for k in
                  ["constant", "layout", *MODELS]]  # fmt: skip
         print(f"| {variant} | " + " | ".join(cells) + " |")
-    print("\n| variant, model | t_err (Sim(3)) | line | metric path / true (m) | metric t_err, none |")
+    print("\n| variant, model | t_err (Sim(3)) | line | metric path / true (m) (source) | t_err, none |")
     print("|---|---|---|---|---|")
     for variant, r in results.items():
         for key, label in MODELS.items():
@@ -153,6 +155,7 @@ def print_table(results: dict) -> None:
                 continue
             m = r[key]
             path = f"{_f(m['metric_path_length'], 1)} / {_f(m['path_length_true'], 1)}"
+            path += f" ({m.get('scale_source')})"
             print(f"| {variant}, {label} | {_f(m['t_err'], 2)} | {_f(r['straight']['t_err'], 2)} | {path} | "
                   f"{_f(m['metric_t_err_none'], 2)} |")  # fmt: skip
 
