@@ -537,7 +537,8 @@ def test_fine_tuning_validates_the_start_so_best_is_never_worse(tmp_path):
     cfg = tiny_config(epochs=1, epoch_size=2, num_scales=1, max_steps=2)
     train, val = datasets(data, cfg)
     start = run_training(cfg, tmp_path / "start", train, val, progress_bar=False)
-    frozen = cfg.__class__(**{**cfg.to_dict(), "lr": 0.0, "disc_lr": 0.0})  # fine-tuning cannot improve
+    # fine-tuning cannot improve: the config's lr 0 (finetune_lr=config), no warm-up
+    frozen = cfg.__class__(**{**cfg.to_dict(), "lr": 0.0, "disc_lr": 0.0, "finetune_lr": "config"})
     tuned = run_training(frozen, tmp_path / "tuned", train, val, init_from=start.last, progress_bar=False)
     lines = [json.loads(x) for x in (tmp_path / "tuned" / "metrics.jsonl").read_text().splitlines()]
     assert [x["step"] for x in lines if x["split"] == "val"] == [0, 2]

@@ -11,8 +11,10 @@ import json
 
 from mgdepth.checkpoint import (
     Progress,
+    ended_learning_rates,
     load_networks,
     read_manifest,
+    read_weights,
     resolve_checkpoint,
     save_checkpoint,
 )
@@ -29,8 +31,10 @@ def main() -> None:
     for module in nets.modules().values():
         module.half()  # integer buffers (BatchNorm counters) stay int64; loading casts back to float32
     progress = Progress(step=int(manifest["step"]), epoch=int(manifest["epoch"]))
-    out = save_checkpoint(args.dest, nets, cfg, progress, train_state=None)
-    print(json.dumps({"source": str(source), "dest": str(out), "step": progress.step}))
+    # The lr its run ended with, recorded so that a fine-tune of the shipped model starts there.
+    rates, _ = ended_learning_rates(read_weights(source)[1], cfg)
+    out = save_checkpoint(args.dest, nets, cfg, progress, train_state=None, rates=rates)
+    print(json.dumps({"source": str(source), "dest": str(out), "step": progress.step, "lr": rates.lr}))
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 MASK_PROCESSING = ("none", "float", "boolean")
 DEVICE_PATTERN = re.compile(r"auto|cpu|mps|cuda(:[0-9]{1,3})?")
+FINETUNE_LR_MODES = ("auto", "config")  # or a number: finetune_lr_value
 
 
 def key(
@@ -241,6 +242,24 @@ class Config:
         "with fresh optimisers); 0 = off (paper)", resume_safe=True,
         variant="fine-tuning with fresh optimisers; not measured",
     )
+    # ---- fine-tuning (mgdepth train --init-from, the demo): where a trained model's lr starts
+    finetune_lr: str = key(
+        "auto", "lr of a fine-tune (--init-from): auto = the lr the checkpoint's run ended with (recorded "
+        "in it, else derived from its config and step; a converted peer model: its published fine-tuning "
+        "lr and schedule), constant | config = this config's lr and lr_drop_step | a number (constant)",
+        resume_safe=True,
+        variant="fine-tuning where the model is; docs/experiments/demo_finetune.md",
+    )
+    finetune_warmup_steps: int = key(
+        100, "a fine-tune's warm-up: both learning rates rise linearly over this many steps (its Adam "
+        "moments start at zero); it replaces lr_warmup_steps there; 0 = none", resume_safe=True,
+        variant="fine-tuning with fresh Adam moments; docs/experiments/demo_finetune.md",
+    )
+    finetune_optimizer_state: bool = key(
+        False, "a fine-tune also loads the checkpoint's Adam state (moments and step counts) when it has "
+        "one (a run's checkpoint; packaged and converted models keep weights only)", resume_safe=True,
+        variant="not measured",
+    )
     adam_beta1: float = key(0.9, "Adam beta1")
     adam_beta2: float = key(0.999, "Adam beta2")
     weight_decay: float = key(0.0, "Adam weight decay")
@@ -301,6 +320,8 @@ class Config:
         ):
             need(getattr(self, key) >= 0 and getattr(self, key) == getattr(self, key), key, "must be >= 0")
         need(0.0 < self.lr_drop_factor <= 1.0, "lr_drop_factor", "must be in (0, 1]")
+        need(finetune_lr_value(self.finetune_lr) is not None or self.finetune_lr in FINETUNE_LR_MODES,
+             "finetune_lr", "choose auto, config or a learning rate > 0 (e.g. 5e-5)")
         for key in ("alpha3", "alpha4", "theta"):
             need(0.0 <= getattr(self, key) <= 1.0, key, "must be in [0, 1]")
         for key in ("adam_beta1", "adam_beta2"):
@@ -326,6 +347,7 @@ class Config:
             "max_bad_steps",
             "lr_drop_step",
             "lr_warmup_steps",
+            "finetune_warmup_steps",
             "log_every",
             "image_log_every",
         ):
@@ -389,6 +411,25 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def finetune_lr_value(text: str) -> float | None:
+    """``finetune_lr`` as a learning rate when it is one (a finite number > 0), else None."""
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and value > 0 else None
+
+
+def learning_rates(cfg: Config, step: int) -> tuple[float, float]:
+    """(generator, discriminator) learning rate for the step that follows ``step`` steps: constant as in
+    the paper, or multiplied by ``lr_drop_factor`` from ``lr_drop_step`` on (one step drop, not in the
+    paper: docs/method.md), and ramped up linearly over the first ``lr_warmup_steps`` (not in the paper)."""
+    factor = cfg.lr_drop_factor if cfg.lr_drop_step and step >= cfg.lr_drop_step else 1.0
+    if cfg.lr_warmup_steps and step < cfg.lr_warmup_steps:
+        factor *= (step + 1) / cfg.lr_warmup_steps
+    return cfg.lr * factor, cfg.disc_lr * factor
 
 
 def choice_rule(choices: tuple) -> str:
@@ -576,6 +617,8 @@ def _coerce(key: str, raw: Any, typ: type) -> Any:
             return text
         except ValueError:
             raise MgdepthError(f"config key {key!r}: cannot read {shown(raw)} as {typ.__name__}.") from None
+    if typ is str and isinstance(raw, int | float) and not isinstance(raw, bool):
+        return _coerce(key, repr(raw), str)  # finetune_lr: 0.0001 in a YAML file is a float there
     if typ is float and isinstance(raw, int) and not isinstance(raw, bool):
         try:
             return float(raw)
@@ -678,6 +721,8 @@ __all__ = [
     "PRESETS",
     "TABLE1_PRESETS",
     "apply_overrides",
+    "finetune_lr_value",
+    "learning_rates",
     "load_config_file",
     "parse_overrides",
     "preset",

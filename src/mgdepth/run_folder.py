@@ -103,13 +103,18 @@ def holds_run(run_dir: Path) -> bool:
     return (run_dir / CHECKPOINTS_DIR).is_dir() or (run_dir / METRICS_FILE).exists()
 
 
+def write_config(run_dir: Path, cfg) -> None:
+    """``config.yaml``: the run's resolved config (a fine-tune's learning rates once chosen)."""
+    atomic_write_text(run_dir / CONFIG_FILE, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+
+
 def write_run_files(
     run_dir: Path, cfg, command: str, data: dict[str, Any], append_command: bool = True
 ) -> None:
     """``config.yaml``, ``command.txt`` (the command appended to the earlier ones, or alone) and
     ``run.json`` (``data``: :meth:`DataSource.to_json`)."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / CONFIG_FILE, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    write_config(run_dir, cfg)
     path = run_dir / COMMAND_FILE
     # Guarded (regular file, size cap): a command.txt that is a FIFO or /dev/zero link would hang here.
     history = read_regular_text(path, "command history") if append_command and path.is_file() else ""

@@ -3,7 +3,8 @@
 A checkpoint is a folder::
 
     model.safetensors    every tensor of every network, keys "depth.*", "pose.*", "disc.*";
-                         metadata: format, version, config (JSON), architecture, step, epoch
+                         metadata: format, version, config (JSON), architecture, step, epoch,
+                         lr and disc_lr (the learning rates of the last step: a fine-tune's start)
     training_state.pt    optimiser/scaler states, RNG states, step, epoch, position in the epoch,
                          best metric, bad-step count; plain containers and tensors only, read with
                          torch.load(weights_only=True)
@@ -40,14 +41,17 @@ from mgdepth.checkpoint.files import (
 )
 from mgdepth.checkpoint.load import (
     config_from_metadata,
+    ended_learning_rates,
     load_networks,
     load_training_state,
     load_weights,
     progress_from_state,
     read_config,
     read_weights,
+    recorded_learning_rates,
 )
 from mgdepth.checkpoint.save import (
+    LearningRates,
     Progress,
     architecture_string,
     capture_rng_state,
@@ -68,10 +72,12 @@ __all__ = [
     "MODULE_NAMES",
     "STATE_FILE",
     "WEIGHTS_FILE",
+    "LearningRates",
     "Progress",
     "architecture_string",
     "capture_rng_state",
     "config_from_metadata",
+    "ended_learning_rates",
     "copy_checkpoint",
     "kept_checkpoints",
     "kept_name",
@@ -83,6 +89,7 @@ __all__ = [
     "read_config",
     "read_manifest",
     "read_weights",
+    "recorded_learning_rates",
     "recover_checkpoints",
     "resolve_checkpoint",
     "restore_rng_state",

@@ -4,6 +4,7 @@ and loaded from it, and the training state of a resume (see :mod:`mgdepth.checkp
 from __future__ import annotations
 
 import json
+import math
 import pickle
 from dataclasses import fields
 from pathlib import Path
@@ -22,8 +23,8 @@ from mgdepth.checkpoint.files import (
     _weights_path,
     resolve_checkpoint,
 )
-from mgdepth.checkpoint.save import Progress, architecture_string
-from mgdepth.config import Config, apply_overrides
+from mgdepth.checkpoint.save import LearningRates, Progress, architecture_string
+from mgdepth.config import Config, apply_overrides, learning_rates
 from mgdepth.errors import MgdepthError
 from mgdepth.networks import build_networks
 
@@ -75,6 +76,35 @@ def config_from_metadata(metadata: dict[str, str], source: str) -> Config:
     # Checkpoints from before depth_decoder existed all have SC-SfMLearner's decoder.
     values.setdefault("depth_decoder", "sc-sfmlearner")
     return apply_overrides(Config(), values, source=f"the config stored in {source}").validate()
+
+
+def _positive(text: str | None) -> float | None:
+    try:
+        value = float(text) if text is not None else math.nan
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and value > 0 else None
+
+
+def recorded_learning_rates(metadata: dict[str, str]) -> LearningRates | None:
+    """The learning rates a checkpoint records for its last step (metadata ``lr``, ``disc_lr``), or None
+    for one written before they were recorded (or holding no valid number)."""
+    lr = _positive(metadata.get("lr"))
+    return None if lr is None else LearningRates(lr, _positive(metadata.get("disc_lr")))
+
+
+def ended_learning_rates(metadata: dict[str, str], cfg: Config) -> tuple[LearningRates, bool]:
+    """(the learning rates the checkpoint's run ended with, whether recorded): the recorded ones, else
+    those of its config's schedule at its last step (``step`` - 1; the config's lr at step 0)."""
+    recorded = recorded_learning_rates(metadata)
+    if recorded is not None:
+        return recorded, True
+    try:
+        step = max(int(metadata.get("step", "0")), 0)
+    except ValueError:
+        step = 0
+    lr, disc_lr = learning_rates(cfg, step - 1) if step > 0 else (cfg.lr, cfg.disc_lr)
+    return LearningRates(lr, disc_lr if cfg.use_gan else None), False
 
 
 def read_config(path: str | Path) -> Config:

@@ -48,6 +48,15 @@ class Progress:
     elapsed_s: float = 0.0
 
 
+@dataclass(frozen=True)
+class LearningRates:
+    """The effective learning rates of a checkpoint's last step (after the drop and the warm-up):
+    where its run ended, and so where a fine-tune of it starts. ``disc_lr`` is None without a
+    discriminator."""
+    lr: float
+    disc_lr: float | None = None
+
+
 def architecture_string(nets, cfg: Config) -> str:
     classes = " ".join(f"{name}={type(m).__name__}" for name, m in nets.modules().items())
     keys = " ".join(f"{k}={getattr(cfg, k)}" for k in architecture_keys())
@@ -139,6 +148,7 @@ def _fsync_dir(path: Path) -> None:
 def _write_folder(
     tmp: Path, nets, cfg: Config, progress: Progress, train_state: dict[str, Any] | None,
     origin: dict[str, Any] | None = None, networks: list[str] | None = None,
+    rates: LearningRates | None = None,
 ) -> None:
 
     tmp.mkdir(parents=True)
@@ -154,6 +164,10 @@ def _write_folder(
         metadata["origin"] = json.dumps(origin, sort_keys=True)
     if networks is not None:  # only these networks are stored (a peer file may hold the DepthNet only)
         metadata["networks"] = ",".join(networks)
+    if rates is not None:  # where a fine-tune of this checkpoint starts (finetune_lr=auto)
+        metadata["lr"] = repr(rates.lr)
+        if rates.disc_lr is not None:
+            metadata["disc_lr"] = repr(rates.disc_lr)
     tensors = _state_tensors(nets, networks)
     safetensors.torch.save_file(tensors, str(tmp / WEIGHTS_FILE), metadata=metadata)
     files = [WEIGHTS_FILE]
@@ -224,13 +238,16 @@ def save_checkpoint(
     train_state: dict[str, Any] | None = None,
     origin: dict[str, Any] | None = None,
     networks: list[str] | None = None,
+    rates: LearningRates | None = None,
 ) -> Path:
     """Write a checkpoint folder atomically (see the module docstring). ``train_state`` holds
     ``optimizers``, ``schedulers``, ``scaler`` and ``rng``; None writes weights only. ``origin`` records a
-    converted peer model's provenance; ``networks`` limits the stored networks (default all). A failed
+    converted peer model's provenance; ``networks`` limits the stored networks (default all); ``rates``
+    records the learning rates the run ended with (metadata ``lr``, ``disc_lr``). A failed
     write (disk full, permissions) raises :class:`MgdepthError` and leaves the previous folder in place."""
     return _publish(
-        Path(folder), lambda tmp: _write_folder(tmp, nets, cfg, progress, train_state, origin, networks)
+        Path(folder),
+        lambda tmp: _write_folder(tmp, nets, cfg, progress, train_state, origin, networks, rates),
     )
 
 

@@ -32,6 +32,7 @@ from mgdepth.evaluation.depth import METRIC_KEYS
 from mgdepth.networks import build_networks
 from mgdepth.networks.depth import resolve_decoder
 from mgdepth.peers.imagenet import init_encoders
+from mgdepth.run_folder import CONFIG_FILE, write_config
 from mgdepth.train import ddp
 from mgdepth.train.batches import (
     EpochBatchSampler,
@@ -40,6 +41,7 @@ from mgdepth.train.batches import (
     to_device,
     validation_batches,
 )
+from mgdepth.train.finetune import load_optimizer_state, plan_finetune
 from mgdepth.train.logging import RunLogger, training_images
 from mgdepth.train.step import (
     Precision,
@@ -195,6 +197,11 @@ class _Run:
             "world_size": self.ctx.world_size,
         }
 
+    def learning_rates(self) -> ckpt.LearningRates:
+        """The optimisers' learning rates: those of the last step taken (the start's before the first)."""
+        disc = self.opts.disc.param_groups[0]["lr"] if self.opts.disc is not None else None
+        return ckpt.LearningRates(self.opts.gen.param_groups[0]["lr"], disc)
+
     def save(self, names: list[str]) -> None:
         """Called on every rank: RNG states are gathered, rank 0 writes, everyone learns the outcome."""
         self.progress.elapsed_s = self.logger.elapsed()
@@ -204,7 +211,8 @@ class _Run:
             state = {**self.train_state(), "rng": rng}
             try:
                 first = ckpt.save_checkpoint(
-                    self.checkpoints / names[0], self.nets, self.cfg, self.progress, state
+                    self.checkpoints / names[0], self.nets, self.cfg, self.progress, state,
+                    rates=self.learning_rates(),
                 )
                 for name in names[1:]:  # best = the last just written
                     ckpt.copy_checkpoint(first, self.checkpoints / name)
@@ -299,11 +307,22 @@ def _check_architecture(cfg: Config, stored: Config, modules: list[str], source:
     )
 
 
-def _init_weights(nets, cfg: Config, init_from, modules: list[str] | None, ctx: ddp.DistContext) -> None:
+@dataclass
+class _Finetune:
+    """What ``--init-from`` loaded and where its fine-tune starts (:func:`_plan_finetune`)."""
+
+    source: Path
+    metadata: dict[str, str]
+    modules: list[str]
+    optimizer_state: Path | None = None
+
+
+def _init_weights(nets, cfg: Config, init_from, modules: list[str] | None, ctx: ddp.DistContext):
     """``--init-from``: the named networks, or every network both the checkpoint and the model have.
     The checkpoint's config must agree with ``cfg`` on what those networks compute
     (:func:`_check_architecture`); a pose network stored without its MaskNet (a converted peer model)
-    gives its encoder and pose decoder, and the MaskNet starts fresh."""
+    gives its encoder and pose decoder, and the MaskNet starts fresh. Returns (the checkpoint, its
+    weights' metadata, the networks loaded)."""
     source = ckpt.resolve_checkpoint(init_from)
     tensors, metadata = ckpt.read_weights(source)
     stored = {key.split(".", 1)[0] for key in tensors}
@@ -332,6 +351,20 @@ def _init_weights(nets, cfg: Config, init_from, modules: list[str] | None, ctx: 
         for note in notes:
             print(note, file=sys.stderr)
         print(f"initialised {', '.join(modules)} from {source}", file=sys.stderr)
+    return _Finetune(source, metadata, modules)
+
+
+def _plan_finetune(cfg: Config, run_dir: Path, finetune: _Finetune, total: int, ctx) -> Config:
+    """The fine-tune's learning rates, warm-up and Adam state (:mod:`mgdepth.train.finetune`), said in the
+    log; the run folder's config.yaml gets them too, as its checkpoints do."""
+    plan = plan_finetune(cfg, finetune.source, finetune.metadata, total)
+    finetune.optimizer_state = plan.optimizer_state
+    if ctx.is_main:
+        for line in plan.lines:
+            print(line, file=sys.stderr)
+        if (run_dir / CONFIG_FILE).is_file():
+            write_config(run_dir, plan.cfg)
+    return plan.cfg
 
 
 def _warn_slow_bf16(cfg: Config, device: torch.device) -> None:
@@ -362,7 +395,8 @@ def run_training(
     on ``val_set`` each epoch, writing checkpoints and logs into ``run_dir``.
 
     ``resume`` continues from ``run_dir/checkpoints/last`` (if there is one); ``init_from`` starts from
-    another checkpoint's weights (``init_modules`` of them, default all) with fresh optimisers.
+    another checkpoint's weights (``init_modules`` of them, default all): a fine-tune, whose learning
+    rates, warm-up and Adam state the ``finetune_*`` keys choose (:mod:`mgdepth.train.finetune`).
     ``deadline`` (a :func:`time.monotonic` time) ends the run after the step that reaches it, saving
     ``last`` as ``max_steps`` does (stop reason ``deadline``): a wall-clock budget (``mgdepth demo``)."""
     run_dir = Path(run_dir)
@@ -372,7 +406,7 @@ def run_training(
     with determinism(cfg):
         seed_everything(cfg.seed + ctx.rank)
         nets = build_networks(cfg)
-        start = None
+        start, finetune = None, None
         if resume:
             if ctx.is_main:
                 ckpt.recover_checkpoints(checkpoints)
@@ -383,17 +417,21 @@ def run_training(
                 if ctx.is_main:
                     print(line, file=sys.stderr)
             if init_from is not None:
-                _init_weights(nets, cfg, init_from, init_modules, ctx)
+                finetune = _init_weights(nets, cfg, init_from, init_modules, ctx)
+        spe = steps_per_epoch(len(train_set), cfg, ctx.world_size)
+        total = cfg.epochs * spe if not cfg.max_steps else min(cfg.epochs * spe, cfg.max_steps)
+        if finetune is not None:
+            cfg = _plan_finetune(cfg, run_dir, finetune, total, ctx)
         nets.to(device)
         opts = make_optimizers(nets, cfg)
+        if finetune is not None and finetune.optimizer_state is not None:
+            load_optimizer_state(opts, cfg, finetune.optimizer_state, finetune.modules, list(nets.modules()))
         precision = Precision.create(device, cfg.amp)
         if ctx.is_main:
             _warn_slow_bf16(cfg, device)
         progress, rng_states = ckpt.Progress(), None
         if start is not None:
             progress, rng_states = _restore(start, nets, opts, precision, cfg)
-        spe = steps_per_epoch(len(train_set), cfg, ctx.world_size)
-        total = cfg.epochs * spe if not cfg.max_steps else min(cfg.epochs * spe, cfg.max_steps)
         logger = RunLogger(
             run_dir, ctx.is_main, progress.step, total, progress.elapsed_s, progress=progress_bar
         )

@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from mgdepth import losses
-from mgdepth.config import Config
+from mgdepth.config import Config, learning_rates
 from mgdepth.data.classes import CLASS_GROUPS
 from mgdepth.evaluation.depth import METRIC_KEYS, evaluate_depth_pair
 from mgdepth.evaluation.depth_classes import evaluate_depth_by_class
@@ -62,16 +62,6 @@ def make_optimizers(nets, cfg: Config) -> Optimizers:
     gen = _adam(nets.generator_parameters(), cfg.lr, cfg)
     disc = None if nets.disc is None else _adam(nets.disc.parameters(), cfg.disc_lr, cfg)
     return Optimizers(gen=gen, disc=disc)
-
-
-def learning_rates(cfg: Config, step: int) -> tuple[float, float]:
-    """(generator, discriminator) learning rate for the step that follows ``step`` steps: constant as in
-    the paper, or multiplied by ``lr_drop_factor`` from ``lr_drop_step`` on (one step drop, not in the
-    paper: docs/method.md), and ramped up linearly over the first ``lr_warmup_steps`` (not in the paper)."""
-    factor = cfg.lr_drop_factor if cfg.lr_drop_step and step >= cfg.lr_drop_step else 1.0
-    if cfg.lr_warmup_steps and step < cfg.lr_warmup_steps:
-        factor *= (step + 1) / cfg.lr_warmup_steps
-    return cfg.lr * factor, cfg.disc_lr * factor
 
 
 def set_learning_rates(opts: Optimizers, cfg: Config, step: int) -> None:
