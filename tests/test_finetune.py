@@ -158,3 +158,12 @@ def test_a_fine_tune_records_its_lr_warms_up_and_continues_adams_state(tmp_path,
     assert {float(s["step"]) for s in adam.values()} == {7.0}  # 5 steps of the start + 2 of the fine-tune
     with pytest.raises(MgdepthError, match="belongs to all of its networks"):  # --init-modules depth
         load_optimizer_state(None, cfg, start, ["depth"], ["depth", "pose"])
+
+
+def test_step_gated_switches_count_on_from_the_checkpoints_step():
+    stored = resolve_config(SHIPPED_RUN)  # the auto-mask joins at step 1,000 of a run from scratch
+    shipped = plan(["gan_warmup_steps=6500"], metadata(stored, 6000))
+    assert (shipped.cfg.auto_mask_from_step, shipped.cfg.gan_warmup_steps) == (0, 500)
+    assert "auto_mask_from_step 1000 -> 0, gan_warmup_steps 6500 -> 500" in shipped.lines[3]
+    early = plan([], metadata(stored, 0))  # a model at step 0 (a converted peer) starts its schedule
+    assert early.cfg.auto_mask_from_step == 1000 and len(early.lines) == 3

@@ -37,7 +37,34 @@ def plan_finetune(cfg: Config, source: Path, metadata: dict[str, str], total_ste
     changes["lr_warmup_steps"] = cfg.finetune_warmup_steps
     state, state_line = _optimizer_state(cfg, source)
     lines = [lr_line, _warmup_line(cfg.finetune_warmup_steps, state is not None), state_line]
-    return FinetunePlan(dataclasses.replace(cfg, **changes).validate(), lines, state)
+    carried, carried_line = _switches_carried(cfg, _step(metadata))
+    if carried_line:
+        lines.append(carried_line)
+    return FinetunePlan(dataclasses.replace(cfg, **changes, **carried).validate(), lines, state)
+
+
+# Switches that join after a number of steps of a run from scratch (monodepth2's auto-mask, the
+# discriminator): a model trained past them was trained with them on, and loses what it learnt with
+# them if a fine-tune trains without them first (docs/experiments/demo_finetune.md).
+_STEP_GATED = ("auto_mask_from_step", "gan_warmup_steps")
+
+
+def _switches_carried(cfg: Config, checkpoint_step: int) -> tuple[dict, str]:
+    """The step-gated switches counted on from the checkpoint's step: (changes, log line or "")."""
+    changes = {k: max(0, getattr(cfg, k) - checkpoint_step) for k in _STEP_GATED
+               if getattr(cfg, k) and checkpoint_step}
+    if not changes:
+        return {}, ""
+    said = ", ".join(f"{k} {getattr(cfg, k)} -> {v}" for k, v in changes.items())
+    return changes, (f"{said}: counted on from the checkpoint's step {checkpoint_step} (its model was "
+                     "trained with them on)")
+
+
+def _step(metadata: dict[str, str]) -> int:
+    try:
+        return max(int(metadata.get("step", "0")), 0)
+    except ValueError:
+        return 0
 
 
 def _learning_rates(cfg: Config, source: Path, metadata: dict[str, str], total_steps: int):
