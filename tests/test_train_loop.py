@@ -357,6 +357,7 @@ def test_cli_run_folder_resume_and_init_from(tmp_path, capsys):
         "num_scales=2",
         "disc_base_channels=4",
         "lr=0",
+        "finetune_lr=config",  # the config's lr 0, not the run's last one
     ]
     # All networks from a checkpoint of another architecture: refused, naming the differing key.
     capsys.readouterr()

@@ -239,7 +239,7 @@ class Config:
     )
     lr_warmup_steps: int = key(
         0, "not in the paper: both learning rates rise linearly from 0 over this many steps (fine-tuning "
-        "with fresh optimisers); 0 = off (paper)", resume_safe=True,
+        "with fresh optimisers; a fine-tune uses finetune_warmup_steps); 0 = off (paper)", resume_safe=True,
         variant="fine-tuning with fresh optimisers; not measured",
     )
     # ---- fine-tuning (mgdepth train --init-from, the demo): where a trained model's lr starts

@@ -3,9 +3,10 @@
 Stages, all inside one wall-clock budget (default 10 minutes on a 2-core CPU):
 
 1. render a small prepared dataset (train/val/test scenes) of world seeds no training run has seen;
-2. fine-tune the shipped model on it through :func:`mgdepth.train.loop.run_training` (fresh optimisers,
-   as ``mgdepth train --init-from``), or train a new model with ``from_scratch``, until the budget minus
-   the evaluation's share is spent (the loop's ``deadline``);
+2. fine-tune the shipped model on it through :func:`mgdepth.train.loop.run_training` (as ``mgdepth train
+   --init-from``: at the lr its run ended with, after a warm-up, :mod:`mgdepth.train.finetune`), or train
+   a new model with ``from_scratch``, until the budget minus the evaluation's share is spent (the loop's
+   ``deadline``);
 3. evaluate depth on the held-out test frames and the full trajectory of the test sequence, beside the
    baselines of :mod:`mgdepth.evaluation.baselines`;
 4. write the run folder (config, checkpoints, metrics.jsonl, TensorBoard events) plus ``report.html``

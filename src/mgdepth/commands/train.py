@@ -65,8 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(
             "--init-from",
             metavar="CKPT",
-            help="start from the weights of a checkpoint or run folder, with fresh optimisers "
-            "(e.g. Cityscapes pre-training, then KITTI fine-tuning)",
+            help="fine-tune the weights of a checkpoint or run folder (e.g. Cityscapes pre-training, then "
+            "KITTI fine-tuning), by default at the lr its run ended with after a warm-up: keys finetune_lr, "
+            "finetune_warmup_steps, finetune_optimizer_state (docs/training.md)",
         ),
         INPUT_ANY, max_bytes=MAX_MODEL_BYTES, fmt="safetensors",
     )
