@@ -90,7 +90,7 @@ def test_a_given_lr_wins_and_config_keeps_the_configs_schedule():
             resolve_config("shipped", [f"finetune_lr={bad}"])
 
 
-def test_the_warm_up_and_frozen_batchnorm_apply_to_a_fine_tune_and_can_be_turned_off():
+def test_the_warm_up_applies_to_a_fine_tune_and_can_be_turned_off():
     meta = metadata(resolve_config(SHIPPED_RUN), 6000)
     warm = plan(["lr_warmup_steps=7"], meta)  # a fine-tune's warm-up is finetune_warmup_steps (100)
     assert warm.cfg.lr_warmup_steps == 100
@@ -98,8 +98,6 @@ def test_the_warm_up_and_frozen_batchnorm_apply_to_a_fine_tune_and_can_be_turned
     assert learning_rates(warm.cfg, 49)[0] == pytest.approx(5e-5 / 2)
     assert learning_rates(warm.cfg, 100)[0] == pytest.approx(5e-5)
     assert "finetune_warmup_steps=100" in warm.lines[1] and "moments start at zero" in warm.lines[1]
-    assert warm.cfg.batchnorm == "frozen"
-    assert plan(["finetune_batchnorm=update"], meta).cfg.batchnorm == "update"
     cold = plan(["finetune_warmup_steps=0"], meta)
     assert cold.cfg.lr_warmup_steps == 0 and learning_rates(cold.cfg, 0)[0] == pytest.approx(5e-5)
 
@@ -139,8 +137,7 @@ def trained_start(folder: Path, cfg, lr: float, steps: int) -> Path:
 
 def test_a_fine_tune_records_its_lr_warms_up_and_continues_adams_state(tmp_path, capsys):
     """End to end on the tiny world: the fine-tune runs at the start's recorded lr after its warm-up,
-    with the start's Adam step counts continued and its BatchNorm statistics kept, and records the lr of
-    its own last step."""
+    with the start's Adam step counts continued, and records the lr of its own last step."""
     from mgdepth.checkpoint import load_training_state, read_weights
     from mgdepth.data.prepared import SnippetDataset
     from mgdepth.train.finetune import load_optimizer_state
@@ -157,9 +154,6 @@ def test_a_fine_tune_records_its_lr_warms_up_and_continues_adams_state(tmp_path,
     lines = [json.loads(x) for x in (tmp_path / "tuned" / "metrics.jsonl").read_text().splitlines()]
     assert [x["lr"] for x in lines if x["split"] == "train"] == pytest.approx([1.5e-5, 3e-5])
     assert float(read_weights(tuned.last)[1]["lr"]) == pytest.approx(3e-5)
-    before, after = read_weights(start)[0], read_weights(tuned.last)[0]
-    frozen = [k for k in before if k.endswith(("running_mean", "running_var"))]
-    assert frozen and all(torch.equal(before[k], after[k]) for k in frozen)  # finetune_batchnorm=frozen
     adam = load_training_state(tuned.last)["optimizers"]["gen"]["state"]
     assert {float(s["step"]) for s in adam.values()} == {7.0}  # 5 steps of the start + 2 of the fine-tune
     with pytest.raises(MgdepthError, match="belongs to all of its networks"):  # --init-modules depth
