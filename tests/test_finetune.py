@@ -164,6 +164,6 @@ def test_step_gated_switches_count_on_from_the_checkpoints_step():
     stored = resolve_config(SHIPPED_RUN)  # the auto-mask joins at step 1,000 of a run from scratch
     shipped = plan(["gan_warmup_steps=6500"], metadata(stored, 6000))
     assert (shipped.cfg.auto_mask_from_step, shipped.cfg.gan_warmup_steps) == (0, 500)
-    assert "auto_mask_from_step 1000 -> 0, gan_warmup_steps 6500 -> 500" in shipped.lines[4]
+    assert "auto_mask_from_step 1000 -> 0, gan_warmup_steps 6500 -> 500" in shipped.lines[3]
     early = plan([], metadata(stored, 0))  # a model at step 0 (a converted peer) starts its schedule
-    assert early.cfg.auto_mask_from_step == 1000 and len(early.lines) == 4
+    assert early.cfg.auto_mask_from_step == 1000 and len(early.lines) == 3

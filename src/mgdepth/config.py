@@ -255,17 +255,6 @@ class Config:
         "moments start at zero); it replaces lr_warmup_steps there; 0 = none", resume_safe=True,
         variant="fine-tuning with fresh Adam moments; docs/experiments/demo_finetune.md",
     )
-    finetune_batchnorm: str = key(
-        "frozen", "a fine-tune's batchnorm (frozen: its BatchNorm layers normalise with the checkpoint's "
-        "statistics and keep them | update)", choices=("frozen", "update"), resume_safe=True,
-        variant="fine-tuning on a few scenes; docs/experiments/demo_finetune.md",
-    )
-    batchnorm: str = key(
-        "update", "BatchNorm while training: update (batch statistics, running statistics follow them: "
-        "the paper) | frozen (the stored statistics normalise and stay; a fine-tune's default)",
-        choices=("update", "frozen"),
-        variant="fine-tuning on a few scenes; docs/experiments/demo_finetune.md",
-    )
     finetune_optimizer_state: bool = key(
         False, "a fine-tune also loads the checkpoint's Adam state (moments and step counts) when it has "
         "one (a run's checkpoint; packaged and converted models keep weights only)", resume_safe=True,

@@ -34,10 +34,9 @@ class FinetunePlan:
 def plan_finetune(cfg: Config, source: Path, metadata: dict[str, str], total_steps: int) -> FinetunePlan:
     """The fine-tune of ``source`` (its weights' ``metadata``) by ``cfg`` over ``total_steps`` steps."""
     changes, lr_line = _learning_rates(cfg, source, metadata, total_steps)
-    changes.update(lr_warmup_steps=cfg.finetune_warmup_steps, batchnorm=cfg.finetune_batchnorm)
+    changes["lr_warmup_steps"] = cfg.finetune_warmup_steps
     state, state_line = _optimizer_state(cfg, source)
-    lines = [lr_line, _warmup_line(cfg.finetune_warmup_steps, state is not None), state_line,
-             _batchnorm_line(cfg.finetune_batchnorm)]
+    lines = [lr_line, _warmup_line(cfg.finetune_warmup_steps, state is not None), state_line]
     carried, carried_line = _switches_carried(cfg, _step(metadata))
     if carried_line:
         lines.append(carried_line)
@@ -146,13 +145,6 @@ def _warmup_line(steps: int, moments_loaded: bool) -> str:
     why = "kept although Adam's moments are loaded" if moments_loaded else "Adam's moments start at zero"
     return (f"finetune_warmup_steps={steps}: both learning rates rise linearly over the first {steps} steps "
             f"({why})")
-
-
-def _batchnorm_line(mode: str) -> str:
-    if mode == "frozen":
-        return ("finetune_batchnorm=frozen: BatchNorm normalises with the checkpoint's statistics and keeps "
-                "them (a few scenes' batches would drag them)")
-    return "finetune_batchnorm=update: BatchNorm's statistics follow the fine-tune's batches"
 
 
 def _optimizer_state(cfg: Config, source: Path) -> tuple[Path | None, str]:

@@ -460,16 +460,6 @@ def _update_generator(nets, opts: Optimizers, precision: Precision, cfg: Config,
     return True
 
 
-def freeze_batchnorm(nets) -> None:
-    """Every BatchNorm layer in eval mode (``batchnorm=frozen``): it normalises with its stored running
-    statistics and keeps them; its scale and shift still train. A fine-tune on a few scenes otherwise
-    drags the statistics towards them (docs/experiments/demo_finetune.md)."""
-    for network in nets.modules().values():
-        for layer in network.modules():
-            if isinstance(layer, torch.nn.modules.batchnorm._BatchNorm):
-                layer.eval()
-
-
 def train_step(
     nets,
     opts: Optimizers,
@@ -482,8 +472,6 @@ def train_step(
     """One discriminator update followed by one generator update (Eq. (1))."""
     precision = precision or Precision()
     nets.train()
-    if cfg.batchnorm == "frozen":
-        freeze_batchnorm(nets)
     with precision.autocast():
         out = forward_generator(nets, batch, cfg, step)
     stats: dict[str, float] = {}
