@@ -167,3 +167,15 @@ def test_step_gated_switches_count_on_from_the_checkpoints_step():
     assert "auto_mask_from_step 1000 -> 0, gan_warmup_steps 6500 -> 500" in shipped.lines[3]
     early = plan([], metadata(stored, 0))  # a model at step 0 (a converted peer) starts its schedule
     assert early.cfg.auto_mask_from_step == 1000 and len(early.lines) == 3
+
+
+def test_the_demo_fine_tunes_the_shipped_model_at_its_own_lr(tmp_path):
+    from mgdepth.assets import shipped_checkpoint
+    from mgdepth.checkpoint import read_weights
+    from mgdepth.demo import FINETUNE_LR, DemoOptions, demo_config, starting_point
+
+    opts = DemoOptions(out=tmp_path / "demo")
+    source, base = starting_point(opts)
+    chosen = plan_finetune(demo_config(base, opts), source, read_weights(source)[1], 10**7)
+    assert source == shipped_checkpoint() and FINETUNE_LR == "1e-5"  # docs/experiments/demo_finetune.md
+    assert (chosen.cfg.lr, chosen.cfg.lr_warmup_steps, chosen.cfg.auto_mask_from_step) == (1e-5, 100, 0)

@@ -65,6 +65,10 @@ MIN_RESERVE_S = 30.0
 # 0.11 s a pair on one thread, the cost of ~12 pose-refinement steps (docs/performance.md).
 METRIC_SEARCH_STEPS = 12
 MAX_RESERVE_FRACTION = 0.25  # of the budget
+# The demo fine-tunes on 180 frames: at the lr the shipped run ended with (5e-5, finetune_lr=auto) its
+# validation abs rel rose after 100 steps (0.1665 -> 0.1674, 0.1338 -> 0.1411); at 1e-5 it fell (seed 0:
+# 0.1665 -> 0.1625), docs/experiments/demo_finetune.md.
+FINETUNE_LR = "1e-5"
 
 
 # --------------------------------------------------------------------------- progress
@@ -255,6 +259,7 @@ def demo_config(base, opts: DemoOptions):
         "device": opts.device,
         "num_workers": min(base.num_workers, 1),
         "compile": False,
+        "finetune_lr": FINETUNE_LR,
     }
     if opts.height is not None:
         overrides.update(height=opts.height, width=opts.width)
