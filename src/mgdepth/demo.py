@@ -66,8 +66,8 @@ MIN_RESERVE_S = 30.0
 METRIC_SEARCH_STEPS = 12
 MAX_RESERVE_FRACTION = 0.25  # of the budget
 # The demo fine-tunes on 180 frames: at the lr the shipped run ended with (5e-5, finetune_lr=auto) its
-# validation abs rel rose after 100 steps (0.1665 -> 0.1674, 0.1338 -> 0.1411); at 1e-5 it fell (seed 0:
-# 0.1665 -> 0.1625), docs/experiments/demo_finetune.md.
+# validation abs rel rose after 100 steps (seeds 0, 1: 0.1665 -> 0.1674, 0.1338 -> 0.1411); at 1e-5 less or
+# not at all (0.1665 -> 0.1625, 0.1338 -> 0.1374), docs/experiments/demo_finetune.md.
 FINETUNE_LR = "1e-5"
 
 
