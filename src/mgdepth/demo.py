@@ -3,9 +3,10 @@
 Stages, all inside one wall-clock budget (default 10 minutes on a 2-core CPU):
 
 1. render a small prepared dataset (train/val/test scenes) of world seeds no training run has seen;
-2. fine-tune the shipped model on it through :func:`mgdepth.train.loop.run_training` (fresh optimisers,
-   as ``mgdepth train --init-from``), or train a new model with ``from_scratch``, until the budget minus
-   the evaluation's share is spent (the loop's ``deadline``);
+2. fine-tune the shipped model on it through :func:`mgdepth.train.loop.run_training` (as ``mgdepth train
+   --init-from``: at the lr its run ended with, after a warm-up, :mod:`mgdepth.train.finetune`), or train
+   a new model with ``from_scratch``, until the budget minus the evaluation's share is spent (the loop's
+   ``deadline``);
 3. evaluate depth on the held-out test frames and the full trajectory of the test sequence, beside the
    baselines of :mod:`mgdepth.evaluation.baselines`;
 4. write the run folder (config, checkpoints, metrics.jsonl, TensorBoard events) plus ``report.html``
@@ -64,6 +65,10 @@ MIN_RESERVE_S = 30.0
 # 0.11 s a pair on one thread, the cost of ~12 pose-refinement steps (docs/performance.md).
 METRIC_SEARCH_STEPS = 12
 MAX_RESERVE_FRACTION = 0.25  # of the budget
+# The demo fine-tunes on 180 frames: at the lr the shipped run ended with (5e-5, finetune_lr=auto) its
+# validation abs rel rose after 100 steps (seeds 0, 1: 0.1665 -> 0.1674, 0.1338 -> 0.1411); at 1e-5 less or
+# not at all (0.1665 -> 0.1625, 0.1338 -> 0.1374), docs/experiments/demo_finetune.md.
+FINETUNE_LR = "1e-5"
 
 
 # --------------------------------------------------------------------------- progress
@@ -254,6 +259,7 @@ def demo_config(base, opts: DemoOptions):
         "device": opts.device,
         "num_workers": min(base.num_workers, 1),
         "compile": False,
+        "finetune_lr": FINETUNE_LR,
     }
     if opts.height is not None:
         overrides.update(height=opts.height, width=opts.width)
