@@ -302,7 +302,7 @@ def test_mgdepth_train_fine_tunes_a_converted_model(converted, torchvision_files
     # 64x64: reflection padding needs the 1/32 map to be 2x2 at least
     base = ["train", "--config", "bmp", "--data", str(data), "--no-progress", "--init-from", str(converted),
             *tiny_train_args(), "height=64", "width=64", "epochs=1", "epoch_size=2", "lr=0",
-            "disc_lr=0"]  # fmt: skip
+            "disc_lr=0", "finetune_lr=config"]  # fmt: skip (lr 0 as configured: the weights stay as loaded)
     assert main([*base, "--out", str(tmp_path / "wrong")]) == 2
     err = capsys.readouterr().err
     assert "depth_padding: checkpoint reflect, this run zeros" in err and "Traceback" not in err
