@@ -25,8 +25,6 @@ holds every figure; the table printed is the one in docs/shipped_model.md.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import platform
 import sys
@@ -45,17 +43,6 @@ def gemm_gflops() -> float:
     for _ in range(10):
         torch.mm(a, a)
     return 10 * 2 * 1024**3 / (time.perf_counter() - start) / 1e9
-
-
-def run_cli(argv: list[str]) -> str:
-    from mgdepth.cli import main
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        code = main(argv)
-    if code:
-        raise SystemExit(f"mgdepth {' '.join(argv)} exited {code}")
-    return buf.getvalue()
 
 
 def render_variant(work: Path, variant: str, height: int, width: int):
@@ -98,6 +85,8 @@ def score(checkpoint: Path, data) -> dict:
 
 def fine_tune(new: Path, data, run: Path, steps: int) -> Path:
     """``mgdepth train --init-from NEW`` on the variant's train scenes for ``steps`` steps."""
+    from bench_metric_scale import run_cli  # the sibling script's in-process CLI call
+
     if not (run / "checkpoints" / "last").exists():
         where = ["--data", str(data.root), "--out", str(run), "--init-from", str(new), "--no-progress"]
         keys = [f"max_steps={steps}", f"checkpoint_every={steps}", "val_batches=0", "amp=none",

@@ -152,6 +152,15 @@ def _grey_to_uint8(raw: np.ndarray, path: Path) -> np.ndarray:
     return np.clip(arr, 0, 255, out=arr).astype(np.uint8)
 
 
+def _check_pixels(img, path: Path) -> None:
+    """Refuse an image above the pixel cap before its pixels are decoded."""
+    if img.width * img.height > MAX_IMAGE_PIXELS:
+        raise MgdepthError(
+            f"image {path} is {img.width}x{img.height}, above the {MAX_IMAGE_PIXELS} pixel limit; "
+            "resize it first."
+        )
+
+
 def verify_image(path: str | os.PathLike) -> None:
     """Check an image file without decoding its pixels: PIL reads its header (the pixel cap applies) and
     ``verify`` walks its structure (a PNG's chunks and their CRCs up to IEND, so a cut PNG is refused);
@@ -161,11 +170,7 @@ def verify_image(path: str | os.PathLike) -> None:
     path = Path(path)
     try:
         with Image.open(path) as img:
-            if img.width * img.height > MAX_IMAGE_PIXELS:
-                raise MgdepthError(
-                    f"image {path} is {img.width}x{img.height}, above the {MAX_IMAGE_PIXELS} pixel limit; "
-                    "resize it first."
-                )
+            _check_pixels(img, path)
             img.verify()
     except MgdepthError:
         raise
@@ -187,11 +192,7 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         raise MgdepthError(f"image {path} does not exist (or is not a file).")
     try:
         with Image.open(path) as img:
-            if img.width * img.height > MAX_IMAGE_PIXELS:
-                raise MgdepthError(
-                    f"image {path} is {img.width}x{img.height}, above the {MAX_IMAGE_PIXELS} pixel limit; "
-                    "resize it first."
-                )
+            _check_pixels(img, path)
             img.load()
             if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
                 grey = _grey_to_uint8(np.asarray(img), path)
