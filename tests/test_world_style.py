@@ -126,3 +126,15 @@ def test_held_out_variant_world(tmp_path):
     styles = W.read_scene_styles(tmp_path)
     assert list(styles) == splits["test"]
     assert 1.15 <= styles[splits["test"][0]]["camera_height"] <= 1.3
+
+
+def test_prepare_world_offers_every_variant():
+    """The parser lists the styles by hand (building it must stay light); they must be the variants."""
+    import argparse
+
+    from mgdepth.commands.prepare import world as prepare_world
+
+    parser = argparse.ArgumentParser()
+    prepare_world.add_arguments(parser)
+    style = next(a for a in parser._actions if a.dest == "style")
+    assert tuple(style.choices) == tuple(VARIANTS)

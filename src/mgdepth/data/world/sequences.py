@@ -271,19 +271,20 @@ def _check_or_write_held_out_settings(out: Path, settings: dict) -> None:
 
 def _render_held_out_split(out: Path, split: str, count: int, n: int, base: int, size: tuple[int, int],
                            progress: Callable[[int], None] | None,
-                           ranges: StyleRanges) -> list[str]:  # fmt: skip
-    """Render (or keep, when complete) the ``count`` scenes of ``split``, ``n`` frames each; their names."""
-    names = []
+                           ranges: StyleRanges) -> dict[str, WorldStyle]:  # fmt: skip
+    """Render (or keep, when complete) the ``count`` scenes of ``split``, ``n`` frames each; their names
+    and styles, in order."""
+    styles = {}
     for i in range(count):
         name = f"heldout_{split}_{i:03d}"
-        names.append(name)
+        styles[name] = scene_style(ranges, base, split, i)
         if scene_is_complete(out / name):
             if progress:
                 progress(n)
             continue
-        seq = render_sequence(scene_seed(base, split, i), n, *size, style=scene_style(ranges, base, split, i))
+        seq = render_sequence(scene_seed(base, split, i), n, *size, style=styles[name])
         _write_counted_scene(out, name, seq, progress or _no_tick)
-    return names
+    return styles
 
 
 def _no_tick(n: int) -> None:
@@ -320,19 +321,17 @@ def render_held_out_world(
         "world_version": WORLD_VERSION,
     }
     ranges = variant_ranges(variant)
-    if variant != "default":
+    if not ranges.is_default():
         settings["variant"] = variant
     _check_or_write_held_out_settings(out, settings)
     splits: dict[str, list[str]] = {}
+    styles: dict[str, dict] = {}
     for split, count in zip(("train", "val", "test"), scenes, strict=True):
         n = test_frames if split == "test" else frames
-        splits[split] = _render_held_out_split(out, split, count, n, base, (height, width), progress, ranges)
-    if variant != "default":
-        styles = {
-            name: scene_style(ranges, base, split, i).as_dict()
-            for split, names in splits.items()
-            for i, name in enumerate(names)
-        }
+        drawn = _render_held_out_split(out, split, count, n, base, (height, width), progress, ranges)
+        splits[split] = list(drawn)
+        styles.update({name: style.as_dict() for name, style in drawn.items()})
+    if not ranges.is_default():
         atomic_write_json(out / STYLES_FILE, styles)
     write_split_files(out, {k: v for k, v in splits.items() if v})
     return splits

@@ -53,9 +53,6 @@ class WorldStyle:
     pole_spacing_scale: float = 1.0  # < 1: more street lights and signs (clutter)
     traffic_gap_scale: float = 1.0  # < 1: more oncoming cars
 
-    def is_default(self) -> bool:
-        return self == DEFAULT_STYLE
-
     def as_dict(self) -> dict:
         """JSON-ready values (tuples as lists)."""
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -189,8 +186,3 @@ def variant_ranges(name: str) -> StyleRanges:
     if name not in VARIANTS:
         raise MgdepthError(f"unknown world variant {name!r}; choose one of {', '.join(VARIANTS)}")
     return VARIANTS[name]
-
-
-def style_ranges(name: str) -> StyleRanges:
-    """Ranges by name for ``prepare world --style``: ``default``, ``randomised`` or a variant."""
-    return variant_ranges(name)
