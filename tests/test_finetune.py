@@ -160,13 +160,46 @@ def test_a_fine_tune_records_its_lr_warms_up_and_continues_adams_state(tmp_path,
         load_optimizer_state(None, cfg, start, ["depth"], ["depth", "pose"])
 
 
+def _running_statistics(nets, name: str) -> list[torch.Tensor]:
+    buffers = getattr(nets, name).named_buffers()
+    return [b.clone() for n, b in buffers if n.endswith(("running_mean", "running_var"))]
+
+
+@pytest.mark.parametrize("mode", ["keep", "update"])
+def test_kept_batchnorm_statistics_stay_the_checkpoints_through_a_fine_tune_and_its_resume(tmp_path, mode):
+    """finetune_batchnorm=keep holds the loaded networks' running statistics through the steps and
+    through a resume (the kept list travels in the training state); update lets them follow."""
+    import dataclasses
+
+    from mgdepth.checkpoint import load_weights
+    from mgdepth.data.prepared import SnippetDataset
+    from mgdepth.networks import build_networks
+    from mgdepth.train.loop import run_training
+
+    data = write_tiny_dataset(tmp_path / "data")
+    cfg = tiny_config("basic", epochs=1, epoch_size=2, num_scales=1, max_steps=1, val_batches=0,
+                      finetune_warmup_steps=0, finetune_batchnorm=mode)
+    start = trained_start(tmp_path / "start", cfg, 3e-5, steps=1)
+    train = SnippetDataset(data, "train", cfg.height, cfg.width, cfg.sequence_length, cfg.augment, cfg.seed)
+    run_training(cfg, tmp_path / "tuned", train, init_from=start, progress_bar=False)
+    resumed = run_training(dataclasses.replace(cfg, max_steps=2), tmp_path / "tuned", train, resume=True,
+                           progress_bar=False)
+    assert resumed.progress.step == 2
+    before, after = build_networks(cfg), build_networks(cfg)
+    load_weights(before, start)
+    load_weights(after, resumed.last)
+    same = [torch.equal(a, b) for a, b in zip(_running_statistics(before, "depth"),
+                                                _running_statistics(after, "depth"), strict=True)]
+    assert len(same) == 40 and (all(same) if mode == "keep" else not any(same))  # ResNet-18's 20 layers
+
+
 def test_step_gated_switches_count_on_from_the_checkpoints_step():
     stored = resolve_config(SHIPPED_RUN)  # the auto-mask joins at step 1,000 of a run from scratch
     shipped = plan(["gan_warmup_steps=6500"], metadata(stored, 6000))
     assert (shipped.cfg.auto_mask_from_step, shipped.cfg.gan_warmup_steps) == (0, 500)
     assert "auto_mask_from_step 1000 -> 0, gan_warmup_steps 6500 -> 500" in shipped.lines[3]
     early = plan([], metadata(stored, 0))  # a model at step 0 (a converted peer) starts its schedule
-    assert early.cfg.auto_mask_from_step == 1000 and len(early.lines) == 3
+    assert early.cfg.auto_mask_from_step == 1000 and len(early.lines) == 4
 
 
 def test_the_demo_fine_tunes_the_shipped_model_at_its_own_lr(tmp_path):
@@ -179,3 +212,4 @@ def test_the_demo_fine_tunes_the_shipped_model_at_its_own_lr(tmp_path):
     chosen = plan_finetune(demo_config(base, opts), source, read_weights(source)[1], 10**7)
     assert source == shipped_checkpoint() and FINETUNE_LR == "1e-5"  # docs/experiments/demo_finetune.md
     assert (chosen.cfg.lr, chosen.cfg.lr_warmup_steps, chosen.cfg.auto_mask_from_step) == (1e-5, 100, 0)
+    assert chosen.cfg.finetune_batchnorm == "keep" and "finetune_batchnorm=keep" in chosen.lines[-1]

@@ -255,6 +255,14 @@ class Config:
         "moments start at zero); it replaces lr_warmup_steps there; 0 = none", resume_safe=True,
         variant="fine-tuning with fresh Adam moments; docs/experiments/demo_finetune.md",
     )
+    finetune_batchnorm: str = key(
+        "update", "a fine-tune's BatchNorm running statistics (the layers still normalise each training "
+        "batch by its own): update = they follow the fine-tune's batches (PyTorch's momentum 0.1, the "
+        "peers'), keep = the checkpoint's stay, for the networks loaded from it (a small fine-tune set "
+        "estimates them worse than the checkpoint's run did)",
+        choices=("update", "keep"),
+        variant="fine-tuning on few frames; docs/experiments/demo_finetune.md",
+    )
     finetune_optimizer_state: bool = key(
         False, "a fine-tune also loads the checkpoint's Adam state (moments and step counts) when it has "
         "one (a run's checkpoint; packaged and converted models keep weights only)", resume_safe=True,

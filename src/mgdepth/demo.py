@@ -67,7 +67,8 @@ METRIC_SEARCH_STEPS = 12
 MAX_RESERVE_FRACTION = 0.25  # of the budget
 # The demo fine-tunes on 180 frames: at the lr the shipped run ended with (5e-5, finetune_lr=auto) its
 # validation abs rel rose after 100 steps (seeds 0, 1: 0.1665 -> 0.1674, 0.1338 -> 0.1411); at 1e-5 less or
-# not at all (0.1665 -> 0.1625, 0.1338 -> 0.1374), docs/experiments/demo_finetune.md.
+# not at all (0.1665 -> 0.1625, 0.1338 -> 0.1374), docs/experiments/demo_finetune.md; with the BatchNorm
+# statistics kept, seeds 0-2: 0.1640, 0.1357, 0.2274 (from 0.1665, 0.1338, 0.2281).
 FINETUNE_LR = "1e-5"
 
 
@@ -260,6 +261,7 @@ def demo_config(base, opts: DemoOptions):
         "num_workers": min(base.num_workers, 1),
         "compile": False,
         "finetune_lr": FINETUNE_LR,
+        "finetune_batchnorm": "keep",  # 180 frames estimate them worse than the model's own run did
     }
     if opts.height is not None:
         overrides.update(height=opts.height, width=opts.width)

@@ -15,6 +15,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from mgdepth import checkpoint as ckpt
 from mgdepth.config import Config, finetune_lr_value
 from mgdepth.errors import MgdepthError
@@ -40,6 +42,7 @@ def plan_finetune(cfg: Config, source: Path, metadata: dict[str, str], total_ste
     carried, carried_line = _switches_carried(cfg, _step(metadata))
     if carried_line:
         lines.append(carried_line)
+    lines.append(_batchnorm_line(cfg.finetune_batchnorm))
     return FinetunePlan(dataclasses.replace(cfg, **changes, **carried).validate(), lines, state)
 
 
@@ -147,6 +150,25 @@ def _warmup_line(steps: int, moments_loaded: bool) -> str:
             f"({why})")
 
 
+def _batchnorm_line(mode: str) -> str:
+    if mode == "keep":
+        return ("finetune_batchnorm=keep: the BatchNorm running statistics of the networks loaded stay the "
+                "checkpoint's (each training batch is still normalised by its own)")
+    return "finetune_batchnorm=update: the BatchNorm running statistics follow the fine-tune's batches"
+
+
+def keep_batchnorm_statistics(nets, modules: list[str]) -> int:
+    """Stop training from moving the running statistics of the BatchNorm layers of ``modules`` (momentum
+    0: in training mode a layer still normalises by its batch's statistics). Returns the layers held."""
+    held = 0
+    for name in modules:
+        for layer in getattr(nets, name).modules():
+            if isinstance(layer, torch.nn.modules.batchnorm._BatchNorm):
+                layer.momentum = 0.0
+                held += 1
+    return held
+
+
 def _optimizer_state(cfg: Config, source: Path) -> tuple[Path | None, str]:
     """(the checkpoint whose Adam state is loaded or None, the log line)."""
     has_state = source.is_dir() and (source / ckpt.STATE_FILE).is_file()
@@ -193,4 +215,4 @@ def _check_moments(opt) -> None:
                 raise ValueError(f"a moment of shape {tuple(moment.shape)} for a parameter {tuple(p.shape)}")
 
 
-__all__ = ["FinetunePlan", "load_optimizer_state", "plan_finetune"]
+__all__ = ["FinetunePlan", "keep_batchnorm_statistics", "load_optimizer_state", "plan_finetune"]

@@ -41,7 +41,7 @@ from mgdepth.train.batches import (
     to_device,
     validation_batches,
 )
-from mgdepth.train.finetune import load_optimizer_state, plan_finetune
+from mgdepth.train.finetune import keep_batchnorm_statistics, load_optimizer_state, plan_finetune
 from mgdepth.train.logging import RunLogger, training_images
 from mgdepth.train.step import (
     Precision,
@@ -185,6 +185,7 @@ class _Run:
     progress: ckpt.Progress
     checkpoints: Path
     logger: RunLogger
+    batchnorm_kept: list[str] = dataclasses.field(default_factory=list)  # finetune_batchnorm=keep
 
     def train_state(self) -> dict[str, Any]:
         return {
@@ -195,6 +196,7 @@ class _Run:
             "schedulers": {},  # the paper trains at a constant learning rate
             "scaler": self.precision.scaler.state_dict() if self.precision.scaler is not None else None,
             "world_size": self.ctx.world_size,
+            "batchnorm_kept": list(self.batchnorm_kept),
         }
 
     def learning_rates(self) -> ckpt.LearningRates:
@@ -223,9 +225,10 @@ class _Run:
             raise MgdepthError(error)
 
 
-def _restore(folder: Path, nets, opts, precision, cfg: Config) -> tuple[ckpt.Progress, list[dict[str, Any]]]:
-    """Load weights, optimisers and scaler of ``folder``; return its counters and stored RNG states (the
-    RNG is restored last, just before training continues)."""
+def _restore(folder: Path, nets, opts, precision, cfg: Config):
+    """Load weights, optimisers and scaler of ``folder``; return its counters, stored RNG states (the
+    RNG is restored last, just before training continues) and the networks whose BatchNorm statistics
+    the run keeps (``finetune_batchnorm=keep``; held again here)."""
     ckpt.load_weights(nets, folder, strict=True, expected_architecture=ckpt.architecture_string(nets, cfg))
     state = ckpt.load_training_state(folder)
     try:
@@ -241,7 +244,9 @@ def _restore(folder: Path, nets, opts, precision, cfg: Config) -> tuple[ckpt.Pro
         for group in opt.param_groups if opt is not None else []:
             group.update(lr=lr, betas=(cfg.adam_beta1, cfg.adam_beta2), weight_decay=cfg.weight_decay)
     rng = state.get("rng")
-    return ckpt.progress_from_state(state), (rng if isinstance(rng, list) else [rng])
+    kept = [name for name in state.get("batchnorm_kept", []) if name in nets.modules()]
+    keep_batchnorm_statistics(nets, kept)
+    return ckpt.progress_from_state(state), (rng if isinstance(rng, list) else [rng]), kept
 
 
 # What each network computes is decided by these keys (its tensors, or how it reads them): a checkpoint
@@ -420,8 +425,11 @@ def run_training(
                 finetune = _init_weights(nets, cfg, init_from, init_modules, ctx)
         spe = steps_per_epoch(len(train_set), cfg, ctx.world_size)
         total = cfg.epochs * spe if not cfg.max_steps else min(cfg.epochs * spe, cfg.max_steps)
+        kept: list[str] = []
         if finetune is not None:
             cfg = _plan_finetune(cfg, run_dir, finetune, total, ctx)
+            kept = finetune.modules if cfg.finetune_batchnorm == "keep" else []
+            keep_batchnorm_statistics(nets, kept)
         nets.to(device)
         opts = make_optimizers(nets, cfg)
         if finetune is not None and finetune.optimizer_state is not None:
@@ -431,11 +439,11 @@ def run_training(
             _warn_slow_bf16(cfg, device)
         progress, rng_states = ckpt.Progress(), None
         if start is not None:
-            progress, rng_states = _restore(start, nets, opts, precision, cfg)
+            progress, rng_states, kept = _restore(start, nets, opts, precision, cfg)
         logger = RunLogger(
             run_dir, ctx.is_main, progress.step, total, progress.elapsed_s, progress=progress_bar
         )
-        run = _Run(cfg, ctx, nets, opts, precision, progress, checkpoints, logger)
+        run = _Run(cfg, ctx, nets, opts, precision, progress, checkpoints, logger, kept)
         try:
             fine_tune = init_from is not None  # the starting weights compete for best
             return _train(run, train_set, val_set, device, spe, rng_states, deadline, fine_tune)
