@@ -90,3 +90,14 @@ def tiny_run(tmp_path_factory) -> Path:
     from tests.helpers import save_tiny_run
 
     return save_tiny_run(tmp_path_factory.mktemp("api") / "run")
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread for the test: the sandbox's 2 shared cores stall when threads oversubscribe."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -36,12 +36,7 @@ def trained_nets(cfg):
     return nets, opts
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def test_round_trip_restores_weights_config_and_training_state(tmp_path):

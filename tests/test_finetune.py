@@ -18,12 +18,7 @@ from tests.helpers import tiny_config, write_tiny_dataset
 SHIPPED_RUN = "shipped"  # the shipped model's recipe: lr 2e-4, x 0.25 from step 5,000 of 6,000
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def metadata(cfg, step: int, **extra: str) -> dict[str, str]:

@@ -22,13 +22,7 @@ from tests.helpers import plane_batch, tiny_config, tiny_train_args, write_tiny_
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # The sandbox has 2 shared cores: one thread per process avoids oversubscription stalls.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def datasets(root: Path, cfg):

@@ -1,4 +1,4 @@
-"""Fixtures of the reliability tables: the shared inputs (built once per session) and one torch thread."""
+"""Fixtures of the reliability tables: the shared inputs, built once per session."""
 
 from __future__ import annotations
 
@@ -29,12 +29,3 @@ def shared(tmp_path_factory) -> dict:
     atomic_write_json(run / "run.json", {"data": str(data.resolve()), "world": False})
     (run / "command.txt").write_text("mgdepth train\n")
     return {"data": data, "run": run, "checkpoint": run / ckpt.CHECKPOINTS_DIR / ckpt.LAST, "cfg": cfg}
-
-
-@pytest.fixture
-def one_thread():
-    # The sandbox has 2 shared cores: one thread per process avoids oversubscription stalls.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
