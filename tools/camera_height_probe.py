@@ -11,6 +11,8 @@ For every ``--every``-th frame of a world's test scenes (ground truth and class 
 * the road's ratio per band of rows (a curved road shows as a trend), and the free fit's pitch;
 * the same two fits on the exact depth (the method's own error on this world).
 
+The camera height is each scene's own where the world drew it (``styles.json``), else the default 1.65 m.
+
     python tools/camera_height_probe.py --checkpoint CKPT --data WORLD [--every 8]
 """
 
@@ -24,23 +26,26 @@ import numpy as np
 from mgdepth.api import load_model
 from mgdepth.data.classes import GROUND, read_class_map
 from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
+from mgdepth.data.world.sequences import read_scene_styles
 from mgdepth.io import read_image
 from mgdepth.metric.road_plane import estimate_scale
 
-HEIGHT = 1.65
+HEIGHT = 1.65  # the default world's camera
 BANDS = 4  # bands of rows in the lower half, bottom first
 
 
-def frame_record(pred: np.ndarray, gt: np.ndarray, classes: np.ndarray, K: np.ndarray) -> dict:
+def frame_record(
+    pred: np.ndarray, gt: np.ndarray, classes: np.ndarray, K: np.ndarray, height: float = HEIGHT
+) -> dict:
     valid = (gt > 1e-3) & (gt < 80)
     true = np.median(gt[valid]) / np.median(pred[valid])
     h = gt.shape[0]
     lower = np.zeros_like(valid)
     lower[h // 2 :] = True
     road = valid & lower & (classes == GROUND)
-    free = estimate_scale(pred, K, HEIGHT)
-    level = estimate_scale(pred, K, HEIGHT, camera_pitch_deg=0.0)
-    road_only = estimate_scale(np.where(road, pred, 0.0), K, HEIGHT)
+    free = estimate_scale(pred, K, height)
+    level = estimate_scale(pred, K, height, camera_pitch_deg=0.0)
+    road_only = estimate_scale(np.where(road, pred, 0.0), K, height)
     exact = np.where(valid, gt, 0.0)
     edges = np.linspace(h, h // 2, BANDS + 1).round().astype(int)
     bands = []
@@ -62,8 +67,8 @@ def frame_record(pred: np.ndarray, gt: np.ndarray, classes: np.ndarray, K: np.nd
         "level / road's own": ratio(level) / road_ratio,
         "free on road pixels / road's own": ratio(road_only) / road_ratio,
         "free fit pitch (deg)": free.plane.pitch_deg if free.ok else np.nan,
-        "exact depth, free": estimate_scale(exact, K, HEIGHT).scale or np.nan,
-        "exact depth, level": estimate_scale(exact, K, HEIGHT, camera_pitch_deg=0.0).scale or np.nan,
+        "exact depth, free": estimate_scale(exact, K, height).scale or np.nan,
+        "exact depth, level": estimate_scale(exact, K, height, camera_pitch_deg=0.0).scale or np.nan,
         **{f"road ratio / true, rows {edges[i + 1]}-{edges[i]}": b for i, b in enumerate(bands)},
     }
 
@@ -76,14 +81,17 @@ def main() -> None:
     args = p.parse_args()
     model = load_model(args.checkpoint, device="cpu")
     records = []
+    styles = read_scene_styles(args.data)
     for name in read_split(args.data, "test"):
+        height = float(styles[name]["camera_height"]) if name in styles else HEIGHT
         scene = load_scene(args.data / name)
         picked = list(zip(scene.frames, scene.depth_paths, strict=True))[:: args.every]
         preds = model.predict_depth([read_image(frame) for frame, _ in picked])
         for (frame, depth_path), pred in zip(picked, preds, strict=True):
             hw = image_size(frame)
             classes = read_class_map(frame.parent / "classes" / f"{frame.stem}.png", hw)
-            records.append(frame_record(pred, read_depth(depth_path, hw), classes, scene.intrinsics))
+            gt = read_depth(depth_path, hw)
+            records.append(frame_record(pred, gt, classes, scene.intrinsics, height))
     print(f"{len(records)} frames of {args.data} (every {args.every}th test frame), {args.checkpoint}")
     print(f"{'quantity':44s} {'median':>8s} {'mean':>8s} {'median |x-1|':>13s} {'n':>5s}")
     for key in records[0]:
