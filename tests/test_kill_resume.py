@@ -127,6 +127,7 @@ def test_sigkill_at_random_moments_then_resume_until_the_run_completes(tmp_path)
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
     assert f"max_steps at step {MAX_STEPS}" in err and "Traceback" not in err
+    assert f"max_steps={MAX_STEPS} is reached: to train on, --resume it with a larger max_steps=" in err
     final, _ = _check_loadable(run)
     assert final == MAX_STEPS and steps == sorted(steps)
     # Each step logged once, in order: a resume drops what a killed session logged after its checkpoint.

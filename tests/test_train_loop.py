@@ -568,3 +568,21 @@ def test_training_warns_when_bf16_would_be_emulated(monkeypatch, capsys):
     monkeypatch.setattr(mgdepth.perf, "fast_bf16", lambda device, cpuinfo=None: True)
     _warn_slow_bf16(resolve_config("bmp", {"amp": "bf16"}), cpu)
     assert capsys.readouterr().err == ""
+
+
+def test_the_end_of_a_run_names_the_limit_to_raise_on_resume():
+    # A resumed run at its recipe's end trains nothing: the line must say which key stopped it.
+    from mgdepth.checkpoint import Progress
+    from mgdepth.train.loop import TrainResult
+    from mgdepth.train.session import summary_line
+
+    cfg = resolve_config("shipped", ["max_steps=6000"])
+    done = Progress(step=6000, epoch=cfg.epochs)
+    finished = summary_line(TrainResult(done, "finished", 0, Path("run/last"), None), cfg)
+    assert finished.startswith(f"finished at step 6000 (epoch {cfg.epochs})")
+    hint = f"epochs={cfg.epochs} is reached: to train on, --resume it with a larger epochs= (and max_steps=)"
+    assert hint in finished
+    capped = summary_line(TrainResult(done, "max_steps", 0, Path("run/last"), None), cfg)
+    assert "max_steps=6000 is reached" in capped and "larger max_steps=" in capped
+    signalled = summary_line(TrainResult(done, "signal", 0, Path("run/last"), None), cfg)
+    assert "is reached" not in signalled

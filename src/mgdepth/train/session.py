@@ -170,12 +170,19 @@ def _train(cfg, run_dir, source: DataSource, command, resume, init_from, init_mo
     finally:
         ddp.shutdown(ctx)
     if ctx.is_main:
-        print(summary_line(result), file=sys.stderr)
+        print(summary_line(result, cfg), file=sys.stderr)
     return result
 
 
-def summary_line(result: TrainResult) -> str:
-    """How the session ended: why, at which step, and where its checkpoints are."""
+def summary_line(result: TrainResult, cfg: Config | None = None) -> str:
+    """How the session ended: why, at which step, and where its checkpoints are; at a configured limit,
+    which key set it, so that a user extending the run knows what to raise on ``--resume``."""
     p = result.progress
     best = f"; best {p.best_metric_name}={p.best_metric:.5g} in {result.best}" if result.best else ""
-    return f"{result.stop_reason} at step {p.step} (epoch {p.epoch}): last checkpoint {result.last}{best}"
+    line = f"{result.stop_reason} at step {p.step} (epoch {p.epoch}): last checkpoint {result.last}{best}"
+    if cfg is not None and result.stop_reason in ("finished", "max_steps"):
+        key = "epochs" if result.stop_reason == "finished" else "max_steps"
+        line += f". Its {key}={getattr(cfg, key)} is reached: to train on, --resume it with a larger {key}="
+        if key == "epochs" and cfg.max_steps:
+            line += " (and max_steps=)"
+    return line
