@@ -584,5 +584,7 @@ def test_the_end_of_a_run_names_the_limit_to_raise_on_resume():
     assert hint in finished
     capped = summary_line(TrainResult(done, "max_steps", 0, Path("run/last"), None), cfg)
     assert "max_steps=6000 is reached" in capped and "larger max_steps=" in capped
+    further = resolve_config("shipped", ["max_steps=9000"])  # max_steps is not what stopped it
+    assert "(and max_steps=)" not in summary_line(TrainResult(done, "finished", 0, Path("l"), None), further)
     signalled = summary_line(TrainResult(done, "signal", 0, Path("run/last"), None), cfg)
     assert "is reached" not in signalled

@@ -26,16 +26,16 @@ import numpy as np
 from mgdepth.api import load_model
 from mgdepth.data.classes import GROUND, read_class_map
 from mgdepth.data.prepared import image_size, load_scene, read_depth, read_split
+from mgdepth.data.world.road import CAMERA_HEIGHT
 from mgdepth.data.world.sequences import read_scene_styles
 from mgdepth.io import read_image
 from mgdepth.metric.road_plane import estimate_scale
 
-HEIGHT = 1.65  # the default world's camera
 BANDS = 4  # bands of rows in the lower half, bottom first
 
 
 def frame_record(
-    pred: np.ndarray, gt: np.ndarray, classes: np.ndarray, K: np.ndarray, height: float = HEIGHT
+    pred: np.ndarray, gt: np.ndarray, classes: np.ndarray, K: np.ndarray, height: float = CAMERA_HEIGHT
 ) -> dict:
     valid = (gt > 1e-3) & (gt < 80)
     true = np.median(gt[valid]) / np.median(pred[valid])
@@ -83,7 +83,7 @@ def main() -> None:
     records = []
     styles = read_scene_styles(args.data)
     for name in read_split(args.data, "test"):
-        height = float(styles[name]["camera_height"]) if name in styles else HEIGHT
+        height = float(styles[name]["camera_height"]) if name in styles else CAMERA_HEIGHT
         scene = load_scene(args.data / name)
         picked = list(zip(scene.frames, scene.depth_paths, strict=True))[:: args.every]
         preds = model.predict_depth([read_image(frame) for frame, _ in picked])

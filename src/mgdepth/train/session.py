@@ -174,15 +174,15 @@ def _train(cfg, run_dir, source: DataSource, command, resume, init_from, init_mo
     return result
 
 
-def summary_line(result: TrainResult, cfg: Config | None = None) -> str:
+def summary_line(result: TrainResult, cfg: Config) -> str:
     """How the session ended: why, at which step, and where its checkpoints are; at a configured limit,
     which key set it, so that a user extending the run knows what to raise on ``--resume``."""
     p = result.progress
     best = f"; best {p.best_metric_name}={p.best_metric:.5g} in {result.best}" if result.best else ""
     line = f"{result.stop_reason} at step {p.step} (epoch {p.epoch}): last checkpoint {result.last}{best}"
-    if cfg is not None and result.stop_reason in ("finished", "max_steps"):
+    if result.stop_reason in ("finished", "max_steps"):
         key = "epochs" if result.stop_reason == "finished" else "max_steps"
         line += f". Its {key}={getattr(cfg, key)} is reached: to train on, --resume it with a larger {key}="
-        if key == "epochs" and cfg.max_steps:
+        if key == "epochs" and cfg.max_steps and cfg.max_steps <= p.step:  # it would stop the run next
             line += " (and max_steps=)"
     return line
