@@ -37,17 +37,34 @@ class StopSignals:
 
     def __enter__(self) -> StopSignals:
         import signal
-        import threading
 
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                if signal.getsignal(sig) is not signal.SIG_IGN:
-                    self._previous[sig] = signal.signal(sig, self._handle)
+        self._previous = install_stop_handlers((signal.SIGINT, signal.SIGTERM), self._handle)
         return self
 
     def __exit__(self, *exc) -> None:
-        import signal
+        restore_handlers(self._previous)
 
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        self._previous.clear()
+
+def install_stop_handlers(signals, handler) -> dict:
+    """``handler`` for each of ``signals`` that is not ignored, from the main thread only (Python allows
+    no other). A signal the process was started ignoring (``nohup``, a shell script's ``cmd &``) stays
+    ignored, as Python itself leaves SIGINT then. Returns the handlers replaced, for
+    :func:`restore_handlers`."""
+    import signal
+    import threading
+
+    previous: dict = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in signals:
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def restore_handlers(previous: dict) -> None:
+    """Put back the handlers :func:`install_stop_handlers` replaced."""
+    import signal
+
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+    previous.clear()

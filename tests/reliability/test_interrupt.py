@@ -538,14 +538,19 @@ def test_an_error_a_signal_caused_is_reported_as_the_stop(sig, monkeypatch, caps
     assert "ffmpeg" not in capsys.readouterr().err
 
 
-def test_a_signal_ignored_at_start_stays_ignored(monkeypatch):
-    """``nohup`` and background jobs start with SIGINT ignored: mgdepth does not take that back."""
+def test_a_signal_ignored_at_start_stays_ignored():
+    """``nohup`` and a script's background jobs start with SIGINT ignored: neither the CLI's handlers nor
+    the training loop's take that back, so a Ctrl-C meant for the foreground job stops no training."""
     from mgdepth.errors import StopSignals
+    from mgdepth.train.loop import StopRequest
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        with StopSignals():
+        with StopSignals(), StopRequest() as stop:
             assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-            assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+            assert signal.getsignal(signal.SIGTERM) == stop._handle
+            os.kill(os.getpid(), signal.SIGINT)
+            assert stop.signum is None
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, previous)

@@ -14,7 +14,6 @@ import dataclasses
 import math
 import signal
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -27,7 +26,7 @@ import torch
 from mgdepth import checkpoint as ckpt
 from mgdepth import perf
 from mgdepth.config import Config, architecture_keys
-from mgdepth.errors import MgdepthError
+from mgdepth.errors import MgdepthError, install_stop_handlers, restore_handlers
 from mgdepth.evaluation.depth import METRIC_KEYS
 from mgdepth.networks import build_networks
 from mgdepth.networks.depth import resolve_decoder
@@ -59,7 +58,9 @@ EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + signal number, a
 
 class StopRequest:
     """SIGINT/SIGTERM set a flag: the loop finishes its step, saves ``last`` and exits. A second signal
-    interrupts at once (KeyboardInterrupt); the previous checkpoint is still complete."""
+    interrupts at once (KeyboardInterrupt); the previous checkpoint is still complete. A signal the
+    process started ignoring stays ignored (a Ctrl-C meant for the shell's foreground job does not stop
+    a training run started in the background from a script)."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
@@ -71,15 +72,11 @@ class StopRequest:
         self.signum = signum
 
     def __enter__(self) -> StopRequest:
-        if threading.current_thread() is threading.main_thread():
-            for sig in EXIT_CODES:
-                self._previous[sig] = signal.signal(sig, self._handle)
+        self._previous = install_stop_handlers(EXIT_CODES, self._handle)
         return self
 
     def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        self._previous.clear()
+        restore_handlers(self._previous)
 
 
 # --------------------------------------------------------------------------- runtime settings
