@@ -5,6 +5,10 @@ relative poses, once with the true depth and once with the model's median-scaled
 where both warps land inside the source. Where the model's depth scores higher (worse) than the truth,
 its error there is a failure to reach the objective's optimum, not the objective's preference.
 
+The column "own poses" warps the model's depth with its own PoseNet's poses (translation scaled by the
+depth's median scale), as training sees it: where that is lower than "true", the model has found a
+depth-and-motion pair the objective prefers to the truth, so training has no reason to leave it.
+
     python tools/photometric_at_truth.py --checkpoint RUN --data world64c [--every 8] [--space normalized]
 
 Needs a prepared folder with poses, depth and class maps (the built-in world). Diagnostic, not a metric.
@@ -75,38 +79,68 @@ def main() -> None:
     p.add_argument("--space", choices=("normalized", "unit"), default="normalized")
     args = p.parse_args()
     model = load_model(args.checkpoint, device="cpu")
-    l1_clip = 1.0 if args.space == "normalized" else None
-    sums = {k: {"true": [], "model": [], "pixels": 0, "out_of_view": 0} for k in GROUPS}
+    sums = {k: {"true": [], "model": [], "own poses": [], "pixels": 0, "out_of_view": 0} for k in GROUPS}
     for target in test_targets(args.data, args.every):
         scene, t, images = target.scene, target.index, target.images
-        gt, cls, K = target.depth, target.classes, target.K
-        pred = model.predict_depth(images[t])
+        gt, cls = target.depth, target.classes
+        raw = model.predict_depth(images[t])
         valid = (gt > 1e-3) & (gt < 80)
-        pred = pred * np.median(gt[valid]) / np.median(pred[valid])
-        errors = {}
-        for which, depth in (("true", np.where(gt > 0, gt, SKY_DEPTH_M)), ("model", pred)):
-            d = torch.as_tensor(depth, dtype=torch.float32)[None, None]
-            errors[which] = []
-            for j in (t - 1, t + 1):
-                T = torch.as_tensor(np.linalg.inv(scene.poses[j]) @ scene.poses[t], dtype=torch.float32)
-                grid, _, inside = source_coordinates(d, T[None], K)
-                synth = sample(image_tensor(images[j], args.space), grid)
-                e = reconstruction_error(image_tensor(images[t], args.space), synth, 0.85, l1_clip)
-                errors[which].append((e[0, 0].numpy(), inside[0, 0].numpy() > 0))
+        scale = np.median(gt[valid]) / np.median(raw[valid])
+        pred = raw * scale
+        true_motion = {j: np.linalg.inv(scene.poses[j]) @ scene.poses[t] for j in (t - 1, t + 1)}
+        errors = {
+            "true": warp_errors(target, np.where(gt > 0, gt, SKY_DEPTH_M), true_motion, args.space),
+            "model": warp_errors(target, pred, true_motion, args.space),
+            "own poses": warp_errors(target, pred, own_motion(model, target, scale), args.space),
+        }
         for group, select in GROUPS.items():
             pixels = select(gt, cls)
             for s in range(2):
-                both = pixels & errors["true"][s][1] & errors["model"][s][1]
-                sums[group]["true"].append(errors["true"][s][0][both])
-                sums[group]["model"].append(errors["model"][s][0][both])
+                both = pixels & errors["true"][s][1] & errors["model"][s][1] & errors["own poses"][s][1]
+                for which in ("true", "model", "own poses"):
+                    sums[group][which].append(errors[which][s][0][both])
                 sums[group]["pixels"] += int(pixels.sum())
                 sums[group]["out_of_view"] += int((pixels & ~errors["true"][s][1]).sum())
-    print(f"{'group':<14} {'Eq.(4) true':>11} {'model':>7} {'model lower':>11} {'out of view':>11}")
+    print_table(sums)
+
+
+def print_table(sums: dict) -> None:
+    head = ("Eq.(4) true", "model", "own poses", "model lower", "out of view")
+    print(f"{'group':<14} " + " ".join(f"{h:>11}" for h in head))
     for group, s in sums.items():
-        true, mine = np.concatenate(s["true"]), np.concatenate(s["model"])
+        true, mine, own = (np.concatenate(s[k]) for k in ("true", "model", "own poses"))
         oov = s["out_of_view"] / max(s["pixels"], 1)
-        lower = (mine < true).mean()
-        print(f"{group:<14} {true.mean():>11.4f} {mine.mean():>7.4f} {lower:>11.2f} {oov:>11.2f}")
+        row = (f"{true.mean():.4f}", f"{mine.mean():.4f}", f"{own.mean():.4f}", f"{(mine < true).mean():.2f}",
+               f"{oov:.2f}")
+        print(f"{group:<14} " + " ".join(f"{v:>11}" for v in row))
+
+
+def warp_errors(target: Target, depth: np.ndarray, motion: dict, space: str) -> list:
+    """Eq. (4) of the target against each neighbour j warped by ``depth`` and ``motion[j]``
+    (T_target->source, 4x4): [(error map, inside-the-source map)] in the order t-1, t+1."""
+    d = torch.as_tensor(depth, dtype=torch.float32)[None, None]
+    l1_clip = 1.0 if space == "normalized" else None
+    out = []
+    for j in (target.index - 1, target.index + 1):
+        T = torch.as_tensor(motion[j], dtype=torch.float32)
+        grid, _, inside = source_coordinates(d, T[None], target.K)
+        synth = sample(image_tensor(target.images[j], space), grid)
+        e = reconstruction_error(image_tensor(target.images[target.index], space), synth, 0.85, l1_clip)
+        out.append((e[0, 0].numpy(), inside[0, 0].numpy() > 0))
+    return out
+
+
+def own_motion(model, target: Target, scale: float) -> dict:
+    """The model's PoseNet T_target->source for the snippet (t-1, t, t+1), translation times ``scale``
+    (the factor that median-scaled its depth, so that depth and motion stay one pair)."""
+    t = target.index
+    snippet = model.predict_snippet_poses([target.images[j] for j in (t - 1, t, t + 1)])[0]
+    motion = {}
+    for j, T in zip((t - 1, t + 1), snippet, strict=True):
+        T = T.copy()
+        T[:3, 3] *= scale
+        motion[j] = T
+    return motion
 
 
 if __name__ == "__main__":
