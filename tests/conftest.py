@@ -20,6 +20,12 @@ from pathlib import Path
 import pytest
 
 EXIT_GRACE_S = 120
+
+# The suite sends Ctrl-C to itself and to the commands it starts. Run in the background (a script's
+# `pytest &`, nohup) it starts with SIGINT ignored, which mgdepth keeps and its children inherit; the
+# SIGINT tests would then test nothing. A test that wants it ignored sets that itself.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 _FIRST_SEEN_AFTER: dict[int, str] = {}  # leftover pid -> the test after which it was first seen
 
 
