@@ -120,12 +120,13 @@ def warp_errors(target: Target, depth: np.ndarray, motion: dict, space: str) -> 
     (T_target->source, 4x4): [(error map, inside-the-source map)] in the order t-1, t+1."""
     d = torch.as_tensor(depth, dtype=torch.float32)[None, None]
     l1_clip = 1.0 if space == "normalized" else None
+    reference = image_tensor(target.images[target.index], space)
     out = []
     for j in (target.index - 1, target.index + 1):
         T = torch.as_tensor(motion[j], dtype=torch.float32)
         grid, _, inside = source_coordinates(d, T[None], target.K)
         synth = sample(image_tensor(target.images[j], space), grid)
-        e = reconstruction_error(image_tensor(target.images[target.index], space), synth, 0.85, l1_clip)
+        e = reconstruction_error(reference, synth, 0.85, l1_clip)
         out.append((e[0, 0].numpy(), inside[0, 0].numpy() > 0))
     return out
 
