@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import faulthandler
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -89,13 +91,35 @@ def pytest_unconfigure(config):
     faulthandler.dump_traceback_later(EXIT_GRACE_S, exit=True)
 
 
+class _ModuleTemp:
+    """``tmp_path_factory.mktemp`` for module-scoped fixtures: folders under one per test module."""
+
+    def __init__(self, root: Path):
+        self.root = root
+
+    def mktemp(self, name: str) -> Path:
+        return Path(tempfile.mkdtemp(prefix=name, dir=self.root))
+
+
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
+def module_tmp(tmp_path_factory, request):
+    """Removed when its module ends unless a test there failed: kept, the suite's full-size checkpoints
+    filled a CI runner's /tmp (12 GB a run). Function-scoped ``tmp_path`` follows the same rule
+    (``tmp_path_retention_policy`` in pyproject.toml)."""
+    root = tmp_path_factory.mktemp(request.module.__name__.rsplit(".", 1)[-1])
+    failed_before = request.session.testsfailed
+    yield _ModuleTemp(root)
+    if request.session.testsfailed == failed_before:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(module_tmp) -> Path:
     """A run folder with an untrained tiny checkpoint (``checkpoints/last``; tests.helpers.save_tiny_run),
     one per test module."""
     from tests.helpers import save_tiny_run
 
-    return save_tiny_run(tmp_path_factory.mktemp("api") / "run")
+    return save_tiny_run(module_tmp.mktemp("api") / "run")
 
 
 @pytest.fixture

@@ -254,7 +254,7 @@ def test_checkpoint_files_get_the_umask_mode(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def real_run(tmp_path_factory):
+def real_run(module_tmp):
     """A checkpoint of the real (tiny) networks, as training writes it: weights + training state."""
     from mgdepth.networks import build_networks
     from tests.helpers import tiny_config
@@ -262,7 +262,7 @@ def real_run(tmp_path_factory):
     torch.manual_seed(0)
     cfg = tiny_config(num_scales=1)
     nets = build_networks(cfg)
-    return nets, cfg, tmp_path_factory.mktemp("ckpt_src")
+    return nets, cfg, module_tmp.mktemp("ckpt_src")
 
 
 def _save(folder: Path, nets, cfg, step: int) -> Path:

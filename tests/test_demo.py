@@ -23,8 +23,8 @@ TINY = dict(height=32, width=96, scenes=(1, 1, 1), frames=6, test_frames=130, re
 
 
 @pytest.fixture(scope="module")
-def demo_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo") / "run"
+def demo_run(module_tmp):
+    out = module_tmp.mktemp("demo") / "run"
     # A budget of 0.6 s is spent before training starts, so the deadline stops it after its first step.
     result = run_demo(DemoOptions(out=out, minutes=0.01, from_scratch=True, **TINY))
     return result

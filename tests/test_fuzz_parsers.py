@@ -107,8 +107,8 @@ def parse_or_refuse(parser: Callable, *args):
 
 
 @pytest.fixture(scope="module")
-def scratch(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("fuzz")
+def scratch(module_tmp) -> Path:
+    return module_tmp.mktemp("fuzz")
 
 
 # --------------------------------------------------------------------------- valid seed files
@@ -304,9 +304,9 @@ SPLIT_NAMES = ["s0", "s1", "sub/s2", "../outside", "/etc", "s0/../../outside", "
 
 
 @pytest.fixture(scope="module")
-def split_root(tmp_path_factory) -> Path:
+def split_root(module_tmp) -> Path:
     """A dataset root with scenes s0, s1, sub/s2, a folder beside it and a symlink pointing there."""
-    base = tmp_path_factory.mktemp("split")
+    base = module_tmp.mktemp("split")
     root = base / "root"
     for name in ("s0", "s1", "sub/s2"):
         (root / name).mkdir(parents=True)
@@ -554,8 +554,8 @@ TREE_PATHS = [
 
 
 @pytest.fixture(scope="module")
-def tree(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("tree")
+def tree(module_tmp) -> Path:
+    root = module_tmp.mktemp("tree")
     (root / "a" / "b").mkdir(parents=True)
     (root / "c").mkdir()
     for name in ("a/f", "a/b/g", "c/x"):

@@ -170,9 +170,9 @@ def test_bad_camera_height_is_a_user_error():
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory) -> Path:
+def world(module_tmp) -> Path:
     """Two test scenes of 5 frames of the built-in world at 64x224 (the shipped model's size)."""
-    root = tmp_path_factory.mktemp("metric_world") / "world"
+    root = module_tmp.mktemp("metric_world") / "world"
     from mgdepth.data.world import render_world_dataset
 
     render_world_dataset(root, 64, 224, 0, 0, 2, frames_per_scene=5, seed=4242, progress=False)

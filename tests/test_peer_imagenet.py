@@ -45,9 +45,9 @@ def _image(name: str) -> torch.Tensor:
 
 
 @pytest.fixture(scope="module")
-def torchvision_files(tmp_path_factory) -> dict[str, Path]:
+def torchvision_files(module_tmp) -> dict[str, Path]:
     """encoder -> torchvision's ImageNet file rebuilt from the fixture layout (fc included)."""
-    folder = tmp_path_factory.mktemp("torchvision")
+    folder = module_tmp.mktemp("torchvision")
     return {name: Path(write_peer_files(_layout(f"torchvision_{name}"), str(folder))[0])
             for name in ("resnet18", "resnet50")}  # fmt: skip
 
@@ -231,13 +231,13 @@ PEER_KEYS = {"depth_decoder_widths": "full", "depth_padding": "reflect", "depth_
 
 
 @pytest.fixture(scope="module")
-def converted(tmp_path_factory) -> Path:
+def converted(module_tmp) -> Path:
     """SC-SfMLearner's ResNet-18 DispResNet and PoseResNet files, converted: depth and pose, no MaskNet
     and no discriminator."""
     from mgdepth.peers.convert import write_converted
     from mgdepth.peers.sc_sfmlearner import convert
 
-    folder = tmp_path_factory.mktemp("sc")
+    folder = module_tmp.mktemp("sc")
     peer = folder / "peer"
     write_peer_files(_layout("sc_sfmlearner_resnet18"), str(peer))
     result = convert(peer / "dispnet_model_best.pth.tar", peer / "exp_pose_model_best.pth.tar",

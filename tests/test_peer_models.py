@@ -55,14 +55,14 @@ def _convert_args(peer: str, folder: Path, files: list[str]) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def converted(tmp_path_factory):
+def converted(module_tmp):
     """model -> its converted checkpoint folder, converted once per module (the user's command)."""
     cache: dict[str, Path] = {}
 
     def get(model: str) -> Path:
         if model not in cache:
             peer = MODELS[model][0]
-            folder = tmp_path_factory.mktemp(model)
+            folder = module_tmp.mktemp(model)
             files = write_peer_files(_layout(model), str(folder / "peer"))
             out = folder / "converted"
             assert main(["convert", "--from", peer, *_convert_args(peer, folder / "peer", files),

@@ -38,8 +38,8 @@ def read_ply(path: Path) -> tuple[dict, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
-    return save_tiny_run(tmp_path_factory.mktemp("pointcloud") / "run")
+def run_dir(module_tmp) -> Path:
+    return save_tiny_run(module_tmp.mktemp("pointcloud") / "run")
 
 
 def test_predict_depth_pointcloud_round_trip(run_dir, tmp_path):

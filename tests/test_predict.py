@@ -22,8 +22,8 @@ VIDEO_FPS = 10
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
-    return save_tiny_run(tmp_path_factory.mktemp("predict") / "run")
+def run_dir(module_tmp) -> Path:
+    return save_tiny_run(module_tmp.mktemp("predict") / "run")
 
 
 @pytest.fixture(scope="module")
@@ -32,10 +32,10 @@ def model(run_dir):
 
 
 @pytest.fixture(scope="module")
-def video(tmp_path_factory) -> Path:
+def video(module_tmp) -> Path:
     import imageio.v2 as imageio
 
-    path = tmp_path_factory.mktemp("video") / "clip.mp4"
+    path = module_tmp.mktemp("video") / "clip.mp4"
     with imageio.get_writer(path, fps=VIDEO_FPS, codec="libx264", quality=9, macro_block_size=16) as w:
         for i in range(VIDEO_FRAMES):
             w.append_data(smooth_image((64, 96), 40 + i))

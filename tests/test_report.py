@@ -22,14 +22,14 @@ SECTIONS = ("metrics", "depth", "masks", "trajectory", "training", "details")
 
 
 @pytest.fixture(scope="module")
-def report_run(tmp_path_factory):
+def report_run(module_tmp):
     """A run folder holding an untrained 32x96 checkpoint and a short training log, plus held-out data."""
     from mgdepth.checkpoint import Progress, save_checkpoint
     from mgdepth.config import resolve_config
     from mgdepth.networks import build_networks
     from mgdepth.report import held_out_data
 
-    root = tmp_path_factory.mktemp("report")
+    root = module_tmp.mktemp("report")
     cfg = resolve_config("cpu-small", ["height=32", "width=96"])
     run = root / "run"
     save_checkpoint(run / "checkpoints" / "last", build_networks(cfg), cfg, Progress(step=20))

@@ -28,10 +28,10 @@ def synthetic_frames() -> list[np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def video(tmp_path_factory) -> Path:
+def video(module_tmp) -> Path:
     import imageio.v2 as imageio
 
-    path = tmp_path_factory.mktemp("video") / "drive.mp4"
+    path = module_tmp.mktemp("video") / "drive.mp4"
     with imageio.get_writer(path, fps=10, codec="libx264", quality=9, macro_block_size=16) as writer:
         for frame in synthetic_frames():
             writer.append_data(frame)

@@ -36,10 +36,10 @@ FILES: dict[str, Path] = {}
 
 
 @pytest.fixture(scope="module", autouse=True)
-def peer_files(tmp_path_factory):
+def peer_files(module_tmp):
     from tests.fixtures.peers.seeded_weights import write_peer_files
 
-    base = tmp_path_factory.mktemp("peers")
+    base = module_tmp.mktemp("peers")
     for model, folder in (("sc_sfmlearner_resnet18", "sc"), ("monodepth2_mono_640x192", "md2")):
         layout = json.loads((PEERS / f"{model}.layout.json").read_text())
         write_peer_files(layout, str(base / folder))

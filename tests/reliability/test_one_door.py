@@ -387,10 +387,10 @@ def _alarm(signum, frame):
 
 
 @pytest.fixture(scope="module")
-def cases_root(tmp_path_factory) -> Path:
+def cases_root(module_tmp) -> Path:
     """One folder for all cases, each in its own numbered subfolder (pytest's tmp_path numbers its
     folders by listing their parent: 30 ms a case by the five hundredth)."""
-    return tmp_path_factory.mktemp("hostile")
+    return module_tmp.mktemp("hostile")
 
 
 @pytest.fixture(scope="module")
