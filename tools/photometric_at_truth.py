@@ -8,6 +8,9 @@ its error there is a failure to reach the objective's optimum, not the objective
 The column "own poses" warps the model's depth with its own PoseNet's poses (translation scaled by the
 depth's median scale), as training sees it: where that is lower than "true", the model has found a
 depth-and-motion pair the objective prefers to the truth, so training has no reason to leave it.
+"auto-masked" is the share of those pixels the auto-mask (``auto_mask``, train/step.py) would drop:
+the unwarped neighbour explains them at least as well as the own-pose warp does. The moving-car groups
+show where the static-world warp is wrong and what the auto-mask makes of that.
 
     python tools/photometric_at_truth.py --checkpoint RUN --data world64c [--every 8] [--space normalized]
 
@@ -38,6 +41,8 @@ GROUPS = {
     "ground": lambda gt, cls: cls == GROUND,
     "building": lambda gt, cls: cls == BUILDING,
     "all static": lambda gt, cls: (gt > 0) & (cls != MOVING_CAR),
+    "moving car <8m": lambda gt, cls: (cls == MOVING_CAR) & (gt < 8),
+    "moving car 8m+": lambda gt, cls: (cls == MOVING_CAR) & (gt >= 8),
 }
 SKY_DEPTH_M = 1000.0  # sky has no depth in the world; far enough that its warp is the rotation alone
 
@@ -79,7 +84,8 @@ def main() -> None:
     p.add_argument("--space", choices=("normalized", "unit"), default="normalized")
     args = p.parse_args()
     model = load_model(args.checkpoint, device="cpu")
-    sums = {k: {"true": [], "model": [], "own poses": [], "pixels": 0, "out_of_view": 0} for k in GROUPS}
+    sums = {k: {"true": [], "model": [], "own poses": [], "masked": [], "pixels": 0, "out_of_view": 0}
+            for k in GROUPS}
     for target in test_targets(args.data, args.every):
         scene, t, images = target.scene, target.index, target.images
         gt, cls = target.depth, target.classes
@@ -93,25 +99,29 @@ def main() -> None:
             "model": warp_errors(target, pred, true_motion, args.space),
             "own poses": warp_errors(target, pred, own_motion(model, target, scale), args.space),
         }
+        unwarped = identity_errors(target, args.space)
         for group, select in GROUPS.items():
             pixels = select(gt, cls)
             for s in range(2):
                 both = pixels & errors["true"][s][1] & errors["model"][s][1] & errors["own poses"][s][1]
                 for which in ("true", "model", "own poses"):
                     sums[group][which].append(errors[which][s][0][both])
+                sums[group]["masked"].append(errors["own poses"][s][0][both] >= unwarped[s][both])
                 sums[group]["pixels"] += int(pixels.sum())
                 sums[group]["out_of_view"] += int((pixels & ~errors["true"][s][1]).sum())
     print_table(sums)
 
 
 def print_table(sums: dict) -> None:
-    head = ("Eq.(4) true", "model", "own poses", "model lower", "out of view")
+    head = ("Eq.(4) true", "model", "own poses", "model lower", "out of view", "auto-masked")
     print(f"{'group':<14} " + " ".join(f"{h:>11}" for h in head))
     for group, s in sums.items():
-        true, mine, own = (np.concatenate(s[k]) for k in ("true", "model", "own poses"))
+        if not s["pixels"]:
+            continue
+        true, mine, own, masked = (np.concatenate(s[k]) for k in ("true", "model", "own poses", "masked"))
         oov = s["out_of_view"] / max(s["pixels"], 1)
         row = (f"{true.mean():.4f}", f"{mine.mean():.4f}", f"{own.mean():.4f}", f"{(mine < true).mean():.2f}",
-               f"{oov:.2f}")
+               f"{oov:.2f}", f"{masked.mean():.2f}")
         print(f"{group:<14} " + " ".join(f"{v:>11}" for v in row))
 
 
@@ -129,6 +139,16 @@ def warp_errors(target: Target, depth: np.ndarray, motion: dict, space: str) -> 
         e = reconstruction_error(reference, synth, 0.85, l1_clip)
         out.append((e[0, 0].numpy(), inside[0, 0].numpy() > 0))
     return out
+
+
+def identity_errors(target: Target, space: str) -> list:
+    """Eq. (4) of the target against each neighbour unwarped (what the auto-mask compares with), t-1, t+1."""
+    l1_clip = 1.0 if space == "normalized" else None
+    reference = image_tensor(target.images[target.index], space)
+    return [
+        reconstruction_error(reference, image_tensor(target.images[j], space), 0.85, l1_clip)[0, 0].numpy()
+        for j in (target.index - 1, target.index + 1)
+    ]
 
 
 def own_motion(model, target: Target, scale: float) -> dict:
