@@ -157,19 +157,30 @@ def test_resume_ends_with_the_same_weights_as_an_uninterrupted_run(tmp_path):
     assert val_whole == [x["metrics"] for x in lines if x["split"] == "val"] and len(val_whole) == 2
 
 
-def test_keep_every_keeps_a_complete_copy_every_n_steps_across_a_resume(tmp_path):
-    from mgdepth.checkpoint import kept_checkpoints, read_manifest, recover_checkpoints
+def test_keep_every_keeps_a_complete_copy_every_n_steps_across_a_resume(tmp_path, monkeypatch, capsys):
+    import shutil
+
+    from mgdepth.checkpoint import checkpoint_bytes, kept_checkpoints, read_manifest, recover_checkpoints
+    from mgdepth.networks import build_networks
     from mgdepth.train.loop import run_training
 
     data = write_tiny_dataset(tmp_path / "data")
     cfg = tiny_config(epochs=2, epoch_size=3, num_scales=1, keep_every=2, max_steps=3)
     train, val = datasets(data, cfg)
+    # A disk without room for last, best, a save in progress and the one kept copy is said at the start.
+    one = checkpoint_bytes(build_networks(cfg))
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**12, 0, 3 * one))
     run_training(cfg, tmp_path / "run", train, val, progress_bar=False)
+    monkeypatch.undo()
+    assert "may need" in capsys.readouterr().err
     folder = tmp_path / "run" / "checkpoints"
     assert [step for step, _ in kept_checkpoints(folder)] == [2]
+    written = sum(f.stat().st_size for f in (folder / "last").iterdir())
+    assert 0.9 < one / written < 1.1, (one, written)  # the estimate the warning uses
     # resumed to the end: steps 4 and 6 kept as well (6 is the last step of the second epoch)
     done = run_training(cfg.__class__(**{**cfg.to_dict(), "max_steps": 0}), tmp_path / "run", train, val,
                         resume=True, progress_bar=False)  # fmt: skip
+    assert "may need" not in capsys.readouterr().err  # this disk has room
     kept = kept_checkpoints(folder)
     assert [step for step, _ in kept] == [2, 4, 6]
     assert [read_manifest(path)["step"] for _, path in kept] == [2, 4, 6]

@@ -74,6 +74,33 @@ def _state_tensors(nets, names: list[str] | None = None) -> dict[str, torch.Tens
     return out
 
 
+def checkpoint_bytes(nets, with_training_state: bool = True) -> int:
+    """About what one checkpoint of ``nets`` takes on disk: its weights and buffers, and with the training
+    state Adam's two moments of every trainable parameter (the shipped recipe at 224x64 writes 118.6 MB
+    of weights and 237.1 MB of state: the state is the moments)."""
+    modules = nets.modules().values()
+    weights = sum(t.numel() * t.element_size() for m in modules for t in m.state_dict().values())
+    trainable = [p for m in modules for p in m.parameters() if p.requires_grad]
+    moments = 2 * sum(p.numel() * p.element_size() for p in trainable)
+    return weights + (moments if with_training_state else 0)
+
+
+def disk_room_warning(free_bytes: int, one_checkpoint: int, kept_copies: int) -> str | None:
+    """A warning where a run's checkpoints may not fit in ``free_bytes``: ``last``, ``best`` and a save in
+    progress (written in full before the old one goes), plus the ``kept_copies`` still to come; else None."""
+    copies = 3 + kept_copies
+    needed = one_checkpoint * copies
+    if free_bytes >= needed:
+        return None
+    kept = f" and {kept_copies} kept copies (keep_every)" if kept_copies else ""
+    return (
+        f"warning: the run folder's disk has {free_bytes / 1e9:.2f} GB free, and this run may need "
+        f"{needed / 1e9:.2f} GB: {copies} checkpoints of {one_checkpoint / 1e6:.0f} MB (last, best, a save "
+        f"in progress{kept}). A save that does not fit stops the run and keeps the previous checkpoint; "
+        "free some space or raise keep_every."
+    )
+
+
 # --------------------------------------------------------------------------- RNG states
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import shutil
 import signal
 import sys
 import time
@@ -380,6 +381,16 @@ def _warn_slow_bf16(cfg: Config, device: torch.device) -> None:
         )
 
 
+def _warn_low_disk(run: _Run, total: int) -> None:
+    """Said at the start, not found out at the save that fails hours later."""
+    folder = next(p for p in (run.checkpoints, *run.checkpoints.parents) if p.exists())
+    every = run.cfg.keep_every
+    kept = (total // every - run.progress.step // every) if every else 0
+    message = ckpt.disk_room_warning(shutil.disk_usage(folder).free, ckpt.checkpoint_bytes(run.nets), kept)
+    if message:
+        print(message, file=sys.stderr)
+
+
 def run_training(
     cfg: Config,
     run_dir: str | Path,
@@ -441,6 +452,8 @@ def run_training(
             run_dir, ctx.is_main, progress.step, total, progress.elapsed_s, progress=progress_bar
         )
         run = _Run(cfg, ctx, nets, opts, precision, progress, checkpoints, logger, kept)
+        if ctx.is_main:
+            _warn_low_disk(run, total)
         try:
             fine_tune = init_from is not None  # the starting weights compete for best
             return _train(run, train_set, val_set, device, spe, rng_states, deadline, fine_tune)
