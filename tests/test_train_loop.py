@@ -159,6 +159,7 @@ def test_resume_ends_with_the_same_weights_as_an_uninterrupted_run(tmp_path):
 
 def test_keep_every_keeps_a_complete_copy_every_n_steps_across_a_resume(tmp_path, monkeypatch, capsys):
     import shutil
+    from types import SimpleNamespace
 
     from mgdepth.checkpoint import checkpoint_bytes, kept_checkpoints, read_manifest, recover_checkpoints
     from mgdepth.networks import build_networks
@@ -169,7 +170,7 @@ def test_keep_every_keeps_a_complete_copy_every_n_steps_across_a_resume(tmp_path
     train, val = datasets(data, cfg)
     # A disk without room for last, best, a save in progress and the one kept copy is said at the start.
     one = checkpoint_bytes(build_networks(cfg))
-    monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**12, 0, 3 * one))
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: SimpleNamespace(free=3 * one))
     run_training(cfg, tmp_path / "run", train, val, progress_bar=False)
     monkeypatch.undo()
     assert "may need" in capsys.readouterr().err

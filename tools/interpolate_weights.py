@@ -32,10 +32,7 @@ def interpolate_state(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], al
     are taken from ``b``."""
     if a.keys() != b.keys():
         raise MgdepthError(f"the checkpoints hold different tensors: {sorted(a.keys() ^ b.keys())[:5]}")
-    return {
-        k: torch.lerp(a[k].float(), b[k].float(), alpha).to(a[k].dtype) if a[k].is_floating_point() else b[k]
-        for k in a
-    }
+    return {k: torch.lerp(a[k], b[k], alpha) if a[k].is_floating_point() else b[k] for k in a}
 
 
 def main() -> None:
@@ -51,11 +48,9 @@ def main() -> None:
     nets_b, cfg_b = load_networks(args.b)
     if architecture_string(nets_a, cfg_a) != architecture_string(nets_b, cfg_b):
         raise SystemExit("the two checkpoints have different architectures")
-    for name, module in nets_a.modules().items():
+    for name, module in nets_a.modules().items():  # load_networks gives float32 weights
         other = nets_b.modules()[name]
-        module.float().load_state_dict(
-            interpolate_state(module.float().state_dict(), other.float().state_dict(), args.alpha)
-        )
+        module.load_state_dict(interpolate_state(module.state_dict(), other.state_dict(), args.alpha))
     rates, _ = ended_learning_rates(read_weights(resolve_checkpoint(args.b))[1], cfg_b)
     out = save_checkpoint(args.out, nets_a, cfg_a, Progress(step=0), train_state=None, rates=rates)
     print(json.dumps({"a": args.a, "b": args.b, "alpha": args.alpha, "out": str(out)}))

@@ -49,7 +49,7 @@ def car_blobs(pred: np.ndarray, gt: np.ndarray, classes: np.ndarray, min_pixels:
 def summarise(blobs: list[dict], key: str, bins) -> list[dict]:
     rows = []
     for lo, hi in bins:
-        group = [b for b in blobs if lo <= b[key] < hi or (hi == 1.0 and b[key] == 1.0)]
+        group = [b for b in blobs if lo <= b[key] < hi]
         if group:
             ratios = np.array([b["ratio"] for b in group])
             weights = np.array([b["pixels"] for b in group])
