@@ -43,6 +43,8 @@ def test_demo_writes_a_run_folder_and_a_report(demo_run):
     for name in ("config.yaml", "command.txt", "run.json", "demo.json", "metrics.jsonl", "report.html"):
         assert (run / name).is_file(), name
     assert (run / "checkpoints" / "last" / "manifest.json").is_file()
+    # best and last only: with keep_every a deadline-bound run warned of 20,000 kept copies at its start
+    assert re.search(r"^keep_every: 0$", (run / "config.yaml").read_text(), re.M)
     assert any((run / "tensorboard").iterdir())
     page = demo_run.report.read_text(encoding="utf-8")
     for section in SECTIONS:

@@ -11,4 +11,6 @@ REFINE_STEPS = 30
 HELD_OUT_FRAMES = 60  # frames of each train/val scene
 HELD_OUT_TEST_FRAMES = 240  # the test drive: about 200 m, long enough for KITTI's 100 m segments
 DEMO_MINUTES = 10.0  # the demo's whole wall-clock budget
-DEMO_SCENES = (3, 1, 1)  # train, val, test scenes of the demo's held-out world
+# Two val scenes: with one, the choice of 'best' followed that scene against the 240-frame test drive on
+# seed 1 (docs/experiments/demo_finetune.md).
+DEMO_SCENES = (3, 2, 1)  # train, val, test scenes of the demo's held-out world

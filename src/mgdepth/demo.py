@@ -68,7 +68,8 @@ MAX_RESERVE_FRACTION = 0.25  # of the budget
 # The demo fine-tunes on 180 frames: at the lr the shipped run ended with (5e-5, finetune_lr=auto) its
 # validation abs rel rose after 100 steps (seeds 0, 1: 0.1665 -> 0.1674, 0.1338 -> 0.1411); at 1e-5 less or
 # not at all (0.1665 -> 0.1625, 0.1338 -> 0.1374), docs/experiments/demo_finetune.md; with the BatchNorm
-# statistics kept, seeds 0-2: 0.1640, 0.1357, 0.2274 (from 0.1665, 0.1338, 0.2281).
+# statistics kept, seeds 0-2: 0.1640, 0.1357, 0.2274 (from 0.1665, 0.1338, 0.2281); on two val scenes
+# 0.1505, 0.1893, 0.2072 (from 0.1521, 0.1945, 0.2093).
 FINETUNE_LR = "1e-5"
 
 
@@ -254,6 +255,7 @@ def demo_config(base, opts: DemoOptions):
         "val_batches": VAL_BATCHES,
         "val_draw": "fixed",  # 'best' is chosen among rounds: they must see the same frames
         "checkpoint_every": 0,
+        "keep_every": 0,  # best and last only: a kept copy is 356 MB the demo never reads
         "log_every": 5,
         "image_log_every": 25,
         "seed": opts.seed,

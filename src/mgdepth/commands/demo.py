@@ -32,7 +32,7 @@ def _counts(text: str) -> tuple[int, int, int]:
         counts = ()
     if len(counts) != 3 or counts[0] < 1 or counts[2] < 1 or min(counts) < 0:
         raise MgdepthError(
-            f"--world-scenes {text!r} must be TRAIN,VAL,TEST counts, e.g. 3,1,1 (TRAIN, TEST >= 1)"
+            f"--world-scenes {text!r} must be TRAIN,VAL,TEST counts, e.g. 3,2,1 (TRAIN, TEST >= 1)"
         )
     return counts  # type: ignore[return-value]
 
