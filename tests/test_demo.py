@@ -78,6 +78,10 @@ def test_demo_metrics_are_finite_and_beside_baselines(demo_run):
 def test_demo_budget_stops_training_at_the_deadline(demo_run):
     assert demo_run.training["steps"] == 1
     assert demo_run.training["stop_reason"] == "deadline"
+    # Stopped inside an epoch, the last steps are validated too, so that 'best' can be the final model.
+    lines = (demo_run.run_dir / "metrics.jsonl").read_text().splitlines()
+    assert [r["step"] for r in map(json.loads, lines) if r.get("split") == "val"] == [1]
+    assert (demo_run.run_dir / "checkpoints" / "best").is_dir()
     assert {"render held-out world", "train from scratch", "evaluate depth"} <= set(demo_run.timings)
 
 

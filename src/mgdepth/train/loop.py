@@ -411,7 +411,8 @@ def run_training(
     another checkpoint's weights (``init_modules`` of them, default all): a fine-tune, whose learning
     rates, warm-up and Adam state the ``finetune_*`` keys choose (:mod:`mgdepth.train.finetune`).
     ``deadline`` (a :func:`time.monotonic` time) ends the run after the step that reaches it, saving
-    ``last`` as ``max_steps`` does (stop reason ``deadline``): a wall-clock budget (``mgdepth demo``)."""
+    ``last`` as ``max_steps`` does (stop reason ``deadline``), validated first when it stops inside an
+    epoch: a wall-clock budget (``mgdepth demo``)."""
     run_dir = Path(run_dir)
     ctx = ctx or ddp.DistContext()
     device = ddp.device_for(ctx, cfg.device)
@@ -674,6 +675,9 @@ def _run_epochs(run: _Run, run_nets, train_set, val_set, sampler, loader, spe: i
             stop_reason, signum = _close_epoch(
                 run, val_set, epoch, device, has_val, stopper, stop_reason, signum
             )
+            saved_step = progress.step
+        elif stop_reason == "deadline" and has_val:  # the steps since the last round compete for best too
+            run.save(_validation_round(run, val_set, epoch, device))
             saved_step = progress.step
         if stop_reason != "finished":
             break
