@@ -15,16 +15,8 @@ import argparse
 import json
 
 import torch
+from interpolate_weights import load_one_architecture, save_combined  # the sibling tool (tools/ on sys.path)
 
-from mgdepth.checkpoint import (
-    Progress,
-    architecture_string,
-    ended_learning_rates,
-    load_networks,
-    read_weights,
-    resolve_checkpoint,
-    save_checkpoint,
-)
 from mgdepth.errors import MgdepthError
 
 
@@ -48,16 +40,12 @@ def main() -> None:
     args = p.parse_args()
     if len(args.checkpoints) < 2:
         raise SystemExit("give at least two checkpoints")
-    loaded = [load_networks(c) for c in args.checkpoints]  # float32 weights
+    loaded = load_one_architecture(args.checkpoints)
     nets, cfg = loaded[0]
-    if len({architecture_string(n, c) for n, c in loaded}) != 1:
-        raise SystemExit("the checkpoints have different architectures")
     for name, module in nets.modules().items():
         module.load_state_dict(average_states([n.modules()[name].state_dict() for n, _ in loaded]))
-    last = args.checkpoints[-1]
-    rates, _ = ended_learning_rates(read_weights(resolve_checkpoint(last))[1], loaded[-1][1])
-    out = save_checkpoint(args.out, nets, cfg, Progress(step=0), train_state=None, rates=rates)
-    print(json.dumps({"checkpoints": args.checkpoints, "out": str(out)}))
+    out = save_combined(nets, cfg, args.checkpoints[-1], loaded[-1][1], args.out)
+    print(json.dumps({"checkpoints": args.checkpoints, "out": out}))
 
 
 if __name__ == "__main__":

@@ -35,6 +35,21 @@ def interpolate_state(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], al
     return {k: torch.lerp(a[k], b[k], alpha) if a[k].is_floating_point() else b[k] for k in a}
 
 
+def load_one_architecture(checkpoints: list[str]):
+    """The networks and config of each checkpoint (float32 weights); exits where the architectures differ."""
+    loaded = [load_networks(c) for c in checkpoints]
+    if len({architecture_string(nets, cfg) for nets, cfg in loaded}) != 1:
+        raise SystemExit("the checkpoints have different architectures")
+    return loaded
+
+
+def save_combined(nets, cfg, lr_source: str, lr_cfg, out: str) -> str:
+    """Write ``nets`` with ``cfg`` as a weights-only checkpoint that records the learning rates the run of
+    ``lr_source`` (config ``lr_cfg``) ended with: a fine-tune from it starts there."""
+    rates, _ = ended_learning_rates(read_weights(resolve_checkpoint(lr_source))[1], lr_cfg)
+    return str(save_checkpoint(out, nets, cfg, Progress(step=0), train_state=None, rates=rates))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("a", help="checkpoint (or run folder) at alpha = 0")
@@ -44,16 +59,12 @@ def main() -> None:
     args = p.parse_args()
     if not 0.0 <= args.alpha <= 1.0:
         raise SystemExit("--alpha must lie in 0-1")
-    nets_a, cfg_a = load_networks(args.a)
-    nets_b, cfg_b = load_networks(args.b)
-    if architecture_string(nets_a, cfg_a) != architecture_string(nets_b, cfg_b):
-        raise SystemExit("the two checkpoints have different architectures")
-    for name, module in nets_a.modules().items():  # load_networks gives float32 weights
+    (nets_a, cfg_a), (nets_b, cfg_b) = load_one_architecture([args.a, args.b])
+    for name, module in nets_a.modules().items():
         other = nets_b.modules()[name]
         module.load_state_dict(interpolate_state(module.state_dict(), other.state_dict(), args.alpha))
-    rates, _ = ended_learning_rates(read_weights(resolve_checkpoint(args.b))[1], cfg_b)
-    out = save_checkpoint(args.out, nets_a, cfg_a, Progress(step=0), train_state=None, rates=rates)
-    print(json.dumps({"a": args.a, "b": args.b, "alpha": args.alpha, "out": str(out)}))
+    out = save_combined(nets_a, cfg_a, args.b, cfg_b, args.out)
+    print(json.dumps({"a": args.a, "b": args.b, "alpha": args.alpha, "out": out}))
 
 
 if __name__ == "__main__":
