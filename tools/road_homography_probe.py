@@ -40,6 +40,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from metric_trust_probe import drive, path_length, scored  # noqa: E402
 
+from mgdepth.poses import rigid_inverse  # noqa: E402
+from mgdepth.poses.trajectory import chain_relative_poses  # noqa: E402
+
 GRID = np.exp(np.linspace(math.log(0.25), math.log(4.0), 41))
 CHUNK = 32
 
@@ -157,15 +160,19 @@ def with_truth(relative: np.ndarray, gt: np.ndarray, rotation: bool, direction: 
     return out
 
 
+def near_plane(Dp: np.ndarray, max_depth: float) -> np.ndarray:
+    """(h, w) bool: the lower image half's pixels whose plane depth is under ``max_depth``."""
+    lower = np.zeros(Dp.shape, bool)
+    lower[Dp.shape[0] // 2 :] = True
+    return (Dp > 0) & (Dp < max_depth) & lower
+
+
 def selections(rendered, Dp: np.ndarray, K: np.ndarray, args) -> dict[str, np.ndarray]:
     """{name: (frames, h, w) bool} road pixels of each selection."""
     from mgdepth.data import classes
 
-    h, w = Dp.shape
-    lower = np.zeros((h, w), bool)
-    lower[h // 2 :] = True
-    near = (Dp > 0) & (Dp < args.max_depth) & lower
-    u = np.arange(w)[None, :]
+    near = near_plane(Dp, args.max_depth)
+    u = np.arange(Dp.shape[1])[None, :]
     corridor = near & (np.abs(Dp * (u - K[0, 2]) / K[0, 0]) < args.half_lane)
     ground = np.stack([r.classes == classes.GROUND for r in rendered]) & near
     shape = ground.shape
@@ -177,61 +184,60 @@ def selections(rendered, Dp: np.ndarray, K: np.ndarray, args) -> dict[str, np.nd
     return {name: every[name] for name in args.selections}
 
 
-def one_selection(name, road, relative, s0, frames, Dp_t, K_t, gt, args, alpha3, mounting=None) -> dict:
-    """The sequence factors, the per-step factors and the plane refinement on one road selection."""
-    from mgdepth.poses import rigid_inverse
-    from mgdepth.poses.trajectory import chain_relative_poses
-
-    targets, sources = frames[1:], frames[:-1]
-    T = torch.as_tensor(rigid_inverse(relative), dtype=torch.float32)
-    T[:, :3, 3] *= s0
-    weights = torch.as_tensor(road[1:, None], dtype=torch.float32)
-    parts = [
-        error_curves(
-            targets[s : s + CHUNK],
-            sources[s : s + CHUNK],
-            Dp_t[s : s + CHUNK],
-            T[s : s + CHUNK],
-            K_t,
-            weights[s : s + CHUNK],
-            alpha3,
-        )
+def by_chunks(fn, targets, sources, depth, T, K, weights, *rest) -> list:
+    """``fn`` on CHUNK pairs at a time (the pairs' tensors sliced alike, ``K`` and ``rest`` shared)."""
+    pieces = (targets, sources, depth, T)
+    return [
+        fn(*(x[s : s + CHUNK] for x in pieces), K, weights[s : s + CHUNK], *rest)
         for s in range(0, len(T), CHUNK)
     ]
+
+
+def length_factors(relative, s0, pairs, alpha3) -> tuple[dict, np.ndarray]:
+    """({tag: sequence factor} pooled, path-weighted and median; (N-1,) per-step factors, NaN without a
+    clear curve) of PoseNet's translations times ``s0`` against the plane's depth on the road pixels."""
+    targets, sources, depth, K, weights = pairs
+    T = torch.as_tensor(rigid_inverse(relative), dtype=torch.float32)
+    T[:, :3, 3] *= s0
+    parts = by_chunks(error_curves, targets, sources, depth, T, K, weights, alpha3)
     E, counts = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     ok = counts >= 50
     lengths = np.linalg.norm(relative[:, :3, 3], axis=1)
     steps = np.array([curve_minimum(E[k]) if ok[k] else np.nan for k in range(len(E))])
     good = np.isfinite(steps)
     stepw = float((steps[good] * lengths[good]).sum() / lengths[good].sum())
-    out = {"pixels": float(road.mean()), "searched": float(ok.mean())}
-    for tag, f in (
-        ("pooled", curve_minimum(E[ok].mean(0))),
-        ("stepw", stepw),
-        ("median", float(np.nanmedian(steps))),
-    ):
+    factors = {"pooled": curve_minimum(E[ok].mean(0)), "stepw": stepw, "median": float(np.nanmedian(steps))}
+    return factors, steps
+
+
+def one_selection(road, relative, s0, frames, Dp_t, K_t, gt, args, alpha3, mounting=None) -> dict:
+    """The sequence factors, the per-step factors and the plane refinement on one road selection."""
+    weights = torch.as_tensor(road[1:, None], dtype=torch.float32)
+    pairs = (frames[1:], frames[:-1], Dp_t, K_t, weights)
+    factors, steps = length_factors(relative, s0, pairs, alpha3)
+    out = {"pixels": float(road.mean()), "searched": float(np.isfinite(steps).mean())}
+    for tag, f in factors.items():
         scaled = relative.copy()
         scaled[:, :3, 3] *= s0 * f
         out[tag] = {"factor": f, **scored(gt, chain_relative_poses(scaled))}
     per_step = relative.copy()
-    per_step[:, :3, 3] *= (s0 * np.where(good, steps, stepw))[:, None]
+    per_step[:, :3, 3] *= (s0 * np.where(np.isfinite(steps), steps, factors["stepw"]))[:, None]
     if args.plane_refine:
         T0 = torch.as_tensor(rigid_inverse(per_step), dtype=torch.float32)
-        refined = [
-            plane_refine(
-                targets[s : s + CHUNK],
-                sources[s : s + CHUNK],
-                Dp_t[s : s + CHUNK],
-                T0[s : s + CHUNK],
-                K_t,
-                weights[s : s + CHUNK],
-                args.plane_refine,
-                args.trim,
-                alpha3,
-                mounting,
-            )
-            for s in range(0, len(T0), CHUNK)
-        ]
+        targets, sources, depth, K, _ = pairs
+        refined = by_chunks(
+            plane_refine,
+            targets,
+            sources,
+            depth,
+            T0,
+            K,
+            weights,
+            args.plane_refine,
+            args.trim,
+            alpha3,
+            mounting,
+        )
         per_step = rigid_inverse(torch.cat([r[0] for r in refined]).double().numpy())
         if mounting is not None:  # the fitted mounting, degrees: median over the pairs
             fitted = torch.cat([r[1] for r in refined]) + torch.tensor([mounting[1], mounting[2]])
@@ -266,10 +272,11 @@ def one_drive(model, seed: int, variant: str, args) -> dict:
             ]
         )
     roads = selections(rendered, Dp, K, args)
-    # PoseNet's lengths start at the median plane / network depth ratio over the lower image
-    near = roads.get("lower", next(iter(roads.values())))
+    # PoseNet's lengths start at the median plane / network depth ratio over the lower image (whatever
+    # the selections, so that each selection's figures do not depend on which others run)
+    near = near_plane(Dp, args.max_depth)
     ratios = Dp[None] / depth.double().numpy()
-    s0 = float(np.median([np.median(ratios[i][near[i]]) for i in range(args.frames) if near[i].any()]))
+    s0 = float(np.median([np.median(r[near]) for r in ratios]))
     Dp_t = torch.as_tensor(np.where(Dp > 0, Dp, 1e3), dtype=torch.float32)[None, None].expand(
         args.frames - 1, 1, *hw
     )
@@ -288,7 +295,7 @@ def one_drive(model, seed: int, variant: str, args) -> dict:
     for name, road in roads.items():
         mounting = (H, math.radians(pitch), math.radians(roll)) if args.fit_mounting else None
         row[name] = one_selection(
-            name, road, relative, s0, frames, Dp_t, K_t, gt, args, model.config.alpha3, mounting
+            road, relative, s0, frames, Dp_t, K_t, gt, args, model.config.alpha3, mounting
         )
     return row
 
