@@ -70,28 +70,16 @@ def scored(gt: np.ndarray, pred: np.ndarray) -> dict:
     return {"path_m": path_length(pred), "t_err_none": none, "t_err_sim3": sim3, "ratio": none / sim3}
 
 
-def one_drive(
-    model,
-    seed: int,
-    frames: int,
-    variant: str,
-    size,
-    mounting: str,
-    compare: bool,
-    max_tilt: float | None = None,
-) -> dict:
+def one_drive(model, seed: int, frames: int, variant: str, size, mounting: str, compare: bool) -> dict:
     from mgdepth.poses.trajectory import chain_relative_poses
 
     seq, height, (mount_pitch, mount_roll) = drive(seed, frames, variant, size)
     rendered = [seq.render(i) for i in range(frames)]
     gt = np.stack([r.pose for r in rendered])
     fit = {
-        "free": {},
-        "level": {"camera_pitch_deg": 0.0},
+        "free": {}, "level": {"camera_pitch_deg": 0.0},
         "known": {"camera_pitch_deg": mount_pitch, "camera_roll_deg": mount_roll},
     }[mounting]
-    if max_tilt is not None and mounting == "free":
-        fit = {"max_tilt_deg": max_tilt}
     metric = model.predict_metric_trajectory(
         [r.image for r in rendered], seq.intrinsics, height, parallax=compare, **fit
     )
@@ -108,21 +96,16 @@ def one_drive(
     f = metric.step_factors[found]
     q1, q3 = np.percentile(f, [25, 75]) if found.any() else (np.nan, np.nan)
     return {
-        "seed": seed,
-        "variant": variant,
-        "camera_height": height,
-        "mounting": fit,
+        "seed": seed, "variant": variant, "camera_height": height, "mounting": fit,
         "truth_m": path_length(gt),
-        "scale": metric.scale,
-        "length_factor": metric.length_factor,
+        "scale": metric.scale, "length_factor": metric.length_factor,
         "searched_fraction": float(found.mean()),
         "factor_spread": float((q3 - q1) / np.median(f)) if found.any() else None,
         "contrast_median": float(np.nanmedian(metric.step_contrast)),
         "road_texture_median": float(np.nanmedian(metric.step_road_texture)),
         "road_fraction_median": float(np.nanmedian(metric.step_road_fraction)),
         "summary": metric.summary(),
-        "scale_source": metric.scale_source,
-        "scale_source_reason": metric.scale_source_reason,
+        "scale_source": metric.scale_source, "scale_source_reason": metric.scale_source_reason,
         "depth_scale_lengths": metric.depth_scale_lengths,
         "image_length_factor": metric.image_length_factor,
         **{name: scored(gt, poses) for name, poses in paths.items()},
@@ -152,21 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--drives", type=int, default=2, help="held-out test drives (world seed 9000)")
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument(
-        "--variants",
-        nargs="+",
-        default=list(VARIANTS),
+        "--variants", nargs="+", default=list(VARIANTS),
         help=f"{', '.join(VARIANTS)}, or world:NAME (a held-out world variant, its drawn camera height)",
     )
     parser.add_argument(
-        "--mounting",
-        choices=("known", "level", "free"),
-        default="known",
+        "--mounting", choices=("known", "level", "free"), default="known",
         help="the plane fit: the drive's true mounting pitch and roll (default), level (0), or free",
     )
-    parser.add_argument("--max-tilt", type=float, default=None, help="the free fit's tilt limit (degrees)")
     parser.add_argument(
-        "--no-compare",
-        action="store_true",
+        "--no-compare", action="store_true",
         help="skip the image-wide search where the road search is trusted (half the search time)",
     )
     parser.add_argument("--json", default=None)
@@ -184,14 +161,7 @@ def main(argv: list[str] | None = None) -> int:
             seed = scene_seed(9000, "test", i)
             try:
                 row = one_drive(
-                    model,
-                    seed,
-                    args.frames,
-                    variant,
-                    (64, 224),
-                    args.mounting,
-                    not args.no_compare,
-                    args.max_tilt,
+                    model, seed, args.frames, variant, (64, 224), args.mounting, not args.no_compare
                 )
             except MgdepthError as error:  # e.g. no frame gave a road plane: recorded, the rest go on
                 rows.append({"seed": seed, "variant": variant, "error": str(error)})
