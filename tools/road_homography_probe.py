@@ -57,20 +57,14 @@ def plane_depth(K: np.ndarray, hw: tuple[int, int], height: float, normal: np.nd
 
 
 def error_curves(targets, sources, depth, T, K, weights, alpha3: float) -> tuple[np.ndarray, np.ndarray]:
-    """(N, F) mean Eq. (4) error over ``weights`` for each factor of GRID on T's translation; (N,) counts."""
-    from mgdepth import losses
-    from mgdepth.geometry import inverse_warp
+    """(N, F) mean Eq. (4) error over ``weights`` for each factor of GRID on T's translation; (N,) counts:
+    the length search's own error curve (:mod:`mgdepth.inference.pose_refine`) on a wider grid."""
+    from mgdepth.inference.pose_refine import _search
 
-    errors, counts = [], []
-    for f in GRID:
-        Ts = T.clone()
-        Ts[:, :3, 3] *= float(f)
-        synth, valid = inverse_warp(sources, depth, Ts, K.expand(len(T), 3, 3))
-        wv = weights * valid
-        e = losses.reconstruction_error(targets, synth, alpha3)
-        errors.append(((e * wv).flatten(1).sum(1) / wv.flatten(1).sum(1).clamp(min=1)).double())
-        counts.append(wv.flatten(1).sum(1))
-    return torch.stack(errors, 1).numpy(), torch.stack(counts, 1).min(1).values.numpy()
+    factors = torch.as_tensor(GRID).expand(len(T), -1)
+    with torch.inference_mode():
+        errors, counts = _search(targets, sources, depth, T, K.expand(len(T), 3, 3), weights, alpha3, factors)
+    return errors.numpy(), counts.numpy()
 
 
 def curve_minimum(curve: np.ndarray) -> float:
