@@ -183,6 +183,39 @@ def test_without_traffic_the_same_world_has_no_moving_car():
     assert covered > 20, "the traffic world should show moving cars"
 
 
+def test_stopped_cars_stand_in_the_oncoming_lane_and_change_nothing_else():
+    """stopped_cars adds static cars (class car) centred on the oncoming lane and keeps the quiet world's
+    primitives and drive; the same seed draws the same queue; with traffic it is refused (the oncoming
+    cars would drive through them)."""
+    from mgdepth.data.classes import CAR
+    from mgdepth.data.world.road import LANE_WIDTH
+
+    quiet = W.build_world(4, 40, traffic=False)
+    stopped = W.build_world(4, 40, traffic=False, stopped_cars=True)
+    n = len(quiet.static)
+    np.testing.assert_array_equal(stopped.static.take(np.arange(n)).centre, quiet.static.centre)
+    np.testing.assert_array_equal(stopped.poses, quiet.poses)
+    added = stopped.static.take(np.arange(n, len(stopped.static)))
+    assert len(added) >= 10 and not added.moving.any() and len(stopped.cars.positions(0)[0]) == 0
+    _, d = W.road_coordinates(stopped.path, added.centre[:, 0], added.centre[:, 2])
+    camera_side = np.sign(W.road_coordinates(stopped.path, stopped.poses[:, 0, 3], stopped.poses[:, 2, 3])[1])
+    assert (camera_side == camera_side[0]).all()
+    np.testing.assert_allclose(-camera_side[0] * d, LANE_WIDTH / 2, atol=0.25)  # the other lane's centre
+    again = W.build_world(4, 40, traffic=False, stopped_cars=True)
+    np.testing.assert_array_equal(again.static.centre, stopped.static.centre)
+    assert not _inside_boxes(stopped.poses[:, :3, 3], stopped.static, margin=0.5).any()
+    with pytest.raises(MgdepthError, match="traffic=False"):
+        W.build_world(4, 40, stopped_cars=True)
+    seq = W.render_sequence(seed=4, num_frames=40, height=H, width=WIDTH, traffic=False, stopped_cars=True)
+    plain = W.render_sequence(seed=4, num_frames=40, height=H, width=WIDTH, traffic=False)
+    gained = 0
+    for f in range(0, 40, 8):
+        a, b = seq.render(f), plain.render(f)
+        assert not a.moving.any() and not (a.classes == MOVING_CAR).any()
+        gained += int(((a.classes == CAR) & (b.classes != CAR)).sum())
+    assert gained > 50, "the standing cars should be in view"
+
+
 def test_a_folder_keeps_its_traffic_setting(tmp_path):
     kwargs = dict(train_scenes=1, val_scenes=0, test_scenes=0, frames_per_scene=3, progress=False)
     W.render_world_dataset(tmp_path / "quiet", height=16, width=24, traffic=False, **kwargs)

@@ -27,6 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="leave the moving cars out (the same scenes otherwise): what moving objects cost a model",
     )
     parser.add_argument(
+        "--stopped-cars",
+        action="store_true",
+        help="no moving cars, standing queues in the oncoming lane instead: near cars on the road whose "
+        "depth a static-world loss can explain (training data; docs/experiments/traffic_free_training.md)",
+    )
+    parser.add_argument(
         "--style",
         default="default",
         choices=("default", "randomised", "tall_narrow", "low_wide", "dusk_clutter"),
@@ -50,15 +56,17 @@ def run(args: argparse.Namespace) -> int:
         frames_per_scene=args.frames_per_scene,
         seed=args.seed,
         progress=not args.no_progress,
-        traffic=not args.no_traffic,
+        traffic=not (args.no_traffic or args.stopped_cars),
         style=args.style,
+        stopped_cars=args.stopped_cars,
     )
     scenes = args.train_scenes + args.val_scenes + args.test_scenes
     print(
         f"wrote the built-in world to {out}: {scenes} scenes x {args.frames_per_scene} frames = "
         f"{scenes * args.frames_per_scene} frames at {args.width}x{args.height} "
         f"(train {args.train_scenes}, val {args.val_scenes}, test {args.test_scenes})"
-        + (", no moving cars" if args.no_traffic else "")
+        + (", no moving cars" if args.no_traffic or args.stopped_cars else "")
+        + (", standing cars in the oncoming lane" if args.stopped_cars else "")
         + (f", {args.style} style" if args.style != "default" else "")
     )
     return 0

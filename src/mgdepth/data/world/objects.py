@@ -28,6 +28,7 @@ from mgdepth.data.world.road import (
 )
 from mgdepth.data.world.style import DEFAULT_STYLE, WorldStyle
 from mgdepth.data.world.textures import FACADE_DENSITY, ROOF_DENSITY, TextureAtlas, TextureIds, make_textures
+from mgdepth.errors import MgdepthError
 from mgdepth.poses.se3 import rotation_x, rotation_y, rotation_z
 
 # --------------------------------------------------------------------------- objects
@@ -426,6 +427,26 @@ def moving_primitives(
     return out.build()
 
 
+STOPPED_STREAM = 0x570BBED  # SeedSequence salt of the standing cars' own stream
+
+
+def place_stopped_cars(
+    rng: np.random.Generator, path: RoadPath, ids: TextureIds, cam_s: np.ndarray,
+    style: WorldStyle = DEFAULT_STYLE,
+) -> Primitives:
+    """Standing queues in the oncoming lane, static (class car): near cars on the road whose depth a
+    static-world loss can explain, where oncoming traffic gives a warp no depth fits."""
+    out = PrimitiveList()
+    s = cam_s[0] + rng.uniform(5, 30)
+    while s < path.length - 5.0:
+        car = random_car(rng, style)
+        x, z, yaw = path.offset_point(s, -LANE_WIDTH / 2 + rng.uniform(-0.2, 0.2))
+        add_car(out, ids, car, x, z, yaw + np.pi + rng.uniform(-0.03, 0.03), moving=False)
+        queue_gap = rng.uniform(1.0, 3.0) if rng.random() < 0.7 else rng.uniform(10, 40)
+        s += car.length + queue_gap
+    return out.build()
+
+
 def plan_camera(
     rng: np.random.Generator, path: RoadPath, num_frames: int, style: WorldStyle = DEFAULT_STYLE
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -484,10 +505,16 @@ def no_traffic() -> MovingCars:
     return MovingCars(np.zeros(0), np.zeros(0), np.zeros(0), [], None, None)
 
 
-def build_world(seed: int, num_frames: int, traffic: bool = True, style: WorldStyle = DEFAULT_STYLE) -> World:
+def build_world(
+    seed: int, num_frames: int, traffic: bool = True, style: WorldStyle = DEFAULT_STYLE,
+    stopped_cars: bool = False,
+) -> World:
     """The world of ``seed``. ``traffic=False`` leaves the moving cars out and changes nothing else (they
     draw from their own random stream): the same streets, parked cars, drive and light. ``style`` scales,
-    tints and mounts without changing what the seed draws (:mod:`.style`)."""
+    tints and mounts without changing what the seed draws (:mod:`.style`). ``stopped_cars`` (needs
+    ``traffic=False``) adds standing queues in the oncoming lane from a stream of their own."""
+    if stopped_cars and traffic:
+        raise MgdepthError("stopped cars stand in the oncoming lane: render them with traffic=False")
     root = np.random.SeedSequence(seed)
     r_tex, r_path, r_static, r_cam, r_cars, r_misc = (np.random.default_rng(s) for s in root.spawn(6))
     atlas, ids = make_textures(r_tex, style.texture_gain)
@@ -495,6 +522,9 @@ def build_world(seed: int, num_frames: int, traffic: bool = True, style: WorldSt
     static = place_static(r_static, path, ids, style)
     poses, cam_s = plan_camera(r_cam, path, num_frames, style)
     cars = plan_moving_cars(r_cars, path, cam_s, style) if traffic else no_traffic()
+    if stopped_cars:
+        r_stopped = np.random.default_rng(np.random.SeedSequence([int(seed), STOPPED_STREAM]))
+        static = Primitives.concat([static, place_stopped_cars(r_stopped, path, ids, cam_s, style)])
     low, high = np.deg2rad(style.sun_elevation_deg[0]), np.deg2rad(style.sun_elevation_deg[1])
     elevation, azimuth = r_misc.uniform(low, high), r_misc.uniform(0, 2 * np.pi)
     sun = np.array(

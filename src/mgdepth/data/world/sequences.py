@@ -72,16 +72,19 @@ def render_sequence(
     width: int,
     traffic: bool = True,
     style: WorldStyle = DEFAULT_STYLE,
+    stopped_cars: bool = False,
 ) -> WorldSequence:
     """Generate the world of ``seed`` and a drive of ``num_frames`` frames; frames render on demand.
-    ``traffic=False``: the same world without its moving cars; ``style``: its look and camera mounting."""
+    ``traffic=False``: the same world without its moving cars; ``style``: its look and camera mounting;
+    ``stopped_cars``: standing queues in the oncoming lane (with ``traffic=False``)."""
     if int(seed) < 0:
         raise MgdepthError(f"seed must be >= 0, got {seed}")
     if num_frames < 1:
         raise MgdepthError(f"num_frames must be >= 1, got {num_frames}")
     if height < 8 or width < 8:
         raise MgdepthError(f"image size {height}x{width} is too small; use at least 8x8 (default 128x416)")
-    world = build_world(int(seed), int(num_frames), traffic=bool(traffic), style=style)
+    world = build_world(int(seed), int(num_frames), traffic=bool(traffic), style=style,
+                        stopped_cars=bool(stopped_cars))
     K = world_intrinsics(height, width, style.fx_over_width)
     return WorldSequence(K, int(num_frames), int(height), int(width), world)
 
@@ -94,7 +97,7 @@ def scene_seed(seed: int, split: str, index: int) -> int:
 WORLD_VERSION = 1  # bump when the generator changes, so stale folders are not silently mixed in
 SETTINGS_FILE = "world.json"
 # Settings added after folders were written: a folder without one was rendered with this value.
-SETTING_DEFAULTS = {"traffic": True, "style": "default"}
+SETTING_DEFAULTS = {"traffic": True, "style": "default", "stopped_cars": False}
 STYLES_FILE = "styles.json"  # each scene's drawn style (camera height, mounting, ...), for evaluation
 
 
@@ -190,11 +193,13 @@ def render_world_dataset(
     progress: bool = True,
     traffic: bool = True,
     style: str = "default",
+    stopped_cars: bool = False,
 ) -> Path:
     """Write the world dataset in the prepared format; complete scenes are skipped on a rerun.
-    ``traffic=False`` renders the same scenes without their moving cars; ``style`` names the ranges each
-    scene's look and camera are drawn from (:data:`mgdepth.data.world.style.VARIANTS`; ``randomised``
-    for domain randomisation), and the drawn styles are written to ``styles.json``."""
+    ``traffic=False`` renders the same scenes without their moving cars (``stopped_cars``: with standing
+    queues in the oncoming lane instead, near road cars a static-world loss explains); ``style`` names the
+    ranges each scene's look and camera are drawn from (:data:`mgdepth.data.world.style.VARIANTS`;
+    ``randomised`` for domain randomisation), and the drawn styles are written to ``styles.json``."""
     counts = {"train": train_scenes, "val": val_scenes, "test": test_scenes}
     _check_world_arguments(counts, frames_per_scene, seed, height, width)
     ranges = variant_ranges(style)
@@ -207,7 +212,7 @@ def render_world_dataset(
         "world_version": WORLD_VERSION,
         "traffic": bool(traffic),
     }
-    _check_or_write_settings(out, settings | {"style": style})
+    _check_or_write_settings(out, settings | {"style": style, "stopped_cars": bool(stopped_cars)})
     splits = {split: [f"world_{split}_{i:03d}" for i in range(n)] for split, n in counts.items()}
     total = sum(counts.values()) * frames_per_scene
     styles = {}
@@ -220,7 +225,7 @@ def render_world_dataset(
                     bar.update(frames_per_scene)
                     continue
                 scene = scene_seed(seed, split, i)
-                seq = render_sequence(scene, frames_per_scene, height, width, traffic, look)
+                seq = render_sequence(scene, frames_per_scene, height, width, traffic, look, stopped_cars)
                 _write_counted_scene(out, name, seq, bar.update)
     if not ranges.is_default():
         atomic_write_json(out / STYLES_FILE, styles)
