@@ -336,6 +336,12 @@ def test_prepare_world_command(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert str(tmp_path / "o") in printed and "6 frames" in printed
     assert (tmp_path / "o" / "world_val_000" / ".complete").is_file()
+    small = ("--height 16 --width 24 --train-scenes 1 --val-scenes 0 --test-scenes 0 "
+             "--frames-per-scene 3").split()  # fmt: skip
+    stopped = parser.parse_args(["--out", str(tmp_path / "s"), *small, "--stopped-cars", "--no-progress"])
+    assert run(stopped) == 0 and "standing cars in the oncoming lane" in capsys.readouterr().out
+    settings = json.loads((tmp_path / "s" / "world.json").read_text())
+    assert (settings["traffic"], settings["stopped_cars"]) == (False, True)
 
 
 @pytest.mark.parametrize(

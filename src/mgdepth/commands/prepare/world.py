@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--stopped-cars",
         action="store_true",
         help="no moving cars, standing queues in the oncoming lane instead: near cars on the road whose "
-        "depth a static-world loss can explain (training data; docs/experiments/traffic_free_training.md)",
+        "depth a static-world loss can explain (training data; docs/experiments/standing_cars.md)",
     )
     parser.add_argument(
         "--style",
