@@ -208,3 +208,26 @@ def test_the_demo_fine_tunes_the_shipped_model_at_its_own_lr(tmp_path):
     assert source == shipped_checkpoint() and FINETUNE_LR == "1e-5"  # docs/experiments/demo_finetune.md
     assert (chosen.cfg.lr, chosen.cfg.lr_warmup_steps, chosen.cfg.auto_mask_from_step) == (1e-5, 100, 0)
     assert chosen.cfg.finetune_batchnorm == "keep" and "finetune_batchnorm=keep" in chosen.lines[-1]
+
+
+def test_freeze_pose_fine_tunes_the_depthnet_on_the_checkpoints_posenet(tmp_path, capsys):
+    """freeze_pose=true: the run's PoseNet/MaskNet (weights and BatchNorm statistics) are the start's to
+    the bit, its DepthNet moves, the log says so; without a PoseNet to keep, the run is refused."""
+    from mgdepth.checkpoint import read_weights
+    from mgdepth.data.prepared import SnippetDataset
+    from mgdepth.train.loop import run_training
+
+    data = write_tiny_dataset(tmp_path / "data")
+    cfg = tiny_config("basic", epochs=1, epoch_size=2, num_scales=1, max_steps=2, val_batches=0,
+                      finetune_warmup_steps=0, freeze_pose=True, pose_encoder="resnet18")  # with BatchNorm
+    start = trained_start(tmp_path / "start", cfg, 3e-5, steps=1)
+    train = SnippetDataset(data, "train", cfg.height, cfg.width, cfg.sequence_length, cfg.augment, cfg.seed)
+    tuned = run_training(cfg, tmp_path / "tuned", train, init_from=start, progress_bar=False)
+    assert "freeze_pose=true: the PoseNet and its MaskNet keep" in capsys.readouterr().err
+    before, after = read_weights(start)[0], read_weights(tuned.last)[0]
+    pose = [k for k in before if k.startswith("pose.")]
+    assert any(k.endswith("running_mean") for k in pose)
+    assert all(torch.equal(before[k], after[k]) for k in pose)
+    assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("depth."))
+    with pytest.raises(MgdepthError, match="freeze_pose=true keeps the PoseNet as loaded"):
+        run_training(cfg, tmp_path / "fresh", train, progress_bar=False)

@@ -268,6 +268,12 @@ class Config:
         "one (a run's checkpoint; packaged and converted models keep weights only)", resume_safe=True,
         variant="not measured",
     )
+    freeze_pose: bool = key(
+        False, "not in the paper: PoseNet and its MaskNet stay as loaded (no gradient, BatchNorm in eval "
+        "mode); only the DepthNet and the discriminator train (a DepthNet fine-tune on --init-from's "
+        "PoseNet)",
+        variant="a depth fine-tune that keeps its PoseNet; docs/experiments/frozen_posenet.md",
+    )
     adam_beta1: float = key(0.9, "Adam beta1")
     adam_beta2: float = key(0.999, "Adam beta2")
     weight_decay: float = key(0.0, "Adam weight decay")

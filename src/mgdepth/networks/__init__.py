@@ -72,6 +72,8 @@ def build_networks(cfg: Config) -> Networks:
                            num_scales=cfg.num_scales)
     disc = Discriminator(cfg.disc_base_channels) if cfg.use_gan else None
     nets = Networks(depth=depth, pose=pose, disc=disc)
+    if cfg.freeze_pose:
+        pose.requires_grad_(False)
     if cfg.channels_last:
         for m in nets.modules().values():
             m.to(memory_format=torch.channels_last)

@@ -43,6 +43,9 @@ def plan_finetune(cfg: Config, source: Path, metadata: dict[str, str], total_ste
     if carried_line:
         lines.append(carried_line)
     lines.append(_batchnorm_line(cfg.finetune_batchnorm))
+    if cfg.freeze_pose:
+        lines.append(f"freeze_pose=true: the PoseNet and its MaskNet keep {source}'s weights and BatchNorm "
+                     "statistics; only the DepthNet and the discriminator train")
     return FinetunePlan(dataclasses.replace(cfg, **changes, **carried).validate(), lines, state)
 
 

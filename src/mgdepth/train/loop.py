@@ -320,6 +320,13 @@ class _Finetune:
     optimizer_state: Path | None = None
 
 
+def _check_frozen_pose(cfg: Config, finetune) -> None:
+    """A frozen PoseNet must be a trained one: ``--init-from`` has to give it."""
+    if cfg.freeze_pose and (finetune is None or "pose" not in finetune.modules):
+        raise MgdepthError("freeze_pose=true keeps the PoseNet as loaded: give --init-from a checkpoint that "
+                           "has a PoseNet (and do not leave pose out of --init-modules)")
+
+
 def _init_weights(nets, cfg: Config, init_from, modules: list[str] | None, ctx: ddp.DistContext):
     """``--init-from``: the named networks, or every network both the checkpoint and the model have.
     The checkpoint's config must agree with ``cfg`` on what those networks compute
@@ -432,6 +439,7 @@ def run_training(
                     print(line, file=sys.stderr)
             if init_from is not None:
                 finetune = _init_weights(nets, cfg, init_from, init_modules, ctx)
+            _check_frozen_pose(cfg, finetune)
         spe = steps_per_epoch(len(train_set), cfg, ctx.world_size)
         total = cfg.epochs * spe if not cfg.max_steps else min(cfg.epochs * spe, cfg.max_steps)
         kept: list[str] = []
