@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mgdepth.data.world import render_world_dataset
 
+    traffic = not (args.no_traffic or args.stopped_cars)  # standing cars replace the moving ones
     out = render_world_dataset(
         args.out,
         height=args.height,
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         frames_per_scene=args.frames_per_scene,
         seed=args.seed,
         progress=not args.no_progress,
-        traffic=not (args.no_traffic or args.stopped_cars),
+        traffic=traffic,
         style=args.style,
         stopped_cars=args.stopped_cars,
     )
@@ -65,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         f"wrote the built-in world to {out}: {scenes} scenes x {args.frames_per_scene} frames = "
         f"{scenes * args.frames_per_scene} frames at {args.width}x{args.height} "
         f"(train {args.train_scenes}, val {args.val_scenes}, test {args.test_scenes})"
-        + (", no moving cars" if args.no_traffic or args.stopped_cars else "")
+        + ("" if traffic else ", no moving cars")
         + (", standing cars in the oncoming lane" if args.stopped_cars else "")
         + (f", {args.style} style" if args.style != "default" else "")
     )
